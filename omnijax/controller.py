@@ -1,0 +1,121 @@
+"""The adaptive backstepping controller of the seed paper, built on barrier Lyapunov functions.
+
+Notation (Zheng & Jia, Sect. 3; shapes (3,) unless said):
+  z1 = x1 - x1d                          pose tracking error [m, m, rad]
+  alpha1 = J^T(theta) (x1d' - K_a z1)    virtual control, the twist wanted [m/s, m/s, rad/s]
+  z2 = x2 - alpha1                       twist tracking error
+  alpha1' = Jdot^T (x1d' - K_a z1) + J^T (x1d'' - K_a z1'),   z1' = J x2 - x1d',  Jdot = omega dJ/dtheta
+  h_i                                    cross terms of (10), cancelling those of (8)
+  tau = -B^-1 [K_b z2 + A x2 + a2 S(x2) + d_hat tanh(eps z2) + h - alpha1']          (10)
+  d_hat' = sum_i z2i tanh(eps z2i) / (k2i^2 - z2i^2) - gamma_d d_hat                (12)
+
+k1, k2 are the barrier widths of (7) and (9): the law is defined for |z1i| < k1i, |z2i| < k2i.
+Beyond them it is evaluated at the errors clipped to the barrier (see `omnijax.barrier`), which only
+happens in steps the rollout counts as violations.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from omnijax import barrier as _barrier
+from omnijax import robot as _robot
+from omnijax.reference import RefPoint
+
+_INF3 = (float("inf"),) * 3
+
+
+class Gains(NamedTuple):
+    """Controller gains (Sect. 4 defaults). ka, kb shape=(3,); eps, gamma_d shape=()."""
+
+    ka: ArrayLike = (1.5, 1.5, 1.5)  # K_a of alpha1 [1/s]
+    kb: ArrayLike = (2.0, 2.0, 2.0)  # K_b of (10) [1/s]
+    eps: ArrayLike = 3.0  # slope of tanh(eps z2) in (10) and (12) [s/m]
+    gamma_d: ArrayLike = 4.0  # leakage of the adaptive law (12) [1/s]
+
+
+class Barrier(NamedTuple):
+    """Barrier widths of (7) and (9), shape=(3,) each; the paper's consistent set by default."""
+
+    k1: ArrayLike = (0.6, 0.3, 0.8)  # bounds on |z1| [m, m, rad]
+    k2: ArrayLike = (1.2, 1.2, 1.2)  # bounds on |z2| [m/s, m/s, rad/s]
+
+
+class Controller(NamedTuple):
+    """Everything the designer chooses: the nominal model the law inverts, gains, barrier widths and
+    the per-wheel torque limit |tau_i| <= torque_max_i (shape=(3,) [N m]; inf: no limit)."""
+
+    model: _robot.RobotParams = _robot.RobotParams()
+    gains: Gains = Gains()
+    barrier: Barrier = Barrier()
+    torque_max: ArrayLike = _INF3
+
+
+class Errors(NamedTuple):
+    """The tracking errors of one state at one time; each shape=(3,)."""
+
+    z1: jnp.ndarray
+    z2: jnp.ndarray
+    alpha1: jnp.ndarray
+
+
+def errors(ref: RefPoint, x1, x2, cos_t, sin_t, ka) -> Errors:
+    """z1, alpha1 and z2 of Sect. 3 for pose x1, twist x2 and cos/sin of theta = x1[2]."""
+    z1 = x1 - ref.pos
+    alpha1 = _robot.world_to_body(ref.vel - ka * z1, cos_t, sin_t)
+    return Errors(z1, x2 - alpha1, alpha1)
+
+
+def blf_law(
+    coef: _robot.Coefficients,
+    gains: Gains,
+    barrier: Barrier,
+    ref: RefPoint,
+    x1: jnp.ndarray,
+    x2: jnp.ndarray,
+    d_hat: jnp.ndarray,
+    cos_t: jnp.ndarray,
+    sin_t: jnp.ndarray,
+):
+    """Torque (10) and adaptive rate (12) for one state.
+
+    Args:
+      coef: the controller's nominal `Coefficients` (not the plant's).
+      gains, barrier: see `Gains`, `Barrier`.
+      ref: the reference at this time.
+      x1, x2: pose and twist, shape=(3,); d_hat: the disturbance-bound estimate, shape=().
+      cos_t, sin_t: cos and sin of theta = x1[2], shared with the kinematics by the caller.
+
+    Returns:
+      (tau [N m] shape=(3,), d_hat' shape=(), `Errors`). The torque is not yet saturated.
+    """
+    ka, kb = gains.ka, gains.kb
+    e = errors(ref, x1, x2, cos_t, sin_t, ka)
+    # Clipped copies feed every barrier term: finite even in a step the rollout will reject.
+    z1 = _barrier.clip_to_barrier(e.z1, barrier.k1)
+    z2 = _barrier.clip_to_barrier(e.z2, barrier.k2)
+    gap1 = _barrier.gap(z1, barrier.k1)
+    gap2 = _barrier.gap(z2, barrier.k2)
+
+    # alpha1' with Jdot^T w = omega (-s w0 + c w1, -c w0 - s w1, 0) and z1' = J x2 - x1d'.
+    w = ref.vel - ka * z1
+    omega = x2[2]
+    jdot_t_w = omega * jnp.stack([-sin_t * w[0] + cos_t * w[1], -cos_t * w[0] - sin_t * w[1], 0.0 * w[2]])
+    z1_dot = _robot.body_to_world(x2, cos_t, sin_t) - ref.vel
+    alpha1_dot = jdot_t_w + _robot.world_to_body(ref.acc - ka * z1_dot, cos_t, sin_t)
+
+    # h of (10): h = (k2^2 - z2^2) * J^T (z1 / (k1^2 - z1^2)), componentwise.
+    h = gap2 * _robot.world_to_body(z1 / gap1, cos_t, sin_t)
+    tanh_z2 = jnp.tanh(gains.eps * z2)
+    v = kb * z2 + coef.A * x2 + coef.a2 * _robot.coriolis(x2) + d_hat * tanh_z2 + h - alpha1_dot
+    tau = -(coef.B_inv @ v)  # (10)
+    d_hat_dot = jnp.sum(z2 * tanh_z2 / gap2) - gains.gamma_d * d_hat  # (12)
+    return tau, d_hat_dot, e
+
+
+def saturate(tau: jnp.ndarray, torque_max: jnp.ndarray) -> jnp.ndarray:
+    """Per-wheel limit |tau_i| <= torque_max_i; the identity where torque_max is inf."""
+    return jnp.clip(tau, -torque_max, torque_max)

@@ -1,0 +1,72 @@
+"""Disturbance models d(t) on the three channels of eq. (4) [m/s^2, m/s^2, rad/s^2].
+
+One pytree covers every family so that any of its numbers can be sampled or differentiated:
+
+    d(t) = bias + amp * cos(freq * t + phase)                      (the paper's 0.05 cos(t/50) is one)
+         + step_size * [t >= step_time]                            (a step)
+         + sum_j noise_amp[:, j] * cos(noise_freq[:, j] t + noise_phase[:, j])   (band-limited noise)
+
+The band-limited noise is a random-phase Fourier sum drawn from an explicit PRNG key
+(`band_limited_noise`): a smooth function of time, so that every integrator stage sees the same
+realisation and the fixed-step solvers keep their order. The step is a discontinuity: its gradient
+with respect to `step_time` is zero.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import jax.random as jr
+from jax.typing import ArrayLike
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+class Disturbance(NamedTuple):
+    """Parameters of d(t). Shapes: bias, amp, freq, phase, step_size (3,); step_time ();
+    noise_amp, noise_freq, noise_phase (3, K) with K >= 0 terms."""
+
+    bias: ArrayLike = _ZERO3  # [m/s^2, m/s^2, rad/s^2]
+    amp: ArrayLike = (0.05, 0.05, 0.05)  # same units as bias
+    freq: ArrayLike = (0.02, 0.02, 0.02)  # [rad/s]; the paper's cos(t/50)
+    phase: ArrayLike = _ZERO3  # [rad]
+    step_time: ArrayLike = 0.0  # [s]
+    step_size: ArrayLike = _ZERO3  # same units as bias
+    noise_amp: ArrayLike = ((), (), ())
+    noise_freq: ArrayLike = ((), (), ())  # [rad/s]
+    noise_phase: ArrayLike = ((), (), ())  # [rad]
+
+    def __call__(self, t: jnp.ndarray) -> jnp.ndarray:
+        """d(t), shape=(3,), for one scalar time t."""
+        d = self.bias + self.amp * jnp.cos(self.freq * t + self.phase)
+        d = d + jnp.where(t >= self.step_time, self.step_size, jnp.zeros_like(self.step_size))
+        noise = jnp.sum(self.noise_amp * jnp.cos(self.noise_freq * t + self.noise_phase), axis=-1)
+        return d + noise
+
+
+def band_limited_noise(key, std: ArrayLike, cutoff: float, n_terms: int, dtype=None):
+    """Fourier coefficients of a stationary band-limited random disturbance.
+
+    Each channel i is sum_j a_i cos(w_ij t + phi_ij) with w_ij ~ U(0, cutoff), phi_ij ~ U(0, 2 pi)
+    and a_i = std_i sqrt(2 / n_terms), so that its variance is std_i^2.
+
+    Args:
+      key: a `jax.random` key; the same key gives the same realisation.
+      std: standard deviation per channel, shape=(3,) [m/s^2, m/s^2, rad/s^2].
+      cutoff: highest angular frequency [rad/s], > 0.
+      n_terms: number of Fourier terms K (static).
+      dtype: floating dtype of the result (default: that of `std`).
+
+    Returns:
+      (noise_amp, noise_freq, noise_phase), each shape=(3, K), for `Disturbance`.
+    """
+    std = jnp.asarray(std, dtype=dtype)
+    dtype = std.dtype if jnp.issubdtype(std.dtype, jnp.floating) else jnp.result_type(float)
+    std = std.astype(dtype)
+    k_freq, k_phase = jr.split(key)
+    freq = jr.uniform(k_freq, (3, n_terms), dtype=dtype, minval=0.0, maxval=cutoff)
+    phase = jr.uniform(k_phase, (3, n_terms), dtype=dtype, minval=0.0, maxval=2.0 * math.pi)
+    amp = jnp.broadcast_to((std * math.sqrt(2.0 / max(n_terms, 1)))[:, None], (3, n_terms))
+    return amp, freq, phase

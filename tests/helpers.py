@@ -1,0 +1,119 @@
+"""Shared test helpers: an independent NumPy statement of the closed loop, for scipy's solve_ivp.
+
+`numpy_closed_loop` writes eqs. (1)-(4), (10) and (12) of the seed paper again, in plain NumPy and in
+matrix form (J, Jdot as 3x3 matrices, B inverted by numpy.linalg.solve), without any code of omnijax,
+so that an agreement with the JAX rollout checks both against the paper rather than against itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def coefficients(Iv, Iw, m, c, k, L, r, input_matrix="printed"):
+    a1 = -3 * c / (3 * Iw + 2 * m * r**2)
+    a2 = 2 * m * r**2 / (3 * Iw + 2 * m * r**2)
+    a3 = -3 * c * L**2 / (3 * Iw * L**2 + Iv * r**2)
+    b1 = k * r / (3 * Iw + 2 * m * r**2)
+    b2 = k * r * L / (3 * Iw * L**2 + Iv * r**2)
+    b13 = 2 * b2 if input_matrix == "printed" else 2 * b1
+    A = np.diag([a1, a1, a3])
+    B = np.array([[-b1, -b1, b13], [math.sqrt(3) * b1, -math.sqrt(3) * b1, 0.0], [b2, b2, b2]])
+    return A, a2, B
+
+
+def J(theta):
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def dJ_dtheta(theta):
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])
+
+
+def S(x2):
+    return np.array([x2[2] * x2[1], -x2[2] * x2[0], 0.0])
+
+
+def figure_eight(t):
+    """The paper's reference and its first two derivatives, by hand."""
+    w1, w2, w3 = 2 * math.pi / 45, 4 * math.pi / 45, math.pi / 16
+    pos = np.array([0.75 * math.sin(w1 * t), math.sin(w2 * t), math.pi / 4 * math.cos(w3 * t)])
+    vel = np.array([0.75 * w1 * math.cos(w1 * t), w2 * math.cos(w2 * t), -math.pi / 4 * w3 * math.sin(w3 * t)])
+    acc = np.array([-0.75 * w1**2 * math.sin(w1 * t), -(w2**2) * math.sin(w2 * t), -math.pi / 4 * w3**2 * math.cos(w3 * t)])
+    return pos, vel, acc
+
+
+def numpy_closed_loop(model, plant, gains, barrier, disturbance, reference=figure_eight, input_matrix="printed", torque_max=None):
+    """The closed-loop right-hand side f(t, [x1, x2, d_hat]) as NumPy, for solve_ivp.
+
+    model, plant: dicts of Iv, Iw, m, c, k, L, r; gains: dict ka, kb (3,), eps, gamma_d;
+    barrier: dict k1, k2; disturbance: t -> d (3,).
+    """
+    A, a2, B = coefficients(**model, input_matrix=input_matrix)
+    Ap, a2p, Bp = coefficients(**plant, input_matrix=input_matrix)
+    Ka, Kb = np.diag(gains["ka"]), np.diag(gains["kb"])
+    eps, gamma = gains["eps"], gains["gamma_d"]
+    k1, k2 = np.asarray(barrier["k1"], float), np.asarray(barrier["k2"], float)
+
+    def control(t, y):
+        x1, x2, d_hat = y[:3], y[3:6], y[6]
+        pos, vel, acc = reference(t)
+        th, w = x1[2], x2[2]
+        z1 = x1 - pos
+        alpha1 = J(th).T @ (vel - Ka @ z1)
+        z2 = x2 - alpha1
+        z1_dot = J(th) @ x2 - vel
+        alpha1_dot = (w * dJ_dtheta(th)).T @ (vel - Ka @ z1) + J(th).T @ (acc - Ka @ z1_dot)
+        g1, g2 = k1**2 - z1**2, k2**2 - z2**2
+        c, s = math.cos(th), math.sin(th)
+        h = np.array(
+            [
+                g2[0] * (z1[0] * c / g1[0] + z1[1] * s / g1[1]),
+                g2[1] * (-z1[0] * s / g1[0] + z1[1] * c / g1[1]),
+                z1[2] * g2[2] / g1[2],
+            ]
+        )
+        v = Kb @ z2 + A @ x2 + a2 * S(x2) + d_hat * np.tanh(eps * z2) + h - alpha1_dot
+        tau = -np.linalg.solve(B, v)
+        if torque_max is not None:
+            tau = np.clip(tau, -np.asarray(torque_max), np.asarray(torque_max))
+        d_hat_dot = np.sum(z2 * np.tanh(eps * z2) / g2) - gamma * d_hat
+        return tau, d_hat_dot, z1, z2
+
+    def f(t, y):
+        x1, x2 = y[:3], y[3:6]
+        tau, d_hat_dot, _, _ = control(t, y)
+        dx1 = J(x1[2]) @ x2
+        dx2 = Ap @ x2 + a2p * S(x2) + Bp @ tau + disturbance(t)
+        return np.concatenate([dx1, dx2, [d_hat_dot]])
+
+    f.control = control
+    return f
+
+
+PAPER_ROBOT = dict(Iv=11.25, Iw=0.02108, m=9.4, c=5.983e-6, k=1.0, L=0.178, r=0.0245)
+PAPER_GAINS = dict(ka=[1.5, 1.5, 1.5], kb=[2.0, 2.0, 2.0], eps=3.0, gamma_d=4.0)
+PAPER_BARRIER = dict(k1=[0.6, 0.3, 0.8], k2=[1.2, 1.2, 1.2])
+
+
+def paper_disturbance(t):
+    return np.full(3, 0.05 * math.cos(t / 50))
+
+
+def rk4_numpy(f, y0, dt, n):
+    """Plain RK4 in NumPy; returns the (n + 1, len(y0)) grid solution."""
+    ys = [np.asarray(y0, float)]
+    y, t = ys[0], 0.0
+    for i in range(n):
+        t = i * dt
+        k1 = f(t, y)
+        k2 = f(t + dt / 2, y + dt / 2 * k1)
+        k3 = f(t + dt / 2, y + dt / 2 * k2)
+        k4 = f(t + dt, y + dt * k3)
+        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ys.append(y)
+    return np.array(ys)

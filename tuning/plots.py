@@ -1,0 +1,79 @@
+"""Figures of a rollout: the paper's Figs. 2 and 3 and a margin plot (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+_AXES = ("x", "y", r"\theta")
+_TWIST = ("v_x", "v_y", r"\omega")
+
+
+def fig2_errors(traj, k1, k2, path: Path, title: str = "") -> Path:
+    """Fig. 2 of the paper: z1i and z2i against time, with the barrier lines +-k1i, +-k2i."""
+    t = np.asarray(traj.t)
+    fig, axes = plt.subplots(2, 3, figsize=(12, 5.5), sharex=True)
+    for row, (z, k, name) in enumerate(((traj.z1, k1, "z_{1%d}"), (traj.z2, k2, "z_{2%d}"))):
+        z = np.asarray(z)
+        for i in range(3):
+            ax = axes[row, i]
+            ax.plot(t, z[:, i], lw=1.2)
+            for s in (1, -1):
+                ax.axhline(s * float(k[i]), color="tab:red", ls="--", lw=1)
+            ax.set_ylabel(f"${name % (i + 1)}$")
+            ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(title or "Tracking errors z1, z2 and their barriers (dashed)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig3_tracking(traj, reference_pose, path: Path, title: str = "") -> Path:
+    """Fig. 3 of the paper: path against reference, torques, d_hat and alpha1."""
+    t = np.asarray(traj.t)
+    pose, ref = np.asarray(traj.pose), np.asarray(reference_pose)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    ax = axes[0, 0]
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
+    ax.plot(pose[:, 0], pose[:, 1], lw=1.3, label="robot")
+    ax.plot(pose[0, 0], pose[0, 1], "o", color="tab:green", label="start")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.axis("equal"), ax.legend(), ax.grid(alpha=0.3)
+    ax = axes[0, 1]
+    for i in range(3):
+        ax.plot(t, np.asarray(traj.tau)[:, i], lw=1, label=rf"$\tau_{i + 1}$")
+    ax.set_xlabel("t [s]"), ax.set_ylabel("torque [N m]"), ax.legend(), ax.grid(alpha=0.3)
+    ax = axes[1, 0]
+    ax.plot(t, np.asarray(traj.dhat), lw=1.3)
+    ax.set_xlabel("t [s]"), ax.set_ylabel(r"$\hat d$"), ax.grid(alpha=0.3)
+    ax = axes[1, 1]
+    for i in range(3):
+        ax.plot(t, np.asarray(traj.alpha1)[:, i], lw=1, label=rf"$\alpha_{{1{i + 1}}}$")
+    ax.set_xlabel("t [s]"), ax.set_ylabel(r"$\alpha_1$"), ax.legend(), ax.grid(alpha=0.3)
+    fig.suptitle(title or "Tracking, torques, adaptive estimate and virtual control")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def margins_plot(traj, path: Path, title: str = "") -> Path:
+    """The normalised margin of every constraint family against time (>= 0 satisfied)."""
+    t = np.asarray(traj.t)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for name, m in traj.margins._asdict().items():
+        ax.plot(t, np.asarray(m).min(axis=1), lw=1.2, label=name)
+    ax.axhline(0.0, color="tab:red", ls="--", lw=1)
+    ax.set_xlabel("t [s]"), ax.set_ylabel("min normalised margin"), ax.legend(), ax.grid(alpha=0.3)
+    ax.set_title(title or "Constraint margins (below the red line: violated)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
