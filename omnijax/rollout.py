@@ -135,8 +135,9 @@ class Trajectory(NamedTuple):
     """A rollout on the grid t_k = k dt, k = 0..N (N + 1 rows, t = 0 included).
 
     t (N+1,) [s]; pose, twist, z1, z2, alpha1, tau (N+1, 3); dhat (N+1,); margins: `Families`
-    of (N+1, 3). tau is the torque applied over [t_k, t_k+1) (after saturation). After a barrier
-    violation every field holds its value at the violation.
+    of (N+1, 3). tau is the torque applied over [t_k, t_k+1) (after saturation). At a barrier
+    violation the state beyond the barrier is recorded with the last torque applied, and every field
+    holds those values from then on.
     """
 
     t: jnp.ndarray
@@ -244,6 +245,10 @@ def _record(loop: _Loop, t, frozen, held: _Obs, obs: _Obs, acc: _Acc):
     rec = _where(frozen | ~finite, held, obs)
     m = _constraints.margins(rec.z1, rec.z2, rec.pose, rec.twist, loop.k1, loop.k2, loop.bounds)
     now = Families(*(jnp.any(f < 0) for f in m))
+    # Beyond a barrier the law is undefined and never applied: keep the last torque applied, so
+    # that the recorded torque (and its peak) is one the robot really saw.
+    crossed = ~frozen & (now.z1 | now.z2)
+    rec = rec._replace(tau=jnp.where(crossed, held.tau, rec.tau))
     newly = Families(*(n & ~v for n, v in zip(now, acc.violated)))
     acc = acc._replace(
         violated=Families(*(n | v for n, v in zip(now, acc.violated))),

@@ -42,7 +42,12 @@ def simulate_command(args) -> int:
         plots.fig2_errors(traj, k1, k2, out / "errors.png")
         plots.fig3_tracking(traj, ref.pos, out / "tracking.png")
         plots.margins_plot(traj, out / "margins.png")
-    status = "VIOLATED" if bool(summary.violated) else "all constraints held"
+    if bool(summary.violated):
+        which = [k for k, v in summary.family_violated._asdict().items() if bool(v)]
+        which += ["numerical failure"] if bool(summary.failed) else []
+        status = f"VIOLATED ({', '.join(which)}) first at t = {float(summary.first_violation_time):.3f} s"
+    else:
+        status = "all constraints held"
     print(
         f"{status}; worst margin {float(summary.worst_margin):.4f}; "
         f"final |z1| = {np.array2string(np.asarray(summary.final_error), precision=4)}; "

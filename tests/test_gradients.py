@@ -1,0 +1,98 @@
+"""Gradients of a rollout cost: central finite differences, forward vs reverse, grad of vmap."""
+
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+import pytest
+
+import omnijax as oj
+from omnijax import rollout
+
+SETTINGS = oj.SimSettings(T=10.0, dt=0.01)
+GAINS = rollout._as_arrays(oj.Gains(), jnp.float64)
+
+
+def cost_of(traj, dt):
+    """Tracking + effort + final adaptive state: smooth in every parameter."""
+    track = jnp.sum(traj.z1**2) * dt
+    effort = 1e-2 * jnp.sum(traj.tau**2) * dt
+    return track + effort + traj.dhat[-1] + 0.1 * jnp.sum(traj.z2[-1] ** 2)
+
+
+def gain_cost(gains, scenario=oj.Scenario(), settings=SETTINGS):
+    traj, _ = oj.simulate(oj.Controller(gains=gains), scenario, settings=settings)
+    return cost_of(traj, settings.dt)
+
+
+def _flat(gains):
+    return jnp.concatenate([jnp.ravel(x) for x in gains])
+
+
+def _unflat(v):
+    return oj.Gains(v[0:3], v[3:6], v[6], v[7])
+
+
+def _central_fd(f, v, rel=1e-6):
+    g = np.zeros(v.shape)
+    for i in range(v.size):
+        h = rel * max(1.0, abs(float(v[i])))
+        e = jnp.zeros_like(v).at[i].set(h)
+        g[i] = (float(f(v + e)) - float(f(v - e))) / (2 * h)
+    return g
+
+
+@pytest.mark.slow
+def test_gradient_wrt_every_gain_matches_central_differences():
+    f = jax.jit(lambda v: gain_cost(_unflat(v)))
+    v = _flat(GAINS)
+    grad = np.asarray(jax.grad(f)(v))
+    fd = _central_fd(f, v)
+    assert np.all(np.abs(grad) > 1e-8), grad  # every gain matters to this cost
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
+def test_forward_mode_equals_reverse_mode():
+    f = lambda v: gain_cost(_unflat(v))  # noqa: E731
+    v = _flat(GAINS)
+    rev = jax.grad(f)(v)
+    fwd = jax.jacfwd(f)(v)
+    np.testing.assert_allclose(fwd, rev, rtol=1e-10, atol=1e-14)
+
+
+def test_checkpointed_gradient_equals_plain():
+    f = lambda v, s: gain_cost(_unflat(v), settings=s)  # noqa: E731
+    v = _flat(GAINS)
+    plain = jax.grad(f)(v, oj.SimSettings(T=3.0))
+    ckpt = jax.grad(f)(v, oj.SimSettings(T=3.0, checkpoint=True))
+    np.testing.assert_allclose(ckpt, plain, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_gradient_wrt_scenario_and_initial_state_matches_differences():
+    def f(v):
+        base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+        scenario = base._replace(
+            plant=base.plant._replace(m=v[0]),
+            disturbance=base.disturbance._replace(amp=v[1:4]),
+            initial=base.initial._replace(pose=v[4:7]),
+        )
+        return gain_cost(GAINS, scenario)
+
+    v = jnp.array([9.4, 0.05, 0.1, 0.02, -0.5, 0.2, 0.1])
+    grad = np.asarray(jax.grad(f)(v))
+    fd = _central_fd(jax.jit(f), v)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
+
+
+def test_grad_of_vmap_equals_vmap_of_grad():
+    amps = jnp.array([[0.05, 0.05, 0.05], [0.2, 0.0, 0.1], [0.0, 0.15, 0.3]])
+    settings = oj.SimSettings(T=2.0)
+
+    def one(gains, amp):
+        base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+        return gain_cost(gains, base._replace(disturbance=base.disturbance._replace(amp=amp)), settings)
+
+    total = jax.grad(lambda g: jnp.sum(jax.vmap(one, in_axes=(None, 0))(g, amps)))(GAINS)
+    per = jax.vmap(jax.grad(one), in_axes=(None, 0))(GAINS, amps)
+    jtu.tree_map(lambda a, b: np.testing.assert_allclose(a, jnp.sum(b, axis=0), rtol=1e-12), total, per)

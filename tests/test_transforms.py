@@ -1,0 +1,118 @@
+"""Transforms agree: jit vs eager, vmap vs a loop, float32 vs float64, continuous vs sampled."""
+
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+import pytest
+
+import omnijax as oj
+from omnijax import rollout
+
+SHORT = oj.SimSettings(T=3.0, dt=0.01)
+
+
+def _scenarios(n):
+    rng = np.random.default_rng(0)
+    pose = np.array([-0.5, 0.2, 0.1]) + rng.uniform(-0.05, 0.05, (n, 3))
+    amp = rng.uniform(0.0, 0.2, (n, 3))
+    base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+    return base._replace(
+        initial=base.initial._replace(pose=jnp.asarray(pose)),
+        disturbance=base.disturbance._replace(amp=jnp.asarray(amp)),
+    )
+
+
+def _axes(batched: oj.Scenario):
+    axes = jtu.tree_map(lambda _: None, oj.rollout._as_arrays(oj.Scenario(), jnp.float64))
+    return axes._replace(initial=axes.initial._replace(pose=0), disturbance=axes.disturbance._replace(amp=0))
+
+
+def _take(batched, i):
+    return batched._replace(
+        initial=batched.initial._replace(pose=batched.initial.pose[i]),
+        disturbance=batched.disturbance._replace(amp=batched.disturbance.amp[i]),
+    )
+
+
+def test_jit_equals_eager():
+    traj_jit, s_jit = oj.simulate(settings=oj.SimSettings(T=0.1))
+    with jax.disable_jit():
+        traj_eager, s_eager = oj.simulate(settings=oj.SimSettings(T=0.1))
+    jtu.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14), traj_jit, traj_eager)
+    jtu.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14), s_jit, s_eager)
+
+
+def test_vmap_equals_loop_of_single_runs():
+    batch = _scenarios(5)
+    run = jax.vmap(lambda s: oj.simulate(scenario=s, settings=SHORT), in_axes=(_axes(batch),))
+    trajs, sums = run(batch)
+    for i in range(5):
+        traj, s = oj.simulate(scenario=_take(batch, i), settings=SHORT)
+        jtu.tree_map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), trajs, traj)
+        jtu.tree_map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), sums, s)
+
+
+def test_summary_alone_equals_summary_with_trajectory():
+    batch = _scenarios(3)
+    f = jax.vmap(lambda s: oj.simulate(scenario=s, settings=SHORT, save_trajectory=False)[1], in_axes=(_axes(batch),))
+    g = jax.vmap(lambda s: oj.simulate(scenario=s, settings=SHORT)[1], in_axes=(_axes(batch),))
+    jtu.tree_map(np.testing.assert_array_equal, f(batch), g(batch))
+
+
+def test_float32_agrees_with_float64():
+    # float32 (explicitly): the whole 45 s paper run agrees with float64 to 1e-4 in every state.
+    t64, s64 = oj.simulate(settings=oj.SimSettings(dtype="float64"))
+    t32, s32 = oj.simulate(settings=oj.SimSettings(dtype="float32"))
+    assert t32.pose.dtype == jnp.float32 and s32.worst_margin.dtype == jnp.float32
+    for name in ("pose", "twist", "dhat", "z1", "z2"):
+        np.testing.assert_allclose(getattr(t32, name), getattr(t64, name), rtol=0, atol=1e-4, err_msg=name)
+    np.testing.assert_allclose(t32.tau, t64.tau, rtol=0, atol=1e-3)
+    assert bool(s32.violated) == bool(s64.violated) is False
+
+
+def test_sampled_mode_converges_to_continuous_at_first_order():
+    ref, _ = oj.simulate(settings=oj.SimSettings(T=5.0, dt=0.001))
+    errs = []
+    for period in (0.004, 0.002):
+        traj, s = oj.simulate(settings=oj.SimSettings(T=5.0, dt=0.001, mode="sampled", control_period=period))
+        assert not bool(s.violated)
+        errs.append(np.abs(np.asarray(traj.pose) - np.asarray(ref.pose)).max())
+    assert errs[0] < 5e-3
+    # Zero-order hold is first order in the period: halving it halves the gap.
+    assert 1.6 < errs[0] / errs[1] < 2.4, errs
+
+
+def test_sampled_mode_at_period_dt_is_close_to_continuous():
+    cont, _ = oj.simulate(settings=oj.SimSettings(T=10.0, dt=0.001))
+    samp, _ = oj.simulate(settings=oj.SimSettings(T=10.0, dt=0.001, mode="sampled"))
+    np.testing.assert_allclose(samp.pose, cont.pose, atol=2e-3)
+    np.testing.assert_allclose(samp.dhat, cont.dhat, atol=2e-3)
+
+
+def test_sampled_mode_holds_torque_over_each_period():
+    traj, _ = oj.simulate(settings=oj.SimSettings(T=1.0, dt=0.01, mode="sampled", control_period=0.05))
+    tau = np.asarray(traj.tau)[:-1].reshape(20, 5, 3)
+    np.testing.assert_array_equal(tau, np.broadcast_to(tau[:, :1], tau.shape))
+    assert np.abs(np.diff(tau[:, 0], axis=0)).max() > 0
+
+
+def test_changing_arrays_does_not_recompile():
+    settings = oj.SimSettings(T=0.2)
+    oj.simulate(settings=settings)
+    before = rollout._simulate._cache_size()
+    oj.simulate(oj.Controller(gains=oj.Gains(kb=(3.0, 2.5, 2.0), eps=2.0)), settings=settings)
+    oj.simulate(scenario=oj.Scenario(initial=oj.InitialState(pose=(-0.4, 0.1, 0.2))), settings=settings)
+    assert rollout._simulate._cache_size() == before
+
+
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_torque_limit_is_respected(mode):
+    limit = 1.0
+    traj, s = oj.simulate(
+        oj.Controller(torque_max=(limit,) * 3),
+        settings=oj.SimSettings(T=10.0, mode=mode, control_period=0.02),
+    )
+    assert np.abs(np.asarray(traj.tau)).max() <= limit + 1e-12
+    assert np.isclose(np.asarray(s.peak_torque).max(), limit)
+    assert np.all(np.isfinite(np.asarray(traj.pose)))
