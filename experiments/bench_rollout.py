@@ -12,7 +12,9 @@ nominal model, disturbance bias + amp cos(freq t + phase) drawn per sample), for
 
 each in float32 and float64, at N = 4096, T = 45 s, dt = 0.01 s by default. Compilation is timed
 apart from running (AOT `lower().compile()`, then a warm-up call); each timing is the best of
-`--repeats` runs, the JAX ones ended by `block_until_ready`.
+`--repeats` runs, the JAX ones ended by `block_until_ready`, with the garbage collector off. Each
+row also reports CPU time / wall time of its best run: NumPy keeps one core busy, XLA's CPU runtime
+runs a thread pool, so the ratio is per process, not per core.
 
 Speed is printed next to accuracy so that a fast-but-wrong row cannot win: for the same scenarios the
 NumPy results are compared with omnijax's, per dtype, on
@@ -22,7 +24,7 @@ NumPy results are compared with omnijax's, per dtype, on
 
 Run it from the repository root:
 
-    python experiments/bench_rollout.py                      # N = 4096, T = 45 s (a few minutes)
+    python experiments/bench_rollout.py                      # N = 4096, T = 45 s (~4 min on 2 cores)
     python experiments/bench_rollout.py --n 256 --T 5        # quick mode (well under a minute)
     python experiments/bench_rollout.py --json bench.json    # also write results + machine info
 
@@ -37,10 +39,12 @@ and are not tracked on the NumPy side.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
 import platform
+import resource
 import sys
 import time
 from pathlib import Path
@@ -58,6 +62,30 @@ import omnijax  # noqa: E402
 from omnijax.barrier import MARGIN_FLOOR  # noqa: E402
 
 N_CHECK = 8  # samples whose final state is compared through a saved trajectory
+
+
+def best_of(fn, repeats: int):
+    """Run fn() `repeats` times with the garbage collector off (as timeit does).
+
+    Returns (last result, wall-clock seconds of each run, CPU seconds / wall seconds of the best run:
+    how many cores the process kept busy, XLA's thread pool included).
+    """
+    walls, load, out = [], 0.0, None
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+            out = fn()
+            wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_SELF)
+            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            if not walls or wall < min(walls):
+                load = cpu / wall
+            walls.append(wall)
+    finally:
+        gc.enable()
+    return out, walls, load
 
 
 # --------------------------------------------------------------------------------------------------
@@ -146,12 +174,7 @@ def bench_jax(batch, dtype, settings, repeats):
     compile_s = time.perf_counter() - t0
 
     jax.block_until_ready(compiled(*args))  # warm-up: first execution, allocations
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        _, summary = compiled(*args)
-        jax.block_until_ready(summary)
-        times.append(time.perf_counter() - t0)
+    (_, summary), times, load = best_of(lambda: jax.block_until_ready(compiled(*args)), repeats)
     summary = jax.tree_util.tree_map(np.asarray, summary)
 
     # A saved trajectory for the first N_CHECK samples: their final state.
@@ -160,7 +183,7 @@ def bench_jax(batch, dtype, settings, repeats):
     final = np.concatenate(
         [np.asarray(traj.pose[:, -1]), np.asarray(traj.twist[:, -1]), np.asarray(traj.dhat[:, -1, None])], axis=1
     ).T  # (7, N_CHECK), the NumPy side's layout
-    return dict(compile_s=compile_s, run_s=min(times), times=times, summary=summary, final_state=final)
+    return dict(compile_s=compile_s, run_s=min(times), times=times, load=load, summary=summary, final_state=final)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -389,12 +412,8 @@ def numpy_rollout(batch: dict, dtype, n_steps: int, dt: float) -> dict:
 
 def bench_numpy(batch, dtype, n_steps, dt, repeats):
     numpy_rollout(batch, dtype, min(n_steps, 10), dt)  # warm-up: allocator, caches, lazy imports
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = numpy_rollout(batch, dtype, n_steps, dt)
-        times.append(time.perf_counter() - t0)
-    return dict(run_s=min(times), times=times, result=out)
+    out, times, load = best_of(lambda: numpy_rollout(batch, dtype, n_steps, dt), repeats)
+    return dict(run_s=min(times), times=times, load=load, result=out)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -423,8 +442,17 @@ def compare(jx: dict, npy: dict) -> dict:
 def machine_info() -> dict:
     import jaxlib
 
+    cpu_model = ""
+    try:  # platform.processor() is often empty on Linux
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu_model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
     return dict(
         processor=platform.processor(),
+        cpu_model=cpu_model,
         machine=platform.machine(),
         platform=platform.platform(),
         cpu_count=os.cpu_count(),
@@ -447,7 +475,7 @@ def markdown_table(rows: list[dict]) -> str:
     for r in rows:
         d = r["max_abs_diff"]
         lines.append(
-            f"| {r['dtype']} | {r['jax_sps']:.3e} | {r['numpy_sps']:.3e} | {r['ratio']:.1f} "
+            f"| {r['dtype']} | {r['jax_sps']:.3e} | {r['numpy_sps']:.3e} | {r['ratio']:.2f} "
             f"| {r['jax_compile_s']:.2f} | {r['jax_run_s']:.3f} | {r['numpy_run_s']:.3f} "
             f"| {d['final_state']:.1e} | {d['final_error']:.1e} | {d['min_margin']:.1e} |"
         )
@@ -471,7 +499,7 @@ def main(argv=None) -> int:
     info = machine_info()
     print(
         f"N = {args.n}, T = {args.T} s, dt = {args.dt} s, best of {args.repeats}; "
-        f"{info['processor'] or info['machine']}, {info['cpu_count']} CPUs, JAX devices {info['jax_devices']}; "
+        f"{info['cpu_model'] or info['processor'] or info['machine']}, {info['cpu_count']} CPUs, JAX devices {info['jax_devices']}; "
         f"numpy {info['numpy']}, jax {info['jax']}",
         flush=True,
     )
@@ -487,9 +515,13 @@ def main(argv=None) -> int:
         n_viol = int(np.sum(s.violated))
         if n_viol:  # the NumPy loop does not freeze violated samples: the rows would differ
             print(f"warning: {n_viol} of {args.n} samples violate a constraint ({dtype})", file=sys.stderr)
-        print(f"  omnijax {dtype}: compile {jx['compile_s']:.2f} s, run {jx['run_s']:.3f} s", flush=True)
+        print(
+            f"  omnijax {dtype}: compile {jx['compile_s']:.2f} s, run {jx['run_s']:.3f} s "
+            f"(cpu/wall {jx['load']:.2f})",
+            flush=True,
+        )
         npy = bench_numpy(batch, np.dtype(dtype), steps, args.dt, args.repeats)
-        print(f"  numpy   {dtype}: run {npy['run_s']:.3f} s", flush=True)
+        print(f"  numpy   {dtype}: run {npy['run_s']:.3f} s (cpu/wall {npy['load']:.2f})", flush=True)
         work = args.n * steps
         rows.append(
             dict(
@@ -502,8 +534,10 @@ def main(argv=None) -> int:
                 jax_compile_s=jx["compile_s"],
                 jax_run_s=jx["run_s"],
                 jax_times_s=jx["times"],
+                jax_cpu_per_wall=jx["load"],
                 numpy_run_s=npy["run_s"],
                 numpy_times_s=npy["times"],
+                numpy_cpu_per_wall=npy["load"],
                 violated=n_viol,
                 worst_margin=float(np.min(s.worst_margin)),
                 max_abs_diff=compare(jx, npy),

@@ -1,0 +1,47 @@
+"""The compiled program's structure: what depends on time only is computed once for the batch."""
+
+from collections import Counter
+
+import jax
+import jax.numpy as jnp
+from jax.extend import core as jcore
+
+import omnijax as oj
+from omnijax import rollout
+
+N = 7
+
+
+def _sub_jaxprs(params):
+    for p in params.values():
+        for q in p if isinstance(p, (list, tuple)) else [p]:
+            if isinstance(q, jcore.ClosedJaxpr):
+                yield q.jaxpr
+            elif isinstance(q, jcore.Jaxpr):
+                yield q
+
+
+def _trig_shapes(jaxpr, counts, depth=0):
+    for e in jaxpr.eqns:
+        if e.primitive.name in ("sin", "cos"):
+            batched = bool(e.outvars[0].aval.shape) and e.outvars[0].aval.shape[0] == N
+            counts[(depth, e.primitive.name, batched)] += 1
+        for sub in _sub_jaxprs(e.params):
+            _trig_shapes(sub, counts, depth + 1)
+    return counts
+
+
+def test_reference_is_unbatched_inside_the_vmapped_time_loop():
+    base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+
+    def run(pose):
+        sc = base._replace(initial=base.initial._replace(pose=pose))
+        return oj.simulate(scenario=sc, settings=oj.SimSettings(T=0.1), save_trajectory=False)[1]
+
+    jaxpr = jax.make_jaxpr(jax.vmap(run))(jnp.tile(jnp.array([-0.5, 0.2, 0.1]), (N, 1)))
+    counts = _trig_shapes(jaxpr.jaxpr, Counter())
+    body = max(d for d, _, _ in counts)  # the scan body is the deepest level
+    # Per RK4 step and sample: sin(theta) and cos(theta) once per stage, shared by kinematics and law.
+    assert counts[(body, "sin", True)] == 4 and counts[(body, "cos", True)] == 4
+    # The reference's trigonometry runs on scalars: once per step for the whole batch.
+    assert counts[(body, "sin", False)] > 0 and counts[(body, "cos", False)] > 0
