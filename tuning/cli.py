@@ -1,6 +1,8 @@
 """The `omnijax` command line.
 
     omnijax simulate [--config FILE.toml] [--out DIR]
+    omnijax mc [--config FILE.toml] [--out DIR] [--n N] [--chunk-size C] [--seed S]
+    omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -12,11 +14,16 @@ import sys
 from pathlib import Path
 
 
-def _enable_x64() -> None:
-    # Before any array exists: float64 configs need 64-bit JAX; float32 runs cast explicitly.
+def _init_jax(cpu_devices: int | None) -> None:
+    """Before any array exists: 64-bit JAX (float32 runs cast explicitly), and on the CPU one JAX
+    device per core, so that a sharded batch uses every core (a GPU backend ignores this)."""
+    import os
+
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", cpu_devices or os.cpu_count() or 1)
 
 
 def simulate_command(args) -> int:
@@ -57,6 +64,41 @@ def simulate_command(args) -> int:
     return 0
 
 
+def mc_command(args) -> int:
+    import numpy as np
+
+    from tuning import montecarlo
+
+    overrides = dict(n=args.n, chunk_size=args.chunk_size, seed=args.seed)
+    mc = montecarlo.load(args.config, **overrides)
+    result = montecarlo.run(mc, args.out, progress=not args.quiet, plots=not args.no_plots)
+    sat = result["satisfaction"]
+    print(f"{'family':8s} {'holds':>9s} {'n':>9s} {'p_hat':>8s}  Clopper-Pearson {mc.sampling.confidence:.0%}   Wilson")
+    for name, r in sat.items():
+        cp, wi = r["clopper_pearson"], r["wilson"]
+        print(f"{name:8s} {r['successes']:9d} {r['n']:9d} {r['p_hat']:8.4f}  [{cp[0]:.4f}, {cp[1]:.4f}]  [{wi[0]:.4f}, {wi[1]:.4f}]")
+    cert = result["certificate"]
+    verdict = "certified" if cert["certified"] else "NOT certified"
+    print(
+        f"P(violation) <= {cert['eps']:g} at confidence {1 - cert['beta']:g}: {verdict} "
+        f"(upper bound {cert['violation_upper_bound']:.3g}; {cert['n_needed_with_zero_failures']} samples "
+        f"needed with zero failures); numerical failures: {result['numerical_failures']}"
+    )
+    t = result["timing"]
+    print(f"{np.format_float_positional(t['sample_steps_per_s'], precision=3)} sample-steps/s; wrote {args.out}/summary.json, samples.npz, manifest.json")
+    return 0
+
+
+def export_command(args) -> int:
+    from tuning import montecarlo
+
+    d = montecarlo.sample_config(args.run, args.index)
+    out = args.out or f"{args.run}/sample_{args.index}.toml"
+    montecarlo.write_toml(d, out)
+    print(f"wrote {out}: omnijax simulate --config {out}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnijax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -64,17 +106,33 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="TOML config (default: the paper's Sect. 4 scenario)")
     s.add_argument("--out", default="runs/simulate", help="output folder (default: runs/simulate)")
     s.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    s.set_defaults(run=simulate_command)
+    s.set_defaults(func=simulate_command)
+    m = sub.add_parser("mc", help="Monte Carlo over sampled scenarios, with confidence intervals")
+    m.add_argument("--config", required=True, help="TOML config with distribution tables and [sampling]")
+    m.add_argument("--out", default="runs/mc", help="output folder; a rerun resumes (default: runs/mc)")
+    m.add_argument("--n", type=int, help="number of samples (overrides [sampling] n)")
+    m.add_argument("--chunk-size", type=int, help="samples per compiled batch (overrides [sampling])")
+    m.add_argument("--seed", type=int, help="overrides [sampling] seed")
+    m.add_argument("--no-plots", action="store_true")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(func=mc_command)
+    e = sub.add_parser("export-sample", help="write one Monte Carlo sample as a config for simulate")
+    e.add_argument("run", help="the --out folder of an mc run")
+    e.add_argument("index", type=int)
+    e.add_argument("--out", help="TOML file to write (default: RUN/sample_INDEX.toml)")
+    e.set_defaults(func=export_command)
+    for sp in (s, m, e):
+        sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
     return p
 
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    _enable_x64()
+    _init_jax(args.cpu_devices)
     from omnijax.config import ConfigError
 
     try:
-        return args.run(args)
+        return args.func(args)
     except ConfigError as e:
         print(f"omnijax {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -1,0 +1,311 @@
+"""Scenario distributions: which numbers of a config are random, and how to draw them.
+
+In the `[initial]`, `[disturbance]` and `[plant]` tables of a config, any scalar -- and any
+component of a 3-list -- may be a distribution table instead of a number:
+
+    {uniform = [lo, hi]}            lo <= hi
+    {normal = [mean, std]}          std >= 0 (drawn within +-U_MAX std, see below)
+    {loguniform = [lo, hi]}         0 < lo <= hi
+    {truncnormal = [mean, std, lo, hi]}   std > 0, lo < hi
+
+Every sample i draws a standard normal vector u_i (one entry per random component, in the canonical
+order: [initial], [disturbance], [plant], keys in schema order, then components) from the key
+`fold_in(PRNGKey(seed), i)`, and maps each entry to its distribution by the inverse-CDF transform
+x = F^-1(Phi(u)). Draws therefore depend on the seed and the sample's index only -- not on chunk
+size, device count or order -- and an importance sampler can reweight them in u-space.
+
+A distribution is refused when its support can leave what the field allows: a normal or a uniform
+that can make a mass negative, a sampled initial pose whose error can leave the barrier. Normal
+draws are limited to |u| <= U_MAX = 8.5 standard deviations (probability 2e-17 outside), so "can"
+is decided on that box.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import jax.numpy as jnp
+import jax.random as jr
+import jax.scipy.stats as jstats
+import numpy as np
+
+from omnijax import config as _config
+from omnijax import disturbance as _disturbance
+from omnijax import reference as _reference
+from omnijax import rollout as _rollout
+
+ConfigError = _config.ConfigError
+U_MAX = 8.5
+KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4}
+SAMPLED_SECTIONS = ("initial", "disturbance", "plant")
+# Lower bounds of the sampleable fields that have one: (bound, strict).
+_LOWER = {
+    **{("plant", k): (0.0, k != "c") for k in ("Iv", "Iw", "m", "c", "k", "L", "r")},
+    ("disturbance", "step_time"): (0.0, False),
+    ("disturbance", "noise_std"): (0.0, False),
+    ("disturbance", "noise_cutoff"): (0.0, True),
+}
+_NOT_SAMPLEABLE = {("disturbance", "noise_terms"), ("disturbance", "noise_seed")}
+# Config key -> field of the Scenario pytree.
+_FIELD = {("initial", "dhat"): ("initial", "d_hat")}
+
+
+@dataclasses.dataclass(frozen=True)
+class Sampled:
+    """One random component: `name` as in the config (e.g. "disturbance.amp[0]")."""
+
+    section: str
+    key: str
+    index: int | None
+    kind: str
+    params: tuple
+
+    @property
+    def name(self) -> str:
+        return f"{self.section}.{self.key}" + ("" if self.index is None else f"[{self.index}]")
+
+    def support(self) -> tuple[float, float]:
+        p = self.params
+        if self.kind in ("uniform", "loguniform"):
+            return p[0], p[1]
+        if self.kind == "normal":
+            return p[0] - U_MAX * p[1], p[0] + U_MAX * p[1]
+        return p[2], p[3]
+
+    def center(self) -> float:
+        """The nominal value: midpoint, mean, geometric mean, or the mean clipped into [lo, hi]."""
+        p = self.params
+        if self.kind == "uniform":
+            return 0.5 * (p[0] + p[1])
+        if self.kind == "loguniform":
+            return math.sqrt(p[0] * p[1])
+        if self.kind == "normal":
+            return p[0]
+        return min(max(p[0], p[2]), p[3])
+
+
+def _parse_distribution(path: str, table: dict) -> tuple[str, tuple]:
+    kinds = [k for k in table if k in KINDS]
+    if len(table) != 1 or len(kinds) != 1:
+        raise ConfigError(
+            f"{path} = {table!r} must be a number or one distribution table: "
+            + ", ".join(f"{{{k} = [{', '.join(['...'] * n)}]}}" for k, n in KINDS.items())
+        )
+    kind = kinds[0]
+    p = table[kind]
+    n = KINDS[kind]
+    if not isinstance(p, list) or len(p) != n:
+        raise ConfigError(f"{path}.{kind} = {p!r} must be a list of {n} numbers")
+    p = tuple(_config._number(f"{path}.{kind}[{i}]", v) for i, v in enumerate(p))
+    if kind == "uniform" and p[0] > p[1]:
+        raise ConfigError(f"{path}.uniform = {list(p)}: lo = {p[0]} must be <= hi = {p[1]}")
+    if kind == "normal" and p[1] < 0:
+        raise ConfigError(f"{path}.normal = {list(p)}: std = {p[1]} must be >= 0")
+    if kind == "loguniform" and not 0 < p[0] <= p[1]:
+        raise ConfigError(f"{path}.loguniform = {list(p)}: needs 0 < lo <= hi")
+    if kind == "truncnormal" and (p[1] <= 0 or p[2] >= p[3]):
+        raise ConfigError(f"{path}.truncnormal = {list(p)}: needs std > 0 and lo < hi")
+    return kind, p
+
+
+def split(d: dict) -> tuple[dict, tuple[Sampled, ...]]:
+    """Replace every distribution table of a raw config by its center; list what is random.
+
+    Returns (a plain config for `omnijax.config.from_dict`, the `Sampled` components in config
+    order). Raises ConfigError for a malformed or infeasible distribution.
+    """
+    plain = copy.deepcopy(dict(d))
+    sampled = []
+    for section in d:
+        if not isinstance(d[section], dict):
+            continue
+        for key, value in d[section].items():
+            entries = value if isinstance(value, list) else [value]
+            has_dist = any(isinstance(v, dict) for v in entries)
+            if not has_dist:
+                continue
+            path = f"{section}.{key}"
+            if section not in SAMPLED_SECTIONS or (section, key) in _NOT_SAMPLEABLE:
+                raise ConfigError(f"{path} cannot be a distribution (only numbers of [{'], ['.join(SAMPLED_SECTIONS)}] can)")
+            out = []
+            for i, v in enumerate(entries):
+                idx = i if isinstance(value, list) else None
+                if isinstance(v, dict):
+                    kind, p = _parse_distribution(path + ("" if idx is None else f"[{idx}]"), v)
+                    s = Sampled(section, key, idx, kind, p)
+                    _check_support(s)
+                    sampled.append(s)
+                    out.append(s.center())
+                else:
+                    out.append(v)
+            plain[section][key] = out if isinstance(value, list) else out[0]
+    return plain, tuple(sorted(sampled, key=_canonical))
+
+
+def _canonical(s: Sampled):
+    """Sections in SAMPLED_SECTIONS order, keys in schema order, then components: the order of u's
+    entries does not depend on how the config was written."""
+    keys = list(_config._SECTIONS[s.section])
+    return (SAMPLED_SECTIONS.index(s.section), keys.index(s.key), -1 if s.index is None else s.index)
+
+
+def _check_support(s: Sampled) -> None:
+    bound = _LOWER.get((s.section, s.key))
+    if bound is None:
+        return
+    lo, _ = s.support()
+    b, strict = bound
+    if lo < b or (strict and lo <= b):
+        hint = " (a normal: use truncnormal = [mean, std, lo, hi], or a smaller std)" if s.kind == "normal" else ""
+        raise ConfigError(
+            f"{s.name} = {{{s.kind} = {list(s.params)}}} can reach {lo:.6g}, but {s.name} must be "
+            f"{'>' if strict else '>='} {b}{hint}"
+        )
+
+
+def check_initial_support(cfg: _config.SimConfig, sampled: tuple[Sampled, ...]) -> None:
+    """Refuse a sampled initial state whose error can leave the barrier (Theorem 1's precondition).
+
+    z1(0) = pose - x1d(0) is checked exactly on the support box. For z2(0) = twist - alpha1(0):
+    exact when the pose is not sampled; otherwise the bound |alpha1_xy| <= max ||w_xy|| over the box
+    of w = x1d'(0) - K_a z1(0) (conservative: a box it refuses may still be feasible).
+    """
+    lo = {"pose": np.asarray(cfg.scenario.initial.pose, float).copy(), "twist": np.asarray(cfg.scenario.initial.twist, float).copy()}
+    hi = {k: v.copy() for k, v in lo.items()}
+    for s in sampled:
+        if s.section == "initial" and s.key in lo:
+            a, b = s.support()
+            lo[s.key][s.index], hi[s.key][s.index] = a, b
+    ref = _reference.evaluate(_reference.as_reference(cfg.reference), jnp.asarray(0.0))
+    pos, vel = np.asarray(ref.pos), np.asarray(ref.vel)
+    k1, k2 = np.asarray(cfg.controller.barrier.k1, float), np.asarray(cfg.controller.barrier.k2, float)
+    ka = np.asarray(cfg.controller.gains.ka, float)
+    z1_lo, z1_hi = lo["pose"] - pos, hi["pose"] - pos
+    z1_max = np.maximum(np.abs(z1_lo), np.abs(z1_hi))
+    for i in np.nonzero(z1_max >= k1)[0]:
+        raise ConfigError(
+            f"initial.pose[{i}] can give |z1{i + 1}(0)| = {z1_max[i]:.6g} >= barrier.k1[{i}] = {k1[i]:.6g}: "
+            "a sampled initial error must stay inside the barrier (Theorem 1's precondition)"
+        )
+    if np.all(lo["pose"] == hi["pose"]):
+        c, s = math.cos(lo["pose"][2]), math.sin(lo["pose"][2])
+        w = vel - ka * z1_lo
+        alpha_lo = alpha_hi = np.array([c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]])
+    else:
+        w_corner = [vel - ka * np.where(np.array(bits), z1_hi, z1_lo) for bits in np.ndindex(2, 2, 2)]
+        r = max(math.hypot(w[0], w[1]) for w in w_corner)
+        w2 = [w[2] for w in w_corner]
+        alpha_lo, alpha_hi = np.array([-r, -r, min(w2)]), np.array([r, r, max(w2)])
+    z2_max = np.maximum(np.abs(hi["twist"] - alpha_lo), np.abs(lo["twist"] - alpha_hi))
+    for i in np.nonzero(z2_max >= k2)[0]:
+        raise ConfigError(
+            f"initial.twist[{i}] (with the sampled initial pose) can give |z2{i + 1}(0)| up to "
+            f"{z2_max[i]:.6g} >= barrier.k2[{i}] = {k2[i]:.6g}: a sampled initial error must stay "
+            "inside the barrier (Theorem 1's precondition)"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioSpace:
+    """A base config and the random components around it (hashable: static under jit)."""
+
+    sampled: tuple[Sampled, ...]
+    noise_terms: int  # > 0: every sample draws its own band-limited noise realisation
+
+    @property
+    def dim(self) -> int:
+        return len(self.sampled)
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.sampled]
+
+
+def from_config(d: dict) -> tuple[_config.SimConfig, ScenarioSpace]:
+    """Build the nominal `SimConfig` (every distribution at its center) and the `ScenarioSpace`."""
+    plain, sampled = split(d)
+    cfg = _config.from_dict(plain)
+    check_initial_support(cfg, sampled)
+    dist = cfg.resolved["disturbance"]
+    noisy = dist["noise_terms"] > 0 and (
+        any(v > 0 for v in dist["noise_std"]) or any(s.key == "noise_std" for s in sampled)
+    )
+    return cfg, ScenarioSpace(sampled, dist["noise_terms"] if noisy else 0)
+
+
+def _from_u(s: Sampled, u):
+    """The inverse-CDF map of one standard normal entry u to the distribution of `s`."""
+    p = s.params
+    if s.kind == "normal":
+        return p[0] + p[1] * u
+    phi = jstats.norm.cdf(u)
+    if s.kind == "uniform":
+        return p[0] + (p[1] - p[0]) * phi
+    if s.kind == "loguniform":
+        return jnp.exp(math.log(p[0]) + (math.log(p[1]) - math.log(p[0])) * phi)
+    a, b = jstats.norm.cdf((p[2] - p[0]) / p[1]), jstats.norm.cdf((p[3] - p[0]) / p[1])
+    x = p[0] + p[1] * jstats.norm.ppf(a + (b - a) * phi)
+    return jnp.clip(x, p[2], p[3])
+
+
+def draw_u(seed: int, index, dim: int, dtype):
+    """The standard normal vector u_i (shape=(dim,)) and the noise seed of sample `index`."""
+    key = jr.fold_in(jr.PRNGKey(seed), index)
+    k_u, k_noise = jr.split(key)
+    u = jnp.clip(jr.normal(k_u, (dim,), dtype), -U_MAX, U_MAX)
+    noise_seed = jr.randint(k_noise, (), 0, 2**31 - 1, dtype=jnp.int32)
+    return u, noise_seed
+
+
+def values(space: ScenarioSpace, u):
+    """The random components x = F^-1(Phi(u)), shape=(dim,), for one sample."""
+    if space.dim == 0:
+        return jnp.zeros((0,), u.dtype)
+    return jnp.stack([_from_u(s, u[j]) for j, s in enumerate(space.sampled)])
+
+
+def scenario(cfg: _config.SimConfig, space: ScenarioSpace, x, noise_seed):
+    """The `Scenario` of one sample: the nominal one with the random components set to x.
+
+    `cfg.scenario` must already be arrays of the run's dtype (`rollout._as_arrays`).
+    """
+    sc = cfg.scenario
+    tables = {"initial": sc.initial._asdict(), "disturbance": sc.disturbance._asdict(), "plant": sc.plant._asdict()}
+    dist = dict(cfg.resolved["disturbance"])
+    noise_params = {"noise_std": jnp.asarray(dist["noise_std"], x.dtype), "noise_cutoff": jnp.asarray(dist["noise_cutoff"], x.dtype)}
+    for j, s in enumerate(space.sampled):
+        if s.key in noise_params:
+            target = noise_params
+            field = s.key
+        else:
+            target = tables[s.section]
+            field = _FIELD.get((s.section, s.key), (s.section, s.key))[1]
+        if s.index is None:
+            target[field] = x[j]
+        else:
+            target[field] = jnp.asarray(target[field]).at[s.index].set(x[j])
+    if space.noise_terms:
+        amp, freq, phase = _disturbance.band_limited_noise(
+            jr.PRNGKey(noise_seed), noise_params["noise_std"], noise_params["noise_cutoff"], space.noise_terms
+        )
+        tables["disturbance"].update(noise_amp=amp, noise_freq=freq, noise_phase=phase)
+    return _rollout.Scenario(
+        plant=type(sc.plant)(**tables["plant"]),
+        disturbance=type(sc.disturbance)(**tables["disturbance"]),
+        initial=type(sc.initial)(**tables["initial"]),
+    )
+
+
+def sample_config(resolved: dict, space: ScenarioSpace, x, noise_seed) -> dict:
+    """A plain config (for `omnijax simulate`) that reproduces one sample exactly."""
+    d = copy.deepcopy(resolved)
+    for j, s in enumerate(space.sampled):
+        value = float(x[j])
+        if s.index is None:
+            d[s.section][s.key] = value
+        else:
+            d[s.section][s.key][s.index] = value
+    if space.noise_terms:
+        d["disturbance"]["noise_seed"] = int(noise_seed)
+    return d
