@@ -271,7 +271,9 @@ def _describe(x: np.ndarray, confidence: float) -> dict:
         d[key] = float(np.quantile(x, q))
         if x.size > 1 and np.ptp(x) > 0:
             ci = stats.quantile_test(x, q=d[key], p=q).confidence_interval(confidence)
-            d[key + "_ci"] = [float(ci.low), float(ci.high)]
+            # An end that N samples cannot resolve (e.g. the 95 % quantile's upper end at N = 20)
+            # comes back as NaN: it is written as null, never as a number.
+            d[key + "_ci"] = [float(v) if np.isfinite(v) else None for v in (ci.low, ci.high)]
     d["min"], d["max"] = float(np.min(x)), float(np.max(x))
     return d
 
