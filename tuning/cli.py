@@ -84,6 +84,13 @@ def mc_command(args) -> int:
         f"(upper bound {cert['violation_upper_bound']:.3g}; {cert['n_needed_with_zero_failures']} samples "
         f"needed with zero failures); numerical failures: {result['numerical_failures']}"
     )
+    if "rare_event" in result:
+        r = result["rare_event"]
+        print(
+            f"rare event (cross-entropy IS, {r['n_rollouts']} rollouts): P(violation) = {r['p_violation']:.3g} "
+            f"+- {r['std_error']:.2g} (std error), {r['confidence']:.0%} interval [{r['interval'][0]:.3g}, {r['interval'][1]:.3g}]"
+            + ("" if r["converged"] else "; NOT converged: no level reached the failure region")
+        )
     t = result["timing"]
     print(f"{np.format_float_positional(t['sample_steps_per_s'], precision=3)} sample-steps/s; wrote {args.out}/summary.json, samples.npz, manifest.json")
     return 0

@@ -75,6 +75,34 @@ def _open_unit(path, v):
 
 
 @dataclasses.dataclass(frozen=True)
+class Rare:
+    """The `[rare]` table: cross-entropy importance sampling after the plain run (`tuning.rare`)."""
+
+    enabled: bool = False
+    n_per_level: int = 1000
+    rho: float = 0.1
+    max_levels: int = 12
+    n_final: int = 2000
+    seed: int = 1
+
+
+def _bool(path, v):
+    if not isinstance(v, bool):
+        raise ConfigError(f"{path} = {v!r} must be true or false")
+    return v
+
+
+_RARE_SPEC = {
+    "enabled": _bool,
+    "n_per_level": lambda p, v: _config._number(p, v, lo=10, strict=False, integer=True),
+    "rho": lambda p, v: _open_unit(p, v),
+    "max_levels": lambda p, v: _config._number(p, v, lo=1, strict=False, integer=True),
+    "n_final": lambda p, v: _config._number(p, v, lo=10, strict=False, integer=True),
+    "seed": lambda p, v: _config._number(p, v, lo=0, strict=False, integer=True),
+}
+
+
+@dataclasses.dataclass(frozen=True)
 class MonteCarlo:
     """A parsed Monte Carlo config: the nominal `SimConfig`, the random components, the sampling."""
 
@@ -82,6 +110,7 @@ class MonteCarlo:
     space: _scenarios.ScenarioSpace
     sampling: Sampling
     raw: dict  # the config as given (distribution tables included), for the manifest
+    rare: Rare = Rare()
 
     def resolved(self) -> dict:
         """The resolved config: defaults filled in, each random component as its distribution."""
@@ -93,6 +122,7 @@ class MonteCarlo:
             else:
                 r[s.section][s.key][s.index] = dist
         r["sampling"] = dataclasses.asdict(self.sampling)
+        r["rare"] = dataclasses.asdict(self.rare)
         return r
 
 
@@ -105,8 +135,13 @@ def from_dict(d: dict, **overrides) -> MonteCarlo:
     for k, v in overrides.items():
         if v is not None:
             kw[k] = _SAMPLING_SPEC[k](f"sampling.{k}", v)
+    rare_table = d.pop("rare", {})
+    _config._check_keys("rare", rare_table, list(_RARE_SPEC))
+    rare = Rare(**{k: _RARE_SPEC[k](f"rare.{k}", v) for k, v in rare_table.items()})
     cfg, space = _scenarios.from_config(d)
-    return MonteCarlo(cfg, space, Sampling(**kw), d)
+    if rare.enabled and space.dim == 0:
+        raise ConfigError("rare.enabled = true needs at least one distribution in [initial], [disturbance] or [plant]")
+    return MonteCarlo(cfg, space, Sampling(**kw), d, rare)
 
 
 def load(path, **overrides) -> MonteCarlo:
@@ -164,7 +199,14 @@ class Evaluator:
             traj, summary = _rollout.simulate(controller, scenario, reference, bounds, settings, save)
             return (u, x, noise_seed, summary) if not save else traj
 
+        def from_u(args, u, noise_seed):
+            controller, _, reference, bounds = args
+            scenario = _scenarios.scenario(base, space, _scenarios.values(space, u), noise_seed)
+            _, summary = _rollout.simulate(controller, scenario, reference, bounds, settings, False)
+            return summary
+
         self._summaries = jax.jit(jax.vmap(lambda a, i: one(a, i, False), in_axes=(None, 0)))
+        self._from_u = jax.jit(jax.vmap(from_u, in_axes=(None, 0, 0)))
         self._trajectories = jax.jit(jax.vmap(lambda a, i: one(a, i, True), in_axes=(None, 0)))
 
     def padded(self, size: int) -> int:
@@ -180,6 +222,20 @@ class Evaluator:
         out = {"index": np.asarray(idx), "u": np.asarray(u), "x": np.asarray(x), "noise_seed": np.asarray(noise_seed)}
         out.update(flatten_summary(summary))
         return {k: v[:size] for k, v in out.items()}
+
+    def summaries_at(self, u, noise_seed):
+        """`Summary` (NumPy, batched) of the scenarios given by standard normal draws u (n, dim)
+        and noise seeds (n,): what an importance sampler evaluates."""
+        u = np.asarray(u, self.dtype)
+        size = len(u)
+        n = self.padded(size)
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], n - size, axis=0)])  # noqa: E731
+        summary = self._from_u(
+            self.args,
+            jax.device_put(pad(u), self.sharding),
+            jax.device_put(pad(np.asarray(noise_seed, np.int32)), self.sharding),
+        )
+        return jtu.tree_map(lambda a: np.asarray(a)[:size], summary)
 
     def trajectories(self, indices) -> _rollout.Trajectory:
         """Full trajectories of the given samples (a small subset: memory grows with the horizon)."""
@@ -198,6 +254,7 @@ def fingerprint(mc: MonteCarlo) -> str:
     """What the chunk files depend on: everything but n (a larger n reuses the finished chunks)."""
     r = mc.resolved()
     r["sampling"] = {k: v for k, v in r["sampling"].items() if k in ("seed", "chunk_size")}
+    r.pop("rare")
     return hashlib.sha256(json.dumps(r, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -328,6 +385,13 @@ def run(mc: MonteCarlo, out, devices=None, progress: bool = True, plots: bool = 
         mc_plots.envelopes(traj, mc.cfg.controller.barrier, out / "envelopes.png")
         mc_plots.margin_histograms(samples, out / "margins_hist.png")
         mc_plots.estimate_vs_n(samples, mc.sampling.confidence, out / "estimate_vs_n.png")
+    if mc.rare.enabled:
+        from tuning import rare
+
+        r = mc.rare
+        stats_["rare_event"] = rare.cross_entropy(
+            mc, r.n_per_level, r.rho, r.max_levels, r.n_final, r.seed, mc.sampling.confidence, evaluator=ev
+        )
     steps = mc.cfg.settings.n_steps
     stats_["timing"] = {
         "wall_s": time.perf_counter() - t0,
