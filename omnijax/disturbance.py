@@ -19,6 +19,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import jax.random as jr
+
+from omnijax import trig as _trig
 from jax.typing import ArrayLike
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -40,9 +42,9 @@ class Disturbance(NamedTuple):
 
     def __call__(self, t: jnp.ndarray) -> jnp.ndarray:
         """d(t), shape=(3,), for one scalar time t."""
-        d = self.bias + self.amp * jnp.cos(self.freq * t + self.phase)
+        d = self.bias + self.amp * _trig.cos(self.freq * t + self.phase)
         d = d + jnp.where(t >= self.step_time, self.step_size, jnp.zeros_like(self.step_size))
-        noise = jnp.sum(self.noise_amp * jnp.cos(self.noise_freq * t + self.noise_phase), axis=-1)
+        noise = jnp.sum(self.noise_amp * _trig.cos(self.noise_freq * t + self.noise_phase), axis=-1)
         return d + noise
 
 

@@ -37,6 +37,7 @@ from omnijax import controller as _controller
 from omnijax import integrators as _integrators
 from omnijax import reference as _reference
 from omnijax import robot as _robot
+from omnijax import trig as _trig
 from omnijax.constraints import Families, StateBounds
 from omnijax.controller import Controller
 from omnijax.disturbance import Disturbance
@@ -162,6 +163,8 @@ class Summary(NamedTuple):
     min_margin: `Families` of (3,), the smallest margin over the grid per component;
     worst_margin: () the smallest of them all.
     rms_error: (3,) RMS of z1 over the grid; final_error: (3,) |z1(T)|; peak_torque: (3,) max |tau|.
+    cost: (K,) the integral over [0, T] (trapezoid rule on the grid) of `simulate`'s running_cost;
+      shape (0,) without one. After a barrier violation the held state keeps accruing it.
     """
 
     violated: jnp.ndarray
@@ -174,6 +177,7 @@ class Summary(NamedTuple):
     rms_error: jnp.ndarray
     final_error: jnp.ndarray
     peak_torque: jnp.ndarray
+    cost: jnp.ndarray
 
 
 class _Obs(NamedTuple):
@@ -199,6 +203,7 @@ class _Acc(NamedTuple):
     sq_error: jnp.ndarray  # (3,)
     peak_torque: jnp.ndarray  # (3,)
     last_error: jnp.ndarray  # (3,)
+    cost: jnp.ndarray  # (K,) the running cost's integral so far (K = 0 without one)
 
 
 class _Loop(NamedTuple):
@@ -209,6 +214,13 @@ class _Loop(NamedTuple):
     bounds: StateBounds
     T: jnp.ndarray
     dt: jnp.ndarray
+    running_cost: object  # None, or (record, Barrier, StateBounds) -> (K,)
+
+    def cost_at(self, rec) -> jnp.ndarray:
+        """The running cost's integrand at one recorded point."""
+        if self.running_cost is None:
+            return jnp.zeros((0,), self.dt.dtype)
+        return self.running_cost(rec, _controller.Barrier(self.k1, self.k2), self.bounds)
 
 
 def _where(pred, a, b):
@@ -233,6 +245,7 @@ def _init_acc(obs: _Obs, loop: _Loop) -> _Acc:
         sq_error=zero3,
         peak_torque=zero3,
         last_error=zero3,
+        cost=jnp.zeros_like(loop.cost_at(obs)),
     )
 
 
@@ -259,6 +272,8 @@ def _record(loop: _Loop, t, frozen, held: _Obs, obs: _Obs, acc: _Acc):
         sq_error=acc.sq_error + rec.z1**2,
         peak_torque=jnp.maximum(acc.peak_torque, jnp.abs(rec.tau)),
         last_error=jnp.abs(rec.z1),
+        # Trapezoid rule on the grid: half weights at t = 0 and t = T.
+        cost=acc.cost + jnp.where((t == 0) | (t >= loop.T), 0.5 * loop.dt, loop.dt) * loop.cost_at(rec),
     )
     frozen = frozen | ~finite | now.z1 | now.z2
     return frozen, rec, m, acc
@@ -300,6 +315,7 @@ def _summary(acc: _Acc, n_points: int) -> Summary:
         rms_error=_safe_sqrt(acc.sq_error / n_points),
         final_error=acc.last_error,
         peak_torque=acc.peak_torque,
+        cost=acc.cost,
     )
 
 
@@ -317,7 +333,7 @@ def _closed_loop(controller: Controller, coef_c, coef_p, disturbance, reference)
 
     def field(t, y: _State):
         ref = _reference.evaluate(reference, t)
-        cos_t, sin_t = jnp.cos(y.x1[2]), jnp.sin(y.x1[2])
+        sin_t, cos_t = _trig.sincos(y.x1[2])
         tau, d_hat_dot, e = _controller.blf_law(coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t)
         tau = _controller.saturate(tau, tmax)
         dx1 = _robot.body_to_world(y.x2, cos_t, sin_t)
@@ -333,7 +349,7 @@ def _plant(coef_p, disturbance):
 
     def field(t, y, tau):
         x1, x2 = y
-        cos_t, sin_t = jnp.cos(x1[2]), jnp.sin(x1[2])
+        sin_t, cos_t = _trig.sincos(x1[2])
         return (_robot.body_to_world(x2, cos_t, sin_t), _robot.acceleration(coef_p, x2, tau, disturbance(t)))
 
     return field
@@ -374,15 +390,15 @@ def _rollout_sampled(controller, scenario, reference, loop, coef_c, coef_p, ts, 
     def observe(t, y, d_hat, tau):
         x1, x2 = y
         ref = _reference.evaluate(reference, t)
-        e = _controller.errors(ref, x1, x2, jnp.cos(x1[2]), jnp.sin(x1[2]), gains.ka)
+        sin_t, cos_t = _trig.sincos(x1[2])
+        e = _controller.errors(ref, x1, x2, cos_t, sin_t, gains.ka)
         return _Obs(x1, x2, d_hat, e.z1, e.z2, e.alpha1, tau)
 
     def law(t, y, d_hat):
         x1, x2 = y
         ref = _reference.evaluate(reference, t)
-        tau, d_hat_dot, _ = _controller.blf_law(
-            coef_c, gains, barrier, ref, x1, x2, d_hat, jnp.cos(x1[2]), jnp.sin(x1[2])
-        )
+        sin_t, cos_t = _trig.sincos(x1[2])
+        tau, d_hat_dot, _ = _controller.blf_law(coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t)
         return _controller.saturate(tau, tmax), d_hat_dot
 
     init = scenario.initial
@@ -428,13 +444,15 @@ def _as_arrays(tree, dtype):
     return jnp.asarray(tree, dtype=dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("settings", "save_trajectory"))
-def _simulate(controller, scenario, reference, bounds, settings, save_trajectory):
+@functools.partial(jax.jit, static_argnames=("settings", "save_trajectory", "running_cost"))
+def _simulate(controller, scenario, reference, bounds, settings, save_trajectory, running_cost):
     dtype = jnp.dtype(settings.dtype)
     n = settings.n_steps
     dt = jnp.asarray(settings.dt, dtype)
     ts = jnp.arange(n, dtype=dtype) * dt
-    loop = _Loop(controller.barrier.k1, controller.barrier.k2, bounds, jnp.asarray(n * settings.dt, dtype), dt)
+    loop = _Loop(
+        controller.barrier.k1, controller.barrier.k2, bounds, jnp.asarray(n * settings.dt, dtype), dt, running_cost
+    )
     # Hoisted out of the time loop: both models' coefficients and the inverse of the nominal B.
     coef_c = _robot.coefficients(controller.model, settings.input_matrix)
     coef_p = _robot.coefficients(scenario.plant, settings.input_matrix)
@@ -465,6 +483,7 @@ def simulate(
     bounds: StateBounds = StateBounds(),
     settings: SimSettings = SimSettings(),
     save_trajectory: bool = True,
+    running_cost=None,
 ):
     """Roll out the closed loop of the seed paper for one scenario.
 
@@ -477,6 +496,10 @@ def simulate(
       settings: static `SimSettings`.
       save_trajectory: False returns the summary alone, without materialising any trajectory
         (static; what a large batch wants).
+      running_cost: None, or a hashable callable (record, barrier, bounds) -> (K,) integrated over
+        the horizon into `Summary.cost` without materialising the trajectory (static). record has
+        the `Trajectory` fields pose, twist, dhat, z1, z2, alpha1, tau at one time point (shape (3,)
+        each, dhat ()); barrier is the controller's `Barrier`. See `tuning.cost.CostWeights`.
 
     Returns:
       (trajectory, summary): a `Trajectory` (None if not saved) and a `Summary`.
@@ -497,4 +520,4 @@ def simulate(
     controller, scenario, reference, bounds = (
         _as_arrays(x, dtype) for x in (controller, scenario, reference, bounds)
     )
-    return _simulate(controller, scenario, reference, bounds, settings, bool(save_trajectory))
+    return _simulate(controller, scenario, reference, bounds, settings, bool(save_trajectory), running_cost)

@@ -138,5 +138,10 @@ def test_experiment_configs_load():
     assert paths
     for p in paths:
         with open(p, "rb") as f:
-            assert isinstance(tomllib.load(f), dict)
-        C.load(p)
+            d = tomllib.load(f)
+        if "sampling" in d:  # a Monte Carlo config
+            from tuning import montecarlo
+
+            montecarlo.load(p)
+        else:
+            C.load(p)

@@ -21,11 +21,21 @@ def _sub_jaxprs(params):
                 yield q
 
 
+def _is_trig_sincos(e):
+    """A custom_jvp call of `omnijax.trig.sincos` (recognised by its range reduction: round)."""
+    return " round[" in str(e.params["call_jaxpr"]) or " round(" in str(e.params["call_jaxpr"])
+
+
 def _trig_shapes(jaxpr, counts, depth=0):
     for e in jaxpr.eqns:
+        batched = bool(e.outvars) and bool(e.outvars[0].aval.shape) and e.outvars[0].aval.shape[0] == N
         if e.primitive.name in ("sin", "cos"):
-            batched = bool(e.outvars[0].aval.shape) and e.outvars[0].aval.shape[0] == N
             counts[(depth, e.primitive.name, batched)] += 1
+        elif e.primitive.name == "custom_jvp_call" and _is_trig_sincos(e):
+            # omnijax.trig.sincos: one (sin, cos) pair computed by polynomial
+            counts[(depth, "sin", batched)] += 1
+            counts[(depth, "cos", batched)] += 1
+            continue
         for sub in _sub_jaxprs(e.params):
             _trig_shapes(sub, counts, depth + 1)
     return counts
