@@ -3,6 +3,7 @@
     omnijax simulate [--config FILE.toml] [--out DIR]
     omnijax mc [--config FILE.toml] [--out DIR] [--n N] [--chunk-size C] [--seed S]
     omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
+    omnijax tune --config FILE.toml [--out DIR] [--steps N]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -106,6 +107,22 @@ def export_command(args) -> int:
     return 0
 
 
+def tune_command(args) -> int:
+    from tuning import tune
+
+    tuner = tune.Tuner.load(args.config, steps=args.steps)
+    result = tuner.run(args.out, progress=not args.quiet)
+    print(
+        f"gradient mode {result['gradient_mode']}; validation cost {result['initial_validation_cost']:.5g} -> "
+        f"{result['best_validation_cost']:.5g} after {result['steps']} steps"
+        + (" (early stop)" if result["early_stopped"] else "")
+    )
+    if "test" in result:
+        print(tune.comparison_table(result["test"]))
+    print(f"wrote {args.out}/gains.toml, log.csv, comparison.md, learning_curves.png, summary.json, manifest.json")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnijax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -128,7 +145,13 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("index", type=int)
     e.add_argument("--out", help="TOML file to write (default: RUN/sample_INDEX.toml)")
     e.set_defaults(func=export_command)
-    for sp in (s, m, e):
+    t = sub.add_parser("tune", help="tune the gains by gradient descent through the simulator")
+    t.add_argument("--config", required=True, help="a Monte Carlo config with [tune] and [cost] tables")
+    t.add_argument("--out", default="runs/tune", help="output folder; a rerun resumes (default: runs/tune)")
+    t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=tune_command)
+    for sp in (s, m, e, t):
         sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
     return p
 

@@ -1,0 +1,96 @@
+"""The tuning cost of one scenario: tracking, a relaxed log-barrier on the margins, and effort.
+
+Per time point (integrated with the trapezoid rule over the rollout's grid, in `omnijax.simulate`'s
+`running_cost` hook):
+
+    tracking   sum_i W_i z1i^2                                   ∫ ||z1||^2_W dt
+    barrier    sum_i beta(1 - (z1i/k1i)^2) + beta(1 - (z2i/k2i)^2)   the BLF's own margins
+    effort     sum_i tau_i^2                                     ∫ ||tau||^2 dt
+    state      sum_i beta(1 - (x1i/k_c1i)^2) + beta(1 - (x2i/k_v1i)^2)   optional full-state terms
+
+beta is the relaxed log-barrier of Hauser & Saccon (2006): -log(q) for q >= delta, and below delta
+the quadratic that continues it with the same value, slope and curvature,
+beta(q) = -log(delta) + ((q - 2 delta)^2 / delta^2 - 1) / 2. It is C^2, finite for every q (a sample
+beyond its barrier, q < 0, pays a large finite price and keeps a finite gradient), and exact inside.
+q = 1 - (z/k)^2 is the argument of the paper's own BLF (7), (9): log(k^2 / (k^2 - z^2)) = -log q.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+TERMS = ("tracking", "barrier", "effort", "state")
+
+
+def relaxed_log_barrier(q: jnp.ndarray, delta: float) -> jnp.ndarray:
+    """-log(q) for q >= delta, its C^2 quadratic extension below (Hauser & Saccon 2006).
+
+    The double `where`: log(q) is evaluated only at q >= delta (elsewhere at 1), since `jnp.where`
+    differentiates both branches and the gradient of log at q <= 0 is inf or NaN, which 0 * inf in
+    the backward pass would turn into a NaN gradient.
+    """
+    inside = q >= delta
+    exact = -jnp.log(jnp.where(inside, q, 1.0))
+    extension = -jnp.log(delta) + 0.5 * (((q - 2.0 * delta) / delta) ** 2 - 1.0)
+    return jnp.where(inside, exact, extension)
+
+
+@dataclasses.dataclass(frozen=True)
+class CostWeights:
+    """Weights of the cost terms (static: a change recompiles). tracking_w weighs z1's axes."""
+
+    tracking: float = 1.0
+    barrier: float = 0.01
+    effort: float = 1e-3
+    state: float = 0.0
+    tracking_w: tuple = (1.0, 1.0, 1.0)
+    delta: float = 0.05
+
+    def __call__(self, rec, barrier, bounds) -> jnp.ndarray:
+        """The four *unweighted* integrands at one time point, shape=(4,) (see `TERMS`).
+
+        rec: the rollout's record at one point (fields z1, z2, pose, twist, tau of shape (3,));
+        barrier: the controller's `Barrier`; bounds: the `StateBounds`. The squared margins
+        1 - (z/k)^2 are smooth where the normalised 1 - |z|/k is not (at z = 0).
+        """
+        w = jnp.asarray(self.tracking_w, rec.z1.dtype)
+        b = lambda x, k: jnp.sum(relaxed_log_barrier(1.0 - (x / k) ** 2, self.delta))  # noqa: E731
+        tracking = jnp.sum(w * rec.z1**2)
+        blf = b(rec.z1, barrier.k1) + b(rec.z2, barrier.k2)
+        effort = jnp.sum(rec.tau**2)
+        state = b(rec.pose, bounds.pose_max) + b(rec.twist, bounds.twist_max)
+        return jnp.stack([tracking, blf, effort, state])
+
+    @property
+    def vector(self) -> tuple:
+        return (self.tracking, self.barrier, self.effort, self.state)
+
+
+class CostTerms(NamedTuple):
+    """The integrated terms of a batch, each shape=(n,), and the weighted total (n,)."""
+
+    tracking: jnp.ndarray
+    barrier: jnp.ndarray
+    effort: jnp.ndarray
+    state: jnp.ndarray
+    total: jnp.ndarray
+
+
+def combine(integrals: jnp.ndarray, weights: CostWeights) -> CostTerms:
+    """Per-scenario terms (..., 4) -> `CostTerms` with the weighted total."""
+    total = integrals @ jnp.asarray(weights.vector, integrals.dtype)
+    return CostTerms(*(integrals[..., i] for i in range(4)), total)
+
+
+def cvar(x: jnp.ndarray, alpha: float) -> jnp.ndarray:
+    """CVaR_alpha of the samples x (n,): the mean of the worst (largest) (1 - alpha) fraction.
+
+    alpha = 0 is the mean. Computed by sorting (the tail's mean; differentiable almost everywhere:
+    the gradient flows to the samples in the tail).
+    """
+    n = x.shape[0]
+    k = max(1, int(round((1.0 - alpha) * n)))
+    return jnp.mean(jnp.sort(x)[n - k :])
