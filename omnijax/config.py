@@ -272,16 +272,20 @@ def from_dict(d: Mapping) -> SimConfig:
     return _build(_parse(d))
 
 
-def load(path) -> SimConfig:
-    """Read a TOML config file and build it (`from_dict`)."""
+def read_toml(path) -> dict:
+    """The tables of a TOML file (tomllib), or a ConfigError naming the file and what is wrong."""
     try:
         with open(path, "rb") as f:
-            d = tomllib.load(f)
+            return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    return from_dict(d)
+
+
+def load(path) -> SimConfig:
+    """Read a TOML config file and build it (`from_dict`)."""
+    return from_dict(read_toml(path))
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -104,16 +104,18 @@ def paper_disturbance(t):
     return np.full(3, 0.05 * math.cos(t / 50))
 
 
+def rk4_step(f, t, y, dt):
+    """One classical RK4 step in NumPy."""
+    k1 = f(t, y)
+    k2 = f(t + dt / 2, y + dt / 2 * k1)
+    k3 = f(t + dt / 2, y + dt / 2 * k2)
+    k4 = f(t + dt, y + dt * k3)
+    return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def rk4_numpy(f, y0, dt, n):
     """Plain RK4 in NumPy; returns the (n + 1, len(y0)) grid solution."""
     ys = [np.asarray(y0, float)]
-    y, t = ys[0], 0.0
     for i in range(n):
-        t = i * dt
-        k1 = f(t, y)
-        k2 = f(t + dt / 2, y + dt / 2 * k1)
-        k3 = f(t + dt / 2, y + dt / 2 * k2)
-        k4 = f(t + dt, y + dt * k3)
-        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        ys.append(y)
+        ys.append(rk4_step(f, i * dt, ys[-1], dt))
     return np.array(ys)

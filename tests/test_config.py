@@ -139,7 +139,11 @@ def test_experiment_configs_load():
     for p in paths:
         with open(p, "rb") as f:
             d = tomllib.load(f)
-        if "sampling" in d:  # a Monte Carlo config
+        if "tune" in d:  # a tuning config
+            from tuning import tune
+
+            tune.Tuner.load(p)
+        elif "sampling" in d:  # a Monte Carlo config
             from tuning import montecarlo
 
             montecarlo.load(p)

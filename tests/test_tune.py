@@ -94,14 +94,14 @@ def test_interrupted_run_resumes_to_the_same_gains(tmp_path):
 
 @pytest.mark.slow
 def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_samples(tmp_path):
-    d = {
-        "initial": {"pose": [{"uniform": [-0.5, 0.5]}, {"uniform": [-0.25, 0.25]}, {"uniform": [0.2, 1.3]}]},
-        "disturbance": {"amp": [{"uniform": [0.0, 0.3]}] * 3, "bias": [{"uniform": [-0.2, 0.2]}] * 3},
-        "plant": {"m": {"uniform": [7.52, 11.28]}},
-        "sim": {"T": 5.0},
-        "sampling": {"n": 10},
-        "tune": {"steps": 8, "batch": 16, "n_val": 32, "val_every": 2, "n_test": 64, "learning_rate": 0.05},
-    }
+    # The shipped tuning config (experiments/configs/tune_paper.toml), at a small scale.
+    import tomllib
+    from pathlib import Path
+
+    with open(Path(__file__).parents[1] / "experiments" / "configs" / "tune_paper.toml", "rb") as f:
+        d = tomllib.load(f)
+    d["sim"]["T"] = 5.0
+    d["tune"].update(steps=8, batch=16, n_val=32, val_every=2, n_test=64, learning_rate=0.05)
     tuner = T.Tuner.from_dict(d)
     result = tuner.run(tmp_path, progress=False)
     assert result["finished"] and result["best_validation_cost"] < result["initial_validation_cost"]

@@ -28,12 +28,7 @@ def _numpy_first_exit(dt, n):
         _, _, z1, z2 = f.control(i * dt, y)
         if np.any(np.abs(z1) > k1) or np.any(np.abs(z2) > k2):
             return i * dt
-        t = i * dt
-        s1 = f(t, y)
-        s2 = f(t + dt / 2, y + dt / 2 * s1)
-        s3 = f(t + dt / 2, y + dt / 2 * s2)
-        s4 = f(t + dt, y + dt * s3)
-        y = y + dt / 6 * (s1 + 2 * s2 + 2 * s3 + s4)
+        y = H.rk4_step(f, i * dt, y, dt)
     return None
 
 

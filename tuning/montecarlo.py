@@ -23,7 +23,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from pathlib import Path
 
 import jax
@@ -146,14 +145,7 @@ def from_dict(d: dict, **overrides) -> MonteCarlo:
 
 def load(path, **overrides) -> MonteCarlo:
     """Read a Monte Carlo TOML config (`from_dict`); overrides (e.g. n=...) replace `[sampling]`."""
-    try:
-        with open(path, "rb") as f:
-            d = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    return from_dict(d, **overrides)
+    return from_dict(_config.read_toml(path), **overrides)
 
 
 # ----------------------------------------------------------------------------------------------------

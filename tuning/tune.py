@@ -210,16 +210,7 @@ class Tuner:
 
     @classmethod
     def load(cls, path, **overrides) -> "Tuner":
-        import tomllib
-
-        try:
-            with open(path, "rb") as f:
-                d = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
-        except OSError as e:
-            raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-        return cls.from_dict(d, **overrides)
+        return cls.from_dict(_config.read_toml(path), **overrides)
 
     def __post_init__(self):
         g = self.mc.cfg.controller.gains
