@@ -264,7 +264,11 @@ class Tuner:
         return value, aux, grad
 
     def _forward(self, theta, indices):
-        grad, (value, aux) = jax.jacfwd(lambda t: (self._loss_and_aux(t, indices)[0], self._loss_and_aux(t, indices)), has_aux=True)(theta)
+        def value_and_aux(t):
+            value, aux = self._loss_and_aux(t, indices)
+            return value, (value, aux)
+
+        grad, (value, aux) = jax.jacfwd(value_and_aux, has_aux=True)(theta)
         return value, aux, grad
 
     # -- indices ----------------------------------------------------------------------------------
