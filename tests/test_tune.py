@@ -117,3 +117,21 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["gradient_mode"] == "reverse"
+
+
+def test_bounds_and_risk_options():
+    d = dict(CROSSING, tune={"params": ["kb", "eps"], "tie_axes": True, "bounds": {"kb": [0.5, 10.0]}, "risk": "cvar_cost", "alpha": 0.5})
+    tuner = T.Tuner.from_dict(d)
+    theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains))
+    assert theta.shape == (2,)
+    gains = tuner.param.to_gains(theta)
+    np.testing.assert_allclose(gains.kb, [2.0, 2.0, 2.0]) and np.testing.assert_allclose(gains.eps, 3.0)
+    far = tuner.param.to_gains(jnp.array([50.0, 0.0]))
+    assert float(far.kb[0]) <= 10.0  # the sigmoid keeps kb inside its bounds
+    idx = np.arange(8, dtype=np.int32)
+    cvar, _ = tuner.evaluate(theta, idx)
+    mean_tuner = T.Tuner.from_dict(dict(d, tune=dict(d["tune"], risk="mean")))
+    mean, _ = mean_tuner.evaluate(theta, idx)
+    assert float(cvar) > float(mean)  # the worst half costs more than the average
+    with pytest.raises(T.ConfigError, match="tune.bounds.kb"):
+        T.Tuner.from_dict(dict(d, tune=dict(d["tune"], bounds={"kb": [3.0, 10.0]})))  # start outside
