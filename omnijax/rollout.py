@@ -298,12 +298,10 @@ def _safe_sqrt(x):
 
 
 def _summary(acc: _Acc, n_points: int) -> Summary:
-    fam_first = Families(*(jnp.where(v, ft, acc.fail_time) for v, ft in zip(acc.violated, acc.first_time)))
     any_family = functools.reduce(jnp.logical_or, acc.violated)
     first = functools.reduce(jnp.minimum, acc.first_time)
     first = jnp.minimum(first, acc.fail_time)
     worst = functools.reduce(jnp.minimum, (jnp.min(m) for m in acc.min_margin))
-    del fam_first
     return Summary(
         violated=any_family | acc.failed,
         first_violation_time=first,
