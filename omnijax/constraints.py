@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import Generic, NamedTuple, TypeVar
 
-import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from omnijax import barrier as _barrier

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 
-import omnijax as oj
 from omnijax import config as C
 
 ROOT = Path(__file__).resolve().parents[1]
