@@ -143,6 +143,7 @@ _SECTIONS = {
         "integrator": lambda p, v: _choice(p, v, ("rk4", "euler")),
         "dtype": lambda p, v: _choice(p, v, _rollout.DTYPES),
         "mode": lambda p, v: _choice(p, v, _rollout.MODES),
+        "law": lambda p, v: _choice(p, v, _controller.LAWS),
         "control_period": _scalar(**_POS),
         "torque_max": lambda p, v: _vector(p, v, 3, **_POS) if isinstance(v, list) else [_number(p, v, **_POS)] * 3,
     },
@@ -182,7 +183,7 @@ def _defaults() -> dict:
             **_DEFAULT_NOISE,
         },
         "reference": {"kind": "paper"},
-        "sim": {"T": 45.0, "dt": 0.01, "integrator": "rk4", "dtype": "float64", "mode": "continuous"},
+        "sim": {"T": 45.0, "dt": 0.01, "integrator": "rk4", "dtype": "float64", "mode": "continuous", "law": "blf"},
     }
 
 
@@ -258,7 +259,7 @@ def _build(r: dict) -> SimConfig:
 
 
 def _make_settings(sim: dict, input_matrix: str) -> _rollout.SimSettings:
-    kw = {k: sim[k] for k in ("T", "dt", "integrator", "dtype", "mode") if k in sim}
+    kw = {k: sim[k] for k in ("T", "dt", "integrator", "dtype", "mode", "law") if k in sim}
     if "control_period" in sim:
         kw["control_period"] = sim["control_period"]
     try:

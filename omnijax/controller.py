@@ -12,6 +12,12 @@ Notation (Zheng & Jia, Sect. 3; shapes (3,) unless said):
 k1, k2 are the barrier widths of (7) and (9): the law is defined for |z1i| < k1i, |z2i| < k2i.
 Beyond them it is evaluated at the errors clipped to the barrier (see `omnijax.barrier`), which only
 happens in steps the rollout counts as violations.
+
+Two ablations share the code (`LAWS`, chosen by `SimSettings.law`):
+  "quadratic"      the same backstepping with the quadratic Lyapunov function V = |z1|^2/2 + |z2|^2/2:
+                   h = J^T z1 and d_hat' = sum_i z2i tanh(eps z2i) - gamma_d d_hat (no barrier terms;
+                   the constraints are still checked, the law just does not know them);
+  "no_adaptation"  the BLF law (10) with d_hat = 0 and no adaptive law (d_hat' = 0).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from omnijax import robot as _robot
 from omnijax.reference import RefPoint
 
 _INF3 = (float("inf"),) * 3
+LAWS = ("blf", "quadratic", "no_adaptation")
 
 
 class Gains(NamedTuple):
@@ -79,8 +86,9 @@ def blf_law(
     d_hat: jnp.ndarray,
     cos_t: jnp.ndarray,
     sin_t: jnp.ndarray,
+    law: str = "blf",
 ):
-    """Torque (10) and adaptive rate (12) for one state.
+    """Torque (10) and adaptive rate (12) for one state (or one of the ablations of `LAWS`).
 
     Args:
       coef: the controller's nominal `Coefficients` (not the plant's).
@@ -88,17 +96,20 @@ def blf_law(
       ref: the reference at this time.
       x1, x2: pose and twist, shape=(3,); d_hat: the disturbance-bound estimate, shape=().
       cos_t, sin_t: cos and sin of theta = x1[2], shared with the kinematics by the caller.
+      law: "blf" | "quadratic" | "no_adaptation" (static; see the module docstring).
 
     Returns:
       (tau [N m] shape=(3,), d_hat' shape=(), `Errors`). The torque is not yet saturated.
     """
+    if law not in LAWS:
+        raise ValueError(f"sim.law = {law!r} must be one of {LAWS}")
     ka, kb = gains.ka, gains.kb
     e = errors(ref, x1, x2, cos_t, sin_t, ka)
-    # Clipped copies feed every barrier term: finite even in a step the rollout will reject.
-    z1 = _barrier.clip_to_barrier(e.z1, barrier.k1)
-    z2 = _barrier.clip_to_barrier(e.z2, barrier.k2)
-    gap1 = _barrier.gap(z1, barrier.k1)
-    gap2 = _barrier.gap(z2, barrier.k2)
+    if law == "quadratic":  # no barrier in the law: the errors as they are
+        z1, z2 = e.z1, e.z2
+    else:  # clipped copies feed every barrier term: finite even in a step the rollout will reject
+        z1 = _barrier.clip_to_barrier(e.z1, barrier.k1)
+        z2 = _barrier.clip_to_barrier(e.z2, barrier.k2)
 
     # alpha1' with Jdot^T w = omega (-s w0 + c w1, -c w0 - s w1, 0) and z1' = J x2 - x1d'.
     w = ref.vel - ka * z1
@@ -107,12 +118,20 @@ def blf_law(
     z1_dot = _robot.body_to_world(x2, cos_t, sin_t) - ref.vel
     alpha1_dot = jdot_t_w + _robot.world_to_body(ref.acc - ka * z1_dot, cos_t, sin_t)
 
-    # h of (10): h = (k2^2 - z2^2) * J^T (z1 / (k1^2 - z1^2)), componentwise.
-    h = gap2 * _robot.world_to_body(z1 / gap1, cos_t, sin_t)
     tanh_z2 = jnp.tanh(gains.eps * z2)
+    if law == "quadratic":
+        h = _robot.world_to_body(z1, cos_t, sin_t)  # cancels z1^T J z2 of V1'
+        d_hat_dot = jnp.sum(z2 * tanh_z2) - gains.gamma_d * d_hat
+    else:
+        gap1 = _barrier.gap(z1, barrier.k1)
+        gap2 = _barrier.gap(z2, barrier.k2)
+        # h of (10): h = (k2^2 - z2^2) * J^T (z1 / (k1^2 - z1^2)), componentwise.
+        h = gap2 * _robot.world_to_body(z1 / gap1, cos_t, sin_t)
+        d_hat_dot = jnp.sum(z2 * tanh_z2 / gap2) - gains.gamma_d * d_hat  # (12)
+    if law == "no_adaptation":
+        d_hat, d_hat_dot = jnp.zeros_like(d_hat), jnp.zeros_like(d_hat_dot)
     v = kb * z2 + coef.A * x2 + coef.a2 * _robot.coriolis(x2) + d_hat * tanh_z2 + h - alpha1_dot
     tau = -(coef.B_inv @ v)  # (10)
-    d_hat_dot = jnp.sum(z2 * tanh_z2 / gap2) - gains.gamma_d * d_hat  # (12)
     return tau, d_hat_dot, e
 
 

@@ -70,6 +70,7 @@ class SimSettings:
     mode: "continuous" | "sampled"; control_period: the controller's period in sampled mode [s], a
     multiple of dt (None: dt); dtype: "float64" | "float32" (every input is cast to it);
     input_matrix: B's first row, "printed" | "symmetric" (see `omnijax.robot.coefficients`);
+    law: "blf" (the paper's) | "quadratic" | "no_adaptation" (ablations, see `omnijax.controller`);
     checkpoint: wrap each step in `jax.checkpoint` (reverse-mode memory O(horizon) carries, not
     O(horizon) stage intermediates); unroll: `lax.scan` unroll factor.
     """
@@ -81,6 +82,7 @@ class SimSettings:
     control_period: float | None = None
     dtype: str = "float64"
     input_matrix: str = "printed"
+    law: str = "blf"
     checkpoint: bool = False
     unroll: int = 1
 
@@ -118,6 +120,8 @@ def check_settings(s: SimSettings) -> None:
         raise ValueError(f"sim.mode = {s.mode!r} must be one of {MODES}")
     if s.dtype not in DTYPES:
         raise ValueError(f"sim.dtype = {s.dtype!r} must be one of {DTYPES}")
+    if s.law not in _controller.LAWS:
+        raise ValueError(f"sim.law = {s.law!r} must be one of {_controller.LAWS}")
     if s.input_matrix not in _robot.INPUT_MATRICES:
         raise ValueError(f"robot.input_matrix = {s.input_matrix!r} must be one of {_robot.INPUT_MATRICES}")
     if s.control_period is not None:
@@ -325,14 +329,16 @@ class _State(NamedTuple):
     d_hat: jnp.ndarray
 
 
-def _closed_loop(controller: Controller, coef_c, coef_p, disturbance, reference):
+def _closed_loop(controller: Controller, coef_c, coef_p, disturbance, reference, law):
     """The continuous-mode vector field: (t, state) -> (state', `_Obs` at that state)."""
     gains, barrier, tmax = controller.gains, controller.barrier, controller.torque_max
 
     def field(t, y: _State):
         ref = _reference.evaluate(reference, t)
         sin_t, cos_t = _trig.sincos(y.x1[2])
-        tau, d_hat_dot, e = _controller.blf_law(coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t)
+        tau, d_hat_dot, e = _controller.blf_law(
+            coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t, law
+        )
         tau = _controller.saturate(tau, tmax)
         dx1 = _robot.body_to_world(y.x2, cos_t, sin_t)
         dx2 = _robot.acceleration(coef_p, y.x2, tau, disturbance(t))
@@ -360,7 +366,7 @@ def _scan(body, carry, xs, settings: SimSettings):
 
 
 def _rollout_continuous(controller, scenario, reference, loop, coef_c, coef_p, ts, settings, save):
-    field = _closed_loop(controller, coef_c, coef_p, scenario.disturbance, reference)
+    field = _closed_loop(controller, coef_c, coef_p, scenario.disturbance, reference, settings.law)
     step = _integrators.make(settings.integrator, lambda t, y: field(t, y)[0])
     init = scenario.initial
     y0 = _State(init.pose, init.twist, init.d_hat)
@@ -396,7 +402,9 @@ def _rollout_sampled(controller, scenario, reference, loop, coef_c, coef_p, ts, 
         x1, x2 = y
         ref = _reference.evaluate(reference, t)
         sin_t, cos_t = _trig.sincos(x1[2])
-        tau, d_hat_dot, _ = _controller.blf_law(coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t)
+        tau, d_hat_dot, _ = _controller.blf_law(
+            coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law
+        )
         return _controller.saturate(tau, tmax), d_hat_dot
 
     init = scenario.initial
@@ -454,6 +462,8 @@ def _simulate(controller, scenario, reference, bounds, settings, save_trajectory
     # Hoisted out of the time loop: both models' coefficients and the inverse of the nominal B.
     coef_c = _robot.coefficients(controller.model, settings.input_matrix)
     coef_p = _robot.coefficients(scenario.plant, settings.input_matrix)
+    if settings.law == "no_adaptation":  # d_hat = 0 throughout, as recorded
+        scenario = scenario._replace(initial=scenario.initial._replace(d_hat=jnp.zeros((), dtype)))
     run = _rollout_continuous if settings.mode == "continuous" else _rollout_sampled
     acc, ys, last = run(controller, scenario, reference, loop, coef_c, coef_p, ts, settings, save_trajectory)
     summary = _summary(acc, n + 1)

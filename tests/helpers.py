@@ -47,11 +47,12 @@ def figure_eight(t):
     return pos, vel, acc
 
 
-def numpy_closed_loop(model, plant, gains, barrier, disturbance, reference=figure_eight, input_matrix="printed", torque_max=None):
+def numpy_closed_loop(model, plant, gains, barrier, disturbance, reference=figure_eight, input_matrix="printed", torque_max=None, law="blf"):
     """The closed-loop right-hand side f(t, [x1, x2, d_hat]) as NumPy, for solve_ivp.
 
     model, plant: dicts of Iv, Iw, m, c, k, L, r; gains: dict ka, kb (3,), eps, gamma_d;
-    barrier: dict k1, k2; disturbance: t -> d (3,).
+    barrier: dict k1, k2; disturbance: t -> d (3,); law: "blf", or the ablations "quadratic"
+    (h = J^T z1, d_hat' = sum z2 tanh(eps z2) - gamma d_hat) and "no_adaptation" (d_hat = 0).
     """
     A, a2, B = coefficients(**model, input_matrix=input_matrix)
     Ap, a2p, Bp = coefficients(**plant, input_matrix=input_matrix)
@@ -60,7 +61,7 @@ def numpy_closed_loop(model, plant, gains, barrier, disturbance, reference=figur
     k1, k2 = np.asarray(barrier["k1"], float), np.asarray(barrier["k2"], float)
 
     def control(t, y):
-        x1, x2, d_hat = y[:3], y[3:6], y[6]
+        x1, x2, d_hat = y[:3], y[3:6], (0.0 if law == "no_adaptation" else y[6])
         pos, vel, acc = reference(t)
         th, w = x1[2], x2[2]
         z1 = x1 - pos
@@ -77,11 +78,17 @@ def numpy_closed_loop(model, plant, gains, barrier, disturbance, reference=figur
                 z1[2] * g2[2] / g1[2],
             ]
         )
+        if law == "quadratic":
+            h = J(th).T @ z1
         v = Kb @ z2 + A @ x2 + a2 * S(x2) + d_hat * np.tanh(eps * z2) + h - alpha1_dot
         tau = -np.linalg.solve(B, v)
         if torque_max is not None:
             tau = np.clip(tau, -np.asarray(torque_max), np.asarray(torque_max))
         d_hat_dot = np.sum(z2 * np.tanh(eps * z2) / g2) - gamma * d_hat
+        if law == "quadratic":
+            d_hat_dot = np.sum(z2 * np.tanh(eps * z2)) - gamma * d_hat
+        elif law == "no_adaptation":
+            d_hat_dot = 0.0
         return tau, d_hat_dot, z1, z2
 
     def f(t, y):
