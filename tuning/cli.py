@@ -4,6 +4,7 @@
     omnijax mc [--config FILE.toml] [--out DIR] [--n N] [--chunk-size C] [--seed S]
     omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
+    omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -123,6 +124,27 @@ def tune_command(args) -> int:
     return 0
 
 
+def study_command(args) -> int:
+    from tuning import montecarlo, study
+
+    st = study.load(args.config, args.scale) if args.config else study.from_dict(study.DEFAULT, args.scale)
+    if args.export_configs:
+        folder = Path(args.export_configs)
+        folder.mkdir(parents=True, exist_ok=True)
+        montecarlo.write_toml(st.raw, folder / "study.toml", study.HEADER)
+        for name, tables in study.part_configs(st).items():
+            montecarlo.write_toml(tables, folder / name, study.PART_HEADERS[name.split("_d")[0].removesuffix(".toml")])
+        print(f"wrote {folder}/study.toml and the configs of its parts")
+        return 0
+    study.run(st, args.out, only=args.only, progress=not args.quiet)
+    print((Path(args.out) / "headline.md").read_text(), end="")
+    if args.readme:
+        study.update_readme(args.readme, Path(args.out))
+        print(f"updated the study block of {args.readme}")
+    print(f"wrote {args.out}/report.md, headline.md, study.json, manifest.json and the figures")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnijax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -151,7 +173,16 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=tune_command)
-    for sp in (s, m, e, t):
+    st = sub.add_parser("study", help="reproduce the paper and answer its open questions; writes a report")
+    st.add_argument("--config", help="a study TOML (default: the built-in study, experiments/configs/study/study.toml)")
+    st.add_argument("--out", default="runs/study", help="output folder; a rerun resumes (default: runs/study)")
+    st.add_argument("--scale", type=float, default=1.0, help="multiplies every sample count (default 1)")
+    st.add_argument("--only", nargs="+", metavar="PART", help="run only these parts: paper mc tune sweeps baselines saturation")
+    st.add_argument("--readme", help="also rewrite the study block of this README from the report")
+    st.add_argument("--export-configs", metavar="DIR", help="write the study config and each part's config into DIR, run nothing")
+    st.add_argument("--quiet", action="store_true", help="no progress bars")
+    st.set_defaults(func=study_command)
+    for sp in (s, m, e, t, st):
         sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
     return p
 

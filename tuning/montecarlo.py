@@ -191,6 +191,12 @@ class Evaluator:
             traj, summary = _rollout.simulate(controller, scenario, reference, bounds, settings, save)
             return (u, x, noise_seed, summary) if not save else traj
 
+        def with_controller(args, controller, index):
+            _, _, reference, bounds = args
+            u, noise_seed = _scenarios.draw_u(seed, index, space.dim, dtype)
+            scenario = _scenarios.scenario(base, space, _scenarios.values(space, u), noise_seed)
+            return _rollout.simulate(controller, scenario, reference, bounds, settings, False)[1]
+
         def from_u(args, u, noise_seed):
             controller, _, reference, bounds = args
             scenario = _scenarios.scenario(base, space, _scenarios.values(space, u), noise_seed)
@@ -199,6 +205,7 @@ class Evaluator:
 
         self._summaries = jax.jit(jax.vmap(lambda a, i: one(a, i, False), in_axes=(None, 0)))
         self._from_u = jax.jit(jax.vmap(from_u, in_axes=(None, 0, 0)))
+        self._with_controller = jax.jit(jax.vmap(with_controller, in_axes=(None, 0, 0)))
         self._trajectories = jax.jit(jax.vmap(lambda a, i: one(a, i, True), in_axes=(None, 0)))
 
     def padded(self, size: int) -> int:
@@ -214,6 +221,25 @@ class Evaluator:
         out = {"index": np.asarray(idx), "u": np.asarray(u), "x": np.asarray(x), "noise_seed": np.asarray(noise_seed)}
         out.update(flatten_summary(summary))
         return {k: v[:size] for k, v in out.items()}
+
+    def summaries_for(self, controllers, start: int, size: int) -> dict[str, np.ndarray]:
+        """Per-sample outcomes of G controllers on the same samples [start, start + size).
+
+        controllers: a `Controller` whose leaves have a leading axis G (`stack_controllers`); gains,
+        barrier widths, torque limits and the nominal model are all traced, so a sweep over any of
+        them is one compiled program. The G * size rollouts are one flattened batch, sharded like
+        `summaries`. Returns `flatten_summary` arrays of shape (G, size, ...).
+        """
+        controllers = _rollout._as_arrays(controllers, self.dtype)
+        g = int(jtu.tree_leaves(controllers)[0].shape[0])
+        total = g * size
+        n = self.padded(total)
+        which = np.minimum(np.arange(n) // size, g - 1)
+        index = (start + np.arange(n) % size).astype(np.int32)
+        flat = jtu.tree_map(lambda a: jax.device_put(np.asarray(a)[which], self.sharding), controllers)
+        summary = self._with_controller(self.args, flat, jax.device_put(index, self.sharding))
+        out = flatten_summary(summary)
+        return {k: v[:total].reshape((g, size) + v.shape[1:]) for k, v in out.items()}
 
     def summaries_at(self, u, noise_seed):
         """`Summary` (NumPy, batched) of the scenarios given by standard normal draws u (n, dim)
@@ -236,6 +262,17 @@ class Evaluator:
         idx = np.concatenate([indices, np.full(n - len(indices), indices[-1] if len(indices) else 0, np.int32)])
         traj = self._trajectories(self.args, jax.device_put(idx, self.sharding))
         return jtu.tree_map(lambda a: np.asarray(a)[: len(indices)], traj)
+
+
+def stack_controllers(controllers) -> "_rollout.Controller":
+    """A list of `Controller`s as one with a leading axis on every leaf (for `summaries_for`)."""
+
+    def as_numpy(tree):  # tuples inside the NamedTuples are values ((3,) gains), not pytree nodes
+        if isinstance(tree, tuple) and hasattr(tree, "_fields"):
+            return type(tree)(*(as_numpy(v) for v in tree))
+        return np.asarray(tree, float)
+
+    return jtu.tree_map(lambda *xs: np.stack(xs), *(as_numpy(c) for c in controllers))
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -411,9 +448,9 @@ def sample_config(out, index: int) -> dict:
     return _scenarios.sample_config(mc.cfg.resolved, mc.space, samples["x"][j], samples["noise_seed"][j])
 
 
-def write_toml(d: dict, path) -> None:
-    """Write a config of tables of numbers, strings and lists of numbers as TOML (floats by repr,
-    which round-trips exactly)."""
+def write_toml(d: dict, path, header: str = "") -> None:
+    """Write a config of tables of numbers, strings, lists and inline tables (distributions) as TOML
+    (floats by repr, which round-trips exactly)."""
 
     def value(v):
         if isinstance(v, bool):
@@ -422,11 +459,13 @@ def write_toml(d: dict, path) -> None:
             return json.dumps(v)
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):  # an inline table, e.g. a distribution {uniform = [lo, hi]}
+            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
         if isinstance(v, float) and not math.isfinite(v):
             return "inf" if v > 0 else "-inf"
         return repr(v)
 
-    lines = []
+    lines = [f"# {line}" for line in header.splitlines()] + ([""] if header else [])
     for section, table in d.items():
         lines.append(f"[{section}]")
         lines += [f"{k} = {value(v)}" for k, v in table.items()]

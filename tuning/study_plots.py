@@ -1,0 +1,107 @@
+"""Figures of `omnijax study`: sweep heatmaps, baselines against disturbance size, saturation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+_NAMES = {"eps": r"$\varepsilon$", "gamma_d": r"$\gamma_d$", "ka_scale": r"$k_a$ / paper's", "kb_scale": r"$k_b$ / paper's"}
+
+
+def _p_and_errorbars(rows):
+    p = np.array([r["satisfaction"]["p_hat"] for r in rows])
+    lo = np.array([r["satisfaction"]["clopper_pearson"][0] for r in rows])
+    hi = np.array([r["satisfaction"]["clopper_pearson"][1] for r in rows])
+    return p, np.stack([p - lo, hi - p])
+
+
+def heatmaps(table: dict, path: Path) -> Path:
+    """Mean final position error and P(all constraints hold) over a 2-D grid of gains."""
+    rn, cn = table["rows"]["name"], table["cols"]["name"]
+    rv, cv = table["rows"]["values"], table["cols"]["values"]
+    cells = table["cells"]
+    shape = (len(rv), len(cv))
+    err = np.array([c["final_position_error_mean"] for c in cells]).reshape(shape)
+    p = np.array([c["satisfaction"]["p_hat"] for c in cells]).reshape(shape)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    panels = (
+        (err, "mean final position error |z1(T)| [m]", "viridis", dict(norm=matplotlib.colors.LogNorm(vmin=max(err.min(), 1e-6), vmax=max(err.max(), 2e-6)))),
+        (p, "P(all constraints hold)", "RdYlGn", dict(vmin=0.0, vmax=1.0)),
+    )
+    for ax, (z, title, cmap, kw) in zip(axes, panels):
+        im = ax.imshow(z, origin="lower", cmap=cmap, aspect="auto", **kw)
+        ax.set_xticks(range(len(cv)), [f"{v:g}" for v in cv])
+        ax.set_yticks(range(len(rv)), [f"{v:g}" for v in rv])
+        ax.set_xlabel(_NAMES.get(cn, cn))
+        ax.set_ylabel(_NAMES.get(rn, rn))
+        ax.set_title(title, fontsize=10)
+        for i in range(shape[0]):
+            for j in range(shape[1]):
+                ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7, color="white" if z is err else "black")
+        fig.colorbar(im, ax=ax, shrink=0.85)
+    n = cells[0]["n"]
+    fig.suptitle(f"Sweep over {_NAMES.get(rn, rn)} x {_NAMES.get(cn, cn)}: {len(cells)} gain sets x {n} scenarios, one vmapped batch")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def baselines(rows: list, labels: dict, path: Path) -> Path:
+    """P(all constraints hold) with Clopper-Pearson bars and RMS tracking error, per control law,
+    against the factor on the disturbance ranges."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for k, (law, label) in enumerate(labels.items()):
+        mine = [r for r in rows if r["law"] == law]
+        x = np.array([r["disturbance_scale"] for r in mine]) * (1 + 0.02 * (k - 1))  # side by side
+        p, bars = _p_and_errorbars(mine)
+        axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3, label=label)
+        axes[1].plot(x, [r["rms_position_error_mean"] for r in mine], marker="o", label=label)
+    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
+    axes[1].set_ylabel("mean RMS position error [m]")
+    for ax in axes:
+        ax.set_xlabel("disturbance bias and amplitude ranges x factor")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Baselines on the same scenarios")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def saturation(rows: list, path: Path) -> Path:
+    """P(all constraints hold) and tracking against the per-wheel torque limit (inf drawn at the right)."""
+    limits = [float(r["torque_max"]) if r["torque_max"] != "inf" else math.inf for r in rows]
+    finite = [t for t in limits if math.isfinite(t)]
+    right = 2 * max(finite) if finite else 1.0
+    x = np.array([t if math.isfinite(t) else right for t in limits])
+    order = np.argsort(x)
+    rows = [rows[i] for i in order]
+    x = x[order]
+    p, bars = _p_and_errorbars(rows)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3)
+    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
+    axes[1].plot(x, [r["rms_position_error_mean"] for r in rows], marker="o", label="mean RMS position error [m]")
+    axes[1].plot(x, [r["final_position_error_mean"] for r in rows], marker="s", label="mean final position error [m]")
+    axes[1].set_yscale("log")
+    axes[1].legend(fontsize=8)
+    labels = [f"{t:g}" if math.isfinite(t) else "none" for t in (limits[i] for i in order)]
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_xticks(x, labels)
+        ax.minorticks_off()
+        ax.set_xlabel(r"per-wheel torque limit $\tau_{max}$ [N m]")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Input saturation |tau_i| <= tau_max, {rows[0]['n']} scenarios per limit")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

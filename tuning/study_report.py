@@ -1,0 +1,222 @@
+"""The Markdown of `omnijax study`: the headline table and the report, from the parts' results only."""
+
+from __future__ import annotations
+
+import math
+
+_P_HEAD = "| P(all constraints hold) | 95 % Clopper-Pearson |"
+
+
+def _p(sat: dict) -> str:
+    cp = sat["clopper_pearson"]
+    return f"{sat['p_hat']:.4f} ({sat['successes']}/{sat['n']}) | [{cp[0]:.4f}, {cp[1]:.4f}]"
+
+
+def _cert(c: dict) -> str:
+    verdict = "certified" if c["certified"] else "not certified"
+    return (f"P(violation) <= {c['eps']:g} at confidence {1 - c['beta']:g}: **{verdict}** "
+            f"({c['failures']} violations in {c['n']}; one-sided upper bound {c['violation_upper_bound']:.3g}; "
+            f"{c['n_needed_with_zero_failures']} samples needed with zero violations)")
+
+
+def _tmax(t) -> str:
+    return "none" if t == "inf" or (isinstance(t, float) and math.isinf(t)) else f"{float(t):g} N m"
+
+
+def _baseline_label(law: str) -> str:
+    from tuning.study import LAW_LABELS
+
+    return LAW_LABELS[law]
+
+
+def headline(results: dict) -> str:
+    """One table: each controller's P(all constraints hold), with its interval, and its tracking cost."""
+    lines = [
+        "| controller | scenarios | " + _P_HEAD[2:] + " mean RMS position error [m] | mean peak torque [N m] |",
+        "|---|---|---|---|---|---|",
+    ]
+    if "mc" in results:
+        o = results["mc"]["outcome"]
+        lines.append(f"| BLF, paper's gains | the distribution | {_p(o['satisfaction'])} | {o['rms_position_error_mean']:.4f} | {o['peak_torque_mean']:.3f} |")
+    if "tune" in results and "test" in results["tune"]:
+        test = results["tune"]["test"]
+        for label, name in (("initial", "BLF, paper's gains"), ("tuned", "BLF, tuned gains")):
+            r = test[label]
+            lines.append(f"| {name} | fresh test samples | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |")
+    if "baselines" in results:
+        rows = results["baselines"]["rows"]
+        scales = sorted({r["disturbance_scale"] for r in rows})
+        for r in rows:
+            if r["disturbance_scale"] in (scales[0], scales[-1]):
+                where = "the distribution" if r["disturbance_scale"] == 1 else f"disturbances x {r['disturbance_scale']:g}"
+                lines.append(f"| {_baseline_label(r['law'])} | {where} | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |")
+    return "\n".join(lines)
+
+
+def _outcome_table(rows, first_header: str, first) -> list:
+    lines = [
+        f"| {first_header} | n " + _P_HEAD + " violations z1 / z2 / pose / twist | of them at t = 0 | mean RMS position error [m] | mean final position error [m] | mean peak torque [N m] | smallest margin |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        fv = r["family_violations"]
+        lines.append(
+            f"| {first(r)} | {r['n']} | {_p(r['satisfaction'])} | {fv['z1']} / {fv['z2']} / {fv['pose']} / {fv['twist']} | {r['violations_at_start']} | "
+            f"{r['rms_position_error_mean']:.4f} | {r['final_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} | {r['worst_margin_min']:.3f} |"
+        )
+    return lines
+
+
+def _grid_table(table: dict, key: str, fmt) -> list:
+    rn, cn = table["rows"]["name"], table["cols"]["name"]
+    rv, cv = table["rows"]["values"], table["cols"]["values"]
+    cells = {(c[rn], c[cn]): c for c in table["cells"]}
+    lines = [f"| {rn} \\ {cn} | " + " | ".join(f"{v:g}" for v in cv) + " |", "|---" * (len(cv) + 1) + "|"]
+    for a in rv:
+        lines.append(f"| {a:g} | " + " | ".join(fmt(cells[(a, b)][key]) for b in cv) + " |")
+    return lines
+
+
+def _spearman_line(table: dict) -> str:
+    parts = []
+    for name, s in table["spearman_final_error"].items():
+        if s["rho"] is None:
+            parts.append(f"{name}: constant")
+        else:
+            parts.append(f"{name}: rho = {s['rho']:+.2f} (p = {s['p_value']:.2g})")
+    return "Spearman rank correlation of the mean final position error with " + "; ".join(parts) + "."
+
+
+def report(study, results: dict, machine: dict) -> str:
+    out = [
+        "# omnijax study",
+        "",
+        f"Written by `omnijax study` at scale {study.scale:g}; every number and figure below comes from this run "
+        "(its config, seed, versions and devices are in `manifest.json`, all numbers in `study.json`). "
+        "Each part's config is in `configs/`, runnable alone with `omnijax simulate|mc|tune`.",
+        "",
+        f"Machine: {machine['cpu']}, {machine['cpu_count']} cores; JAX {machine['jax']} on {', '.join(machine['devices'])}.",
+        "",
+        "| part | wall time [s] | load average at its start |",
+        "|---|---|---|",
+    ]
+    for name, r in results.items():
+        load = r.get("load_average_at_start")
+        out.append(f"| {name} | {r['wall_s']:.1f} | {'' if load is None else f'{load:.1f}'} |")
+    out.append(f"| all | {sum(r['wall_s'] for r in results.values()):.1f} | |")
+    out += ["", "## Headline", "", headline(results), ""]
+
+    if "paper" in results:
+        c = results["paper"]["claims"]
+        ok = lambda b: "**holds**" if b else "**fails**"  # noqa: E731
+        settled = c["settled_error"]
+        out += [
+            "## 1. The paper reproduced (Sect. 4 scenario, continuous-time controller, float64)",
+            "",
+            "![Fig. 2](paper/fig2_errors.png)",
+            "",
+            "![Fig. 3](paper/fig3_tracking.png)",
+            "",
+            "| statement | measured | verdict |",
+            "|---|---|---|",
+            f"| every state stays inside its constraint (Theorem 1) | smallest margins z1 {c['min_margin']['z1']:.3f}, z2 {c['min_margin']['z2']:.3f}, pose {c['min_margin']['pose']:.3f}, twist {c['min_margin']['twist']:.3f} (>= 0: inside) | {ok(c['all_constraints_held'])} |",
+            f"| the tracking error settles into a small set (Fig. 2) | max \\|z1\\| after {c['settled_after_s']:g} s: {settled[0]:.2e} m, {settled[1]:.2e} m, {settled[2]:.2e} rad = "
+            f"{100 * max(c['settled_error_over_barrier']):.2f} % of the barrier | {ok(max(c['settled_error_over_barrier']) < 0.05)} (< 5 % of the barrier) |",
+            "",
+            f"Peak torques {', '.join(f'{v:.2f}' for v in c['peak_torque_Nm'])} N m.",
+            "",
+        ]
+    if "mc" in results:
+        r = results["mc"]
+        o = r["outcome"]
+        out += [
+            "## 2. Monte Carlo of the paper's gains",
+            "",
+            f"{r['n']} scenarios of the study's distribution (see `configs/study_mc.toml`); numerical failures: {r['numerical_failures']}.",
+            "",
+            "| family | holds | n | p_hat | 95 % Clopper-Pearson | 95 % Wilson |",
+            "|---|---|---|---|---|---|",
+        ]
+        for fam, p in r["satisfaction"].items():
+            cp, wi = p["clopper_pearson"], p["wilson"]
+            out.append(f"| {fam} | {p['successes']} | {p['n']} | {p['p_hat']:.4f} | [{cp[0]:.4f}, {cp[1]:.4f}] | [{wi[0]:.4f}, {wi[1]:.4f}] |")
+        out += ["", _cert(o["certificate"]), "", "| outcome | mean | 5 % | median | 95 % | max |", "|---|---|---|---|---|---|"]
+        for key, d in r["distributions"].items():
+            out.append(f"| {key} | {d['mean']:.4g} | {d['q05']:.4g} | {d['q50']:.4g} | {d['q95']:.4g} | {d['max']:.4g} |")
+        out += ["", "![envelopes](mc/envelopes.png)", "", "![margins](mc/margins_hist.png)", "", "![estimate](mc/estimate_vs_n.png)", ""]
+    if "tune" in results:
+        r = results["tune"]
+        out += [
+            "## 3. Tuning from the paper's gains, certified on fresh samples",
+            "",
+            f"{r['steps']} Adam steps ({r['gradient_mode']}-mode gradients through the simulator; see `configs/study_tune.toml`); "
+            f"validation cost {r['initial_validation_cost']:.5g} -> {r['best_validation_cost']:.5g}.",
+            "",
+            "![learning curves](tune/learning_curves.png)",
+            "",
+        ]
+        if "test" in r:
+            from tuning.tune import comparison_table
+
+            test = r["test"]
+            out += [comparison_table(test), ""]
+            out += ["| gain | paper | tuned |", "|---|---|---|"]
+            for k in test["initial"]["gains"]:
+                out.append(f"| {k} | {test['initial']['gains'][k]:.4g} | {test['tuned']['gains'][k]:.4g} |")
+            out += ["", "Tuned gains: " + _cert(test["tuned"]["certificate"]), "", "Paper's gains, same samples: " + _cert(test["initial"]["certificate"]), ""]
+    if "sweeps" in results:
+        r = results["sweeps"]
+        out += [
+            "## 4. Theorem 1's knobs",
+            "",
+            f"Each grid is one vmapped batch over gains ({r['n_per_point']} scenarios per point, the same scenarios at every point). "
+            "The paper claims that a large eps and a small gamma_d shrink the set the tracking error converges to.",
+            "",
+            "![eps x gamma_d](sweeps/sweep_eps_gamma.png)",
+            "",
+            "Mean final position error [m]:",
+            "",
+            *_grid_table(r["eps_gamma"], "final_position_error_mean", lambda v: f"{v:.4f}"),
+            "",
+            _spearman_line(r["eps_gamma"]),
+            "",
+            "![ka x kb](sweeps/sweep_ka_kb.png)",
+            "",
+            "P(all constraints hold) when k_a and k_b are scaled from the paper's values:",
+            "",
+            *_grid_table(r["ka_kb"], "satisfaction", lambda v: f"{v['p_hat']:.3f}"),
+            "",
+            "Violations that happen at t = 0 (a start outside a barrier: z2(0) = -J^T (x_d'(0) - k_a z1(0)) grows with k_a):",
+            "",
+            *_grid_table(r["ka_kb"], "violations_at_start", lambda v: f"{v}"),
+            "",
+            _spearman_line(r["ka_kb"]),
+            "",
+        ]
+    if "baselines" in results:
+        rows = results["baselines"]["rows"]
+        out += [
+            "## 5. Baselines and ablations",
+            "",
+            "The same backstepping with a quadratic Lyapunov function (`sim.law = \"quadratic\"`), and the BLF law "
+            "without its adaptive law (`\"no_adaptation\"`, d_hat = 0), on the same scenarios as the paper's law; the "
+            "disturbance bias and amplitude ranges multiplied by each factor.",
+            "",
+            *_outcome_table(rows, "law, disturbance x", lambda r: f"{r['law']}, x {r['disturbance_scale']:g}"),
+            "",
+            "![baselines](baselines/baselines.png)",
+            "",
+        ]
+    if "saturation" in results:
+        r = results["saturation"]
+        out += [
+            "## 6. Input saturation",
+            "",
+            f"Per-wheel limits |tau_i| <= tau_max, {r['n_per_level']} scenarios per limit, all limits in one vmapped batch.",
+            "",
+            *_outcome_table(r["levels"], "tau_max", lambda r: _tmax(r["torque_max"])),
+            "",
+            "![saturation](saturation/saturation.png)",
+            "",
+        ]
+    return "\n".join(out) + "\n"
