@@ -132,7 +132,7 @@ def jax_inputs(batch: dict, dtype):
     )
     axes = omnijax.Scenario(
         plant=None,
-        disturbance=omnijax.Disturbance(0, 0, 0, 0, None, None, None, None, None),
+        disturbance=omnijax.Disturbance(0, 0, 0, 0, None, None, None, None, None, None, None),
         initial=omnijax.InitialState(pose=0, twist=None, d_hat=None),
     )
     statics = (

@@ -78,6 +78,15 @@ def _vector(path, value, n=3, **kw):
     return [_number(f"{path}[{i}]", v, **kw) for i, v in enumerate(value)]
 
 
+def _pwc(path, value):
+    """Three lists of M numbers each (M >= 0, the same for every channel)."""
+    if not isinstance(value, list) or len(value) != 3 or not all(isinstance(row, list) for row in value):
+        _fail(path, value, "must be a list of 3 lists of numbers (one per channel)")
+    if len({len(row) for row in value}) != 1:
+        _fail(path, value, f"must have the same number of values per channel, not {[len(r) for r in value]}")
+    return [[_number(f"{path}[{i}][{j}]", v) for j, v in enumerate(row)] for i, row in enumerate(value)]
+
+
 def _choice(path, value, choices):
     if not isinstance(value, str) or value not in choices:
         _fail(path, value, f"must be one of {', '.join(map(repr, choices))}")
@@ -135,6 +144,8 @@ _SECTIONS = {
         "noise_cutoff": _scalar(**_POS),
         "noise_terms": lambda p, v: _number(p, v, lo=0, strict=False, integer=True),
         "noise_seed": lambda p, v: _number(p, v, lo=0, strict=False, integer=True),
+        "pwc": lambda p, v: _pwc(p, v),
+        "pwc_interval": _scalar(**_POS),
     },
     "reference": None,  # depends on `kind`, see _REFERENCES
     "sim": {
@@ -181,6 +192,8 @@ def _defaults() -> dict:
             "step_time": 0.0,
             "step_size": list(d.step_size),
             **_DEFAULT_NOISE,
+            "pwc": [[], [], []],
+            "pwc_interval": 1.0,
         },
         "reference": {"kind": "paper"},
         "sim": {"T": 45.0, "dt": 0.01, "integrator": "rk4", "dtype": "float64", "mode": "continuous", "law": "blf"},
@@ -232,7 +245,8 @@ def _build(r: dict) -> SimConfig:
             key, np.asarray(dist["noise_std"]), dist["noise_cutoff"], dist["noise_terms"]
         )
     disturbance = _disturbance.Disturbance(
-        dist["bias"], dist["amp"], dist["freq"], dist["phase"], dist["step_time"], dist["step_size"], *noise
+        dist["bias"], dist["amp"], dist["freq"], dist["phase"], dist["step_time"], dist["step_size"], *noise,
+        np.asarray(dist["pwc"], float).reshape(3, -1), dist["pwc_interval"],
     )
     robot = {k: r["robot"][k] for k in _ROBOT}
     controller = _controller.Controller(
@@ -349,6 +363,7 @@ def validate(controller, scenario, reference, bounds, settings) -> None:
     _check_tree("constraints", bounds, lo=0.0, allow_inf=True)
     _check_tree("initial", scenario.initial)
     _check_tree("disturbance", scenario.disturbance)
+    _check_values("disturbance.pwc_interval", scenario.disturbance.pwc_interval, lo=0.0)
     check_initial_inside_barrier(controller, scenario.initial, reference)
 
 

@@ -5,11 +5,17 @@ One pytree covers every family so that any of its numbers can be sampled or diff
     d(t) = bias + amp * cos(freq * t + phase)                      (the paper's 0.05 cos(t/50) is one)
          + step_size * [t >= step_time]                            (a step)
          + sum_j noise_amp[:, j] * cos(noise_freq[:, j] t + noise_phase[:, j])   (band-limited noise)
+         + pwc[:, j]  for  j = min(floor(t / pwc_interval), M - 1)     (piecewise constant, M >= 0)
 
 The band-limited noise is a random-phase Fourier sum drawn from an explicit PRNG key
 (`band_limited_noise`): a smooth function of time, so that every integrator stage sees the same
 realisation and the fixed-step solvers keep their order. The step is a discontinuity: its gradient
 with respect to `step_time` is zero.
+
+The piecewise-constant waveform is a bounded basis for adversarial disturbances (`tuning.falsify`):
+M values per channel, each held for `pwc_interval` seconds, the last one held from (M - 1)
+pwc_interval on; |d_i(t)| <= max_j |pwc[i, j]| for that term. M = 0 (the default) adds nothing.
+Its gradient with respect to the values is exact; with respect to `pwc_interval` it is zero.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import jax.random as jr
+import numpy as np
 
 from omnijax import trig as _trig
 from jax.typing import ArrayLike
@@ -28,7 +35,8 @@ _ZERO3 = (0.0, 0.0, 0.0)
 
 class Disturbance(NamedTuple):
     """Parameters of d(t). Shapes: bias, amp, freq, phase, step_size (3,); step_time ();
-    noise_amp, noise_freq, noise_phase (3, K) with K >= 0 terms."""
+    noise_amp, noise_freq, noise_phase (3, K) with K >= 0 terms; pwc (3, M) with M >= 0 intervals of
+    pwc_interval () [s] each."""
 
     bias: ArrayLike = _ZERO3  # [m/s^2, m/s^2, rad/s^2]
     amp: ArrayLike = (0.05, 0.05, 0.05)  # same units as bias
@@ -39,13 +47,23 @@ class Disturbance(NamedTuple):
     noise_amp: ArrayLike = ((), (), ())
     noise_freq: ArrayLike = ((), (), ())  # [rad/s]
     noise_phase: ArrayLike = ((), (), ())  # [rad]
+    pwc: ArrayLike = ((), (), ())  # same units as bias
+    pwc_interval: ArrayLike = 1.0  # [s]
 
     def __call__(self, t: jnp.ndarray) -> jnp.ndarray:
         """d(t), shape=(3,), for one scalar time t."""
         d = self.bias + self.amp * _trig.cos(self.freq * t + self.phase)
         d = d + jnp.where(t >= self.step_time, self.step_size, jnp.zeros_like(self.step_size))
         noise = jnp.sum(self.noise_amp * _trig.cos(self.noise_freq * t + self.noise_phase), axis=-1)
-        return d + noise
+        return d + noise + self._pwc(t)
+
+    def _pwc(self, t):
+        m = np.shape(self.pwc)[-1]  # static: M = 0 adds nothing (and indexes nothing)
+        if m == 0:
+            return jnp.zeros_like(self.bias)
+        # The clip keeps t < 0 and t past the last interval on the first and the last value.
+        j = jnp.clip(jnp.floor(t / self.pwc_interval), 0, m - 1).astype(jnp.int32)
+        return self.pwc[:, j]
 
 
 def band_limited_noise(key, std: ArrayLike, cutoff: float, n_terms: int, dtype=None):

@@ -99,6 +99,12 @@ BAD = [
     ({"initial": {"pose": [-0.5, 0.2, -0.1]}}, "|z13(0)|"),
     ({"initial": {"twist": [2.5, 0.0, 0.0]}}, "|z21(0)|"),
     ({"gains": "fast"}, "gains = 'fast' must be a table"),
+    ({"disturbance": {"pwc": [[0.1], [0.2]]}}, "disturbance.pwc = [[0.1], [0.2]] must be a list of 3 lists"),
+    ({"disturbance": {"pwc": [0.1, 0.2, 0.3]}}, "disturbance.pwc = [0.1, 0.2, 0.3] must be a list of 3 lists"),
+    ({"disturbance": {"pwc": [[0.1, 0.2], [0.1], [0.1]]}}, "the same number of values per channel, not [2, 1, 1]"),
+    ({"disturbance": {"pwc": [[0.1], [float("nan")], [0.1]]}}, "disturbance.pwc[1][0] = nan must be finite"),
+    ({"disturbance": {"pwc": [[0.1], ["x"], [0.1]]}}, "disturbance.pwc[1][0] = 'x' must be a number"),
+    ({"disturbance": {"pwc_interval": 0.0}}, "disturbance.pwc_interval = 0.0 must be > 0"),
 ]
 
 

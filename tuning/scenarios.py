@@ -46,7 +46,7 @@ _LOWER = {
     ("disturbance", "noise_std"): (0.0, False),
     ("disturbance", "noise_cutoff"): (0.0, True),
 }
-_NOT_SAMPLEABLE = {("disturbance", "noise_terms"), ("disturbance", "noise_seed")}
+_NOT_SAMPLEABLE = {("disturbance", k) for k in ("noise_terms", "noise_seed", "pwc", "pwc_interval")}
 # Config key -> field of the Scenario pytree.
 _FIELD = {("initial", "dhat"): ("initial", "d_hat")}
 
