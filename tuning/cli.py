@@ -4,6 +4,7 @@
     omnijax mc [--config FILE.toml] [--out DIR] [--n N] [--chunk-size C] [--seed S]
     omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
+    omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -153,6 +154,9 @@ def _parser() -> argparse.ArgumentParser:
     t.set_defaults(func=tune_command)
     for sp in (s, m, e, t):
         sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
+    from tuning import falsify  # its own arguments (tuning.falsify.add_parser)
+
+    falsify.add_parser(sub)
     return p
 
 

@@ -1,0 +1,124 @@
+"""Falsification (`tuning.falsify`): a known worst case, finite gradients across the barrier, gradient
+search against random search on the default scenario set, and the exported worst case re-simulated."""
+
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from omnijax import config as C
+from tuning import cli
+from tuning import falsify as F
+from tuning import montecarlo as M
+
+# Two random components on a 2 s figure-eight (float64; Euler steps of 20 ms under a 50 Hz sampled
+# controller, to keep compilation short): the initial x-error and a bias along x. The initial heading
+# is the reference's, theta_d(0) = pi/4, so that the x-axis decides.
+_PLANE = {
+    "sim": {"T": 2.0, "dt": 0.02, "integrator": "euler", "mode": "sampled", "control_period": 0.02},
+    "initial": {"pose": [{"uniform": [-0.3, 0.3]}, 0.0, math.pi / 4]},
+    "disturbance": {"bias": [{"uniform": [-3.0, 3.0]}, 0.0, 0.0], "amp": [0.0, 0.0, 0.0]},
+}
+
+
+@pytest.fixture(scope="module")
+def plane():
+    """One Falsifier (one compiled PGD step) shared by the first two tests."""
+    return F.Falsifier(M.from_dict(_PLANE), F.FalsifySettings(starts=4, steps=5, learning_rate=0.1, family="z1"))
+
+
+def test_search_finds_the_worst_scenario_of_a_dense_grid(plane):
+    g = np.linspace(0.0, 1.0, 21)
+    exact, violated, x, _ = plane.evaluate(np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2))
+    assert not violated.any()
+    i = int(np.argmin(exact))
+    # The grid's worst is a corner, and not an obvious one: the largest initial error on one side,
+    # the largest bias pushing the other way.
+    np.testing.assert_allclose(x[i], [-0.3, 3.0])
+    r = plane.gradient_search()
+    assert r["best"]["margin"] <= exact[i] + 1e-9
+    np.testing.assert_allclose(r["best"]["x"], x[i], atol=1e-6)
+    assert r["all_gradients_finite"]
+
+
+def test_gradients_are_finite_for_every_start_including_those_that_cross_the_barrier(plane):
+    # The same compiled objective with the torque limited to 1 N m per wheel (the limit is an array
+    # argument): the strong biases at the box's corners then drive z2 across its barrier.
+    controller, scenario, reference, bounds = plane.ev.args
+    weak = controller._replace(torque_max=jnp.full((3,), 1.0))
+    s = np.array([[0.5, 0.51], [0.5, 0.49], [0.0, 1.0], [1.0, 0.0]])  # 4 points: the search's batch shape
+    soft, exact, violated, g = plane.value_and_grad(s, args=(weak, scenario, reference, bounds))
+    assert violated[2:].all() and not violated[:2].any()  # the corners cross, the center does not
+    assert np.isfinite(g).all() and np.isfinite(soft).all()
+    assert np.all(np.abs(g).sum(axis=1) > 0)  # a crossing start still has a direction
+    assert np.all(soft >= np.maximum(exact, F.M_FLOOR) - 1e-12)  # the soft-min bounds the exact min from above
+    # The soft-min's gradient at the center against a central difference along the bias (float64).
+    fd = (soft[0] - soft[1]) / 0.02
+    np.testing.assert_allclose(0.5 * (g[0, 1] + g[1, 1]), fd, rtol=2e-2)
+
+
+def _paper_set(tmp_path, T=3.0):
+    text = open("experiments/configs/mc_paper.toml").read()
+    assert "T = 45.0\n" in text
+    path = tmp_path / "mc_short.toml"
+    path.write_text(text.replace("T = 45.0\n", f"T = {T}\n"))  # shortened from 45 s to keep the test short
+    return path
+
+
+def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reproduces(tmp_path, capsys):
+    cfg = _paper_set(tmp_path)
+    out = tmp_path / "fal"
+    assert cli.main(["falsify", "--config", str(cfg), "--out", str(out), "--starts", "8", "--steps", "6", "--quiet"]) == 0
+    r = json.loads((out / "result.json").read_text())
+    print(capsys.readouterr().out)
+    assert r["budget_rollouts"] == 8 * 6 * 5 == r["gradient"]["rollouts"] == r["random"]["rollouts"]
+    assert r["gradient"]["best_margin"] <= r["random"]["best_margin"]
+    assert r["gradient"]["all_gradients_finite"]
+    for name in ("worst_errors.png", "worst_margins.png", "budget.png", "manifest.json"):
+        assert (out / name).stat().st_size > 1000
+    # The exported worst case, re-simulated by `omnijax simulate`, gives the reported margin.
+    sim = tmp_path / "sim"
+    assert cli.main(["simulate", "--config", str(out / "worst.toml"), "--out", str(sim), "--no-plots"]) == 0
+    s = json.loads((sim / "summary.json").read_text())
+    assert s["worst_margin"] == r["worst"]["resimulated_margin"]
+    np.testing.assert_allclose(s["worst_margin"], r["worst"]["margin"], atol=1e-5)  # float32, batch vs single
+
+
+def test_adversarial_waveform_respects_d_max_and_bisection_brackets_the_breaking_size():
+    # No random component: the search is over the 3 x 4 values of a piecewise-constant disturbance.
+    plain = {"sim": {**_PLANE["sim"], "torque_max": 2.0}, "initial": {"pose": [0.0, 0.0, math.pi / 4]},
+             "disturbance": {"amp": [0.0, 0.0, 0.0]}}
+    f = F.Falsifier(M.from_dict(plain), F.FalsifySettings(starts=4, steps=6, learning_rate=0.2, d_max=1.0, pwc_intervals=4))
+    r = f.run(baseline=False)
+    d = f.scenario_config(r["worst"])
+    pwc = np.asarray(d["disturbance"]["pwc"])
+    assert pwc.shape == (3, 4) and np.abs(pwc).max() <= 1.0 and d["disturbance"]["pwc_interval"] == 0.5
+    nominal = float(C.from_dict(plain).simulate(False)[1].worst_margin)
+    assert r["worst"]["margin"] < nominal - 0.1  # the worst waveform of size 1 hurts, and it is found
+    assert f.margin_of_config(d)[0] == pytest.approx(r["worst"]["margin"], abs=1e-9)  # and exported exactly
+    b = F.smallest_breaking_d_max(f, 4.0, 3)  # the same compiled step: d_max is an array argument
+    assert b["broken"] and 0.0 <= b["lower"] < b["upper"] <= 4.0 and b["upper"] - b["lower"] == 0.5
+    by_size = dict(b["steps"])
+    assert by_size[b["upper"]] < 0 and (b["lower"] == 0.0 or by_size[b["lower"]] >= 0)
+
+
+@pytest.mark.parametrize(
+    "args, text",
+    [
+        (["--family", "speed"], "falsify.family = 'speed' must be one of"),
+        (["--starts", "0"], "falsify.starts = 0 must be >= 1"),
+        (["--temperature", "0"], "falsify.temperature = 0.0 must be > 0"),
+        (["--bisect", "3"], "--bisect needs --d-max > 0"),
+    ],
+)
+def test_bad_falsify_input_exits_2_with_the_field(tmp_path, capsys, args, text):
+    cfg = _paper_set(tmp_path)
+    assert cli.main(["falsify", "--config", str(cfg), "--out", str(tmp_path / "o"), *args]) == 2
+    assert text in capsys.readouterr().err
+
+
+def test_a_config_with_nothing_to_search_is_refused(tmp_path):
+    with pytest.raises(C.ConfigError, match="nothing to search"):
+        F.Falsifier(M.from_dict({"sim": {"T": 1.0}}))
