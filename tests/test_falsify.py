@@ -122,3 +122,24 @@ def test_bad_falsify_input_exits_2_with_the_field(tmp_path, capsys, args, text):
 def test_a_config_with_nothing_to_search_is_refused(tmp_path):
     with pytest.raises(C.ConfigError, match="nothing to search"):
         F.Falsifier(M.from_dict({"sim": {"T": 1.0}}))
+
+
+def test_counterexample_tuner_averages_the_minibatch_and_the_counterexamples():
+    from omnijax import rollout
+    from tuning import cost as _cost
+    from tuning import scenarios
+    from tuning import tune as _tune
+
+    d = {**_PLANE, "sim": {**_PLANE["sim"], "T": 1.0}, "tune": {"params": ["kb"], "batch": 4, "n_val": 4}}
+    base = _tune.Tuner.from_dict(d)
+    x, seed = np.array([0.25, -2.0]), 0
+    cx = F.CounterexampleTuner(base.mc, base.settings, base.weights, counterexamples=((x, np.zeros((3, 0)), seed),))
+    theta = jnp.asarray(base.param.from_gains(base.mc.cfg.controller.gains))
+    idx = base.train_indices(0)
+    (v_base, _), (v_cx, aux) = base.evaluate(theta, idx), cx.evaluate(theta, idx)
+    # The counterexample's cost from an independent rollout of its exported config.
+    cfg = C.from_dict(scenarios.sample_config(base.mc.cfg.resolved, base.mc.space, x, seed))
+    _, s = rollout.simulate(cfg.controller, cfg.scenario, cfg.reference, cfg.bounds, cfg.settings, False, base.weights)
+    own = float(_cost.combine(s.cost, base.weights).total)
+    np.testing.assert_allclose(float(v_cx), (4 * float(v_base) + own) / 5, rtol=1e-10)
+    assert float(aux["worst_margin"]) <= float(s.worst_margin) + 1e-12

@@ -42,6 +42,7 @@ The worst scenario found is written as a plain config (`worst.toml`) that `omnij
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 from pathlib import Path
@@ -56,8 +57,10 @@ from omnijax import config as _config
 from omnijax import constraints as _constraints
 from omnijax import rollout as _rollout
 from omnijax.constraints import FAMILIES
+from tuning import cost as _cost
 from tuning import montecarlo as _mc
 from tuning import scenarios as _scenarios
+from tuning import tune as _tune
 
 ConfigError = _config.ConfigError
 M_FLOOR = -1.0
@@ -127,6 +130,16 @@ def load(path) -> _mc.MonteCarlo:
     return _mc.from_dict(d)
 
 
+def scenario_of(base: _config.SimConfig, space, x, pwc, noise_seed, pwc_interval: float):
+    """The `Scenario` of the sampled components x (dim,) and the waveform pwc (3, M) (M = 0: the
+    config's own disturbance waveform); base.scenario must already be arrays of the run's dtype."""
+    sc = _scenarios.scenario(base, space, x, noise_seed)
+    if pwc.shape[-1]:
+        dist = sc.disturbance._replace(pwc=pwc, pwc_interval=jnp.asarray(pwc_interval, pwc.dtype))
+        sc = sc._replace(disturbance=dist)
+    return sc
+
+
 class Falsifier:
     """The jitted, vmapped, sharded objective and PGD step of one scenario set (see module docstring)."""
 
@@ -176,11 +189,13 @@ class Falsifier:
 
     def _scenario(self, x, pwc, noise_seed):
         base = dataclasses.replace(self.mc.cfg, scenario=self.ev.args[1])
-        sc = _scenarios.scenario(base, self.mc.space, x, noise_seed)
-        if self.n_pwc:
-            dist = sc.disturbance._replace(pwc=pwc, pwc_interval=jnp.asarray(self.pwc_interval, x.dtype))
-            sc = sc._replace(disturbance=dist)
-        return sc
+        return scenario_of(base, self.mc.space, x, pwc, noise_seed, self.pwc_interval)
+
+    def set_gains(self, gains) -> None:
+        """Falsify other gains with the same compiled functions (the gains are an array argument)."""
+        controller = self.ev.args[0]
+        gains = type(controller.gains)(*(jnp.asarray(g, self.dtype) for g in gains))
+        self.ev.args = jax.device_put((controller._replace(gains=gains),) + tuple(self.ev.args[1:]), self.ev.replicated)
 
     def _objective(self, args, s, d_max, noise_seed):
         """(soft-min, (exact min, violated, x, pwc)) of one scenario."""
@@ -464,6 +479,82 @@ def write_outputs(f: Falsifier, result: dict, out, plots: bool = True, bisection
 
 
 # ----------------------------------------------------------------------------------------------------
+# Counterexample-guided tuning: falsify -> tune -> falsify.
+
+
+@dataclasses.dataclass
+class CounterexampleTuner(_tune.Tuner):
+    """A `tuning.tune.Tuner` whose training loss is the mean cost over each minibatch and the
+    counterexamples ((x (dim,), pwc (3, M), noise_seed), ...) together (risk = "mean" only)."""
+
+    counterexamples: tuple = ()
+    pwc_interval: float = 1.0  # [s], of the counterexamples' waveform (M > 0)
+
+    def _build_loss(self):
+        batch_loss = super()._build_loss()
+        if not self.counterexamples:
+            return batch_loss
+        if self.settings.risk != "mean":
+            raise ConfigError(f"tune.risk = {self.settings.risk!r}: counterexample rounds need risk = 'mean'")
+        dt = self.dtype
+        xs = jnp.asarray(np.stack([np.asarray(c[0], float) for c in self.counterexamples]), dt)
+        pwcs = jnp.asarray(np.stack([np.asarray(c[1], float) for c in self.counterexamples]), dt)
+        seeds = jnp.asarray([c[2] for c in self.counterexamples], jnp.int32)
+        controller0, _, reference, bounds = self._args
+        space, base, settings, weights = self.mc.space, self._base, self._settings, self.weights
+
+        def one(gains, x, pwc, seed):
+            sc = scenario_of(base, space, x, pwc, seed, self.pwc_interval)
+            _, summary = _rollout.simulate(controller0._replace(gains=gains), sc, reference, bounds, settings, False, weights)
+            return _cost.combine(summary.cost, weights).total, summary.worst_margin
+
+        def loss(theta, indices):
+            value, aux = batch_loss(theta, indices)
+            total, margin = jax.vmap(one, in_axes=(None, 0, 0, 0))(self.param.to_gains(theta), xs, pwcs, seeds)
+            b, e = indices.shape[0], xs.shape[0]
+            aux = {**aux, "worst_margin": jnp.minimum(aux["worst_margin"], jnp.min(margin))}
+            return (b * value + jnp.sum(total)) / (b + e), aux
+
+        return loss
+
+    def fingerprint(self) -> str:
+        """The tuner's, and the counterexamples: a resumed round must train on the same ones."""
+        cx = [(np.asarray(x).tolist(), np.asarray(p).tolist(), int(n)) for x, p, n in self.counterexamples]
+        return hashlib.sha256((super().fingerprint() + repr(cx)).encode()).hexdigest()[:16]
+
+
+def counterexample_tuning(tuner, settings: FalsifySettings, rounds: int, out, progress=False) -> dict:
+    """falsify -> tune -> falsify, `rounds` times: each round adds the worst scenario found (by the
+    gradient search) to the tuner's training set and tunes from the current gains.
+
+    tuner: a `tuning.tune.Tuner` (its [tune] settings, cost and scenario set; risk = "mean");
+    writes each round's tuning outputs to out/round_<k>. Returns the worst-case margin found before
+    and after, per round, with the gains.
+    """
+    _config._number("rounds", rounds, lo=1, strict=False, integer=True)
+    out = Path(out)
+    f = Falsifier(tuner.mc, settings)
+    gains = tuner.mc.cfg.controller.gains
+    history, found = [], []
+    for k in range(rounds + 1):
+        f.set_gains(gains)
+        best = f.gradient_search(progress=progress)["best"]
+        history.append({"round": k, "gains": _tune._gain_columns(gains), "worst_margin": best["margin"],
+                        "worst": _jsonable_best(f, best)})
+        if k == rounds:
+            break
+        found.append((best["x"], best["pwc"], best["noise_seed"]))
+        controller = tuner.mc.cfg.controller._replace(gains=gains)
+        mc = dataclasses.replace(tuner.mc, cfg=dataclasses.replace(tuner.mc.cfg, controller=controller))
+        t = CounterexampleTuner(mc, tuner.settings, tuner.weights, tuner.optimizer, counterexamples=tuple(found), pwc_interval=f.pwc_interval)
+        t.run(out / f"round_{k}", progress=progress, evaluate_test=False)
+        g = _config.read_toml(out / f"round_{k}" / "gains.toml")["gains"]
+        gains = type(gains)(**g)
+    return {"rounds": history, "worst_margin_before": history[0]["worst_margin"],
+            "worst_margin_after": history[-1]["worst_margin"], "counterexamples": len(found)}
+
+
+# ----------------------------------------------------------------------------------------------------
 # The command.
 
 
@@ -478,8 +569,10 @@ def command(args) -> int:
     if args.bisect and settings.d_max == 0:
         raise ConfigError("--bisect needs --d-max > 0 (the upper end of the bisection)")
     _config._number("--bisect", args.bisect, lo=0, strict=False, integer=True)
-    f = Falsifier(load(args.config), settings)
     progress = not args.quiet
+    if args.tune_rounds:
+        return _tune_command(args, settings, progress)
+    f = Falsifier(load(args.config), settings)
     result = f.run(progress=progress)
     result["measured_grad_cost"] = f.measured_grad_cost()
     bisection = smallest_breaking_d_max(f, settings.d_max, args.bisect, progress) if args.bisect else None
@@ -497,6 +590,23 @@ def command(args) -> int:
               else f"none found up to {b['lower']:.4g}"))
     print(f"wrote {args.out}/worst.toml (omnijax simulate --config {args.out}/worst.toml), result.json, manifest.json"
           + ("" if args.no_plots else ", worst_errors.png, worst_margins.png, budget.png"))
+    return 0
+
+
+def _tune_command(args, settings, progress) -> int:
+    from tuning import outputs
+
+    tuner = _tune.Tuner.load(args.config)
+    out = Path(args.out)
+    r = counterexample_tuning(tuner, settings, args.tune_rounds, out, progress)
+    outputs.write_json(out / "tune_rounds.json", r)
+    resolved = tuner.resolved()
+    resolved["falsify"] = dataclasses.asdict(settings)
+    outputs.write_json(out / "manifest.json", outputs.manifest("falsify --tune-rounds", resolved, seed=settings.seed))
+    for h in r["rounds"]:
+        print(f"round {h['round']}: worst-case margin found {h['worst_margin']:.5g} with gains {h['gains']}")
+    print(f"worst-case margin {r['worst_margin_before']:.5g} before, {r['worst_margin_after']:.5g} after "
+          f"{args.tune_rounds} round(s) of tuning with counterexamples; wrote {out}/tune_rounds.json, round_*/")
     return 0
 
 
@@ -518,6 +628,8 @@ def add_parser(sub) -> None:
     f.add_argument("--pwc-intervals", type=int, default=d.pwc_intervals, help=f"its intervals M (default {d.pwc_intervals})")
     f.add_argument("--bisect", type=int, default=0, help="bisection steps for the smallest breaking d_max in [0, D]")
     f.add_argument("--grad-cost", type=int, default=d.grad_cost, help=f"rollouts per gradient (default {d.grad_cost})")
+    f.add_argument("--tune-rounds", type=int, default=0,
+                   help="falsify -> tune -> falsify rounds (the config's [tune], [cost]; default 0: no tuning)")
     f.add_argument("--no-plots", action="store_true")
     f.add_argument("--quiet", action="store_true", help="no progress bar")
     f.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
