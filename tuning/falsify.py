@@ -448,6 +448,7 @@ def write_outputs(f: Falsifier, result: dict, out, plots: bool = True, bisection
             "method": worst["method"],
             "resimulated_margin": margin,
             "violated": bool(summary.violated),
+            "min_margin": {k: float(np.min(v)) for k, v in summary.min_margin._asdict().items()},
             "config": "worst.toml",
         },
     }
