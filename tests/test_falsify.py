@@ -143,3 +143,11 @@ def test_counterexample_tuner_averages_the_minibatch_and_the_counterexamples():
     own = float(_cost.combine(s.cost, base.weights).total)
     np.testing.assert_allclose(float(v_cx), (4 * float(v_base) + own) / 5, rtol=1e-10)
     assert float(aux["worst_margin"]) <= float(s.worst_margin) + 1e-12
+
+
+def test_counterexample_rounds_refuse_a_risk_they_cannot_average():
+    from tuning import tune as _tune
+
+    base = _tune.Tuner.from_dict({**_PLANE, "tune": {"risk": "cvar_cost"}})
+    with pytest.raises(C.ConfigError, match="tune.risk = 'cvar_cost': counterexample rounds need risk = 'mean'"):
+        F.CounterexampleTuner(base.mc, base.settings, base.weights, counterexamples=((np.zeros(2), np.zeros((3, 0)), 0),))
