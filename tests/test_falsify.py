@@ -75,6 +75,9 @@ def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reprod
     print(capsys.readouterr().out)
     assert r["budget_rollouts"] == 8 * 6 * 5 == r["gradient"]["rollouts"] == r["random"]["rollouts"]
     assert r["gradient"]["best_margin"] <= r["random"]["best_margin"]
+    for name in ("gradient", "random"):  # best-so-far curves: non-increasing, ending at the budget
+        c = np.asarray(r[name]["curve"])
+        assert c[-1, 0] == r["budget_rollouts"] and np.all(np.diff(c[:, 1]) <= 0) and c[-1, 1] == r[name]["best_margin"]
     assert r["gradient"]["all_gradients_finite"]
     for name in ("worst_errors.png", "worst_margins.png", "budget.png", "manifest.json"):
         assert (out / name).stat().st_size > 1000
