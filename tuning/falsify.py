@@ -27,7 +27,9 @@ whose gradient there is zero). The exact m of every evaluated point is what is r
 
 Search. Projected gradient descent: Adam (optax) on s, then clip to [0, 1], for `steps` steps from
 `starts` uniform random starts in one vmapped batch sharded over the devices, repeated for
-`restarts` rounds of fresh starts. The baseline, random search, draws uniform points of B.
+`restarts` rounds of fresh starts. The baseline, random search, draws uniform points of B. With
+band-limited noise (`noise_terms` > 0) every start and every random point draws its own noise
+seed, which the gradient search keeps fixed: the noise realisation is not searched.
 
 Budget. One rollout is one forward simulation of one scenario. A value and reverse-mode gradient
 (with `jax.checkpoint`, i.e. a forward pass, a recomputed forward pass and the backward pass) is
