@@ -154,3 +154,8 @@ def test_counterexample_rounds_refuse_a_risk_they_cannot_average():
     base = _tune.Tuner.from_dict({**_PLANE, "tune": {"risk": "cvar_cost"}})
     with pytest.raises(C.ConfigError, match="tune.risk = 'cvar_cost': counterexample rounds need risk = 'mean'"):
         F.CounterexampleTuner(base.mc, base.settings, base.weights, counterexamples=((np.zeros(2), np.zeros((3, 0)), 0),))
+
+
+def test_the_waveform_keys_cannot_be_distributions():
+    with pytest.raises(C.ConfigError, match="disturbance.pwc_interval cannot be a distribution"):
+        M.from_dict({"disturbance": {"pwc_interval": {"uniform": [0.5, 1.0]}}})
