@@ -5,6 +5,7 @@
     omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
     omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
+    omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -184,6 +185,9 @@ def _parser() -> argparse.ArgumentParser:
     st.set_defaults(func=study_command)
     for sp in (s, m, e, t, st):
         sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
+    from tuning import falsify  # its own arguments (tuning.falsify.add_parser)
+
+    falsify.add_parser(sub)
     return p
 
 
