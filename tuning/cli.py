@@ -4,6 +4,7 @@
     omnijax mc [--config FILE.toml] [--out DIR] [--n N] [--chunk-size C] [--seed S]
     omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
+    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--T SECONDS] [--repeats K]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -123,6 +124,12 @@ def tune_command(args) -> int:
     return 0
 
 
+def bench_command(args) -> int:
+    from tuning import bench
+
+    return bench.main(args)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnijax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -151,7 +158,23 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=tune_command)
-    for sp in (s, m, e, t):
+    b = sub.add_parser("bench", help="benchmark rollouts, gradients and Monte Carlo against NumPy and scipy baselines")
+    b.add_argument("--out", default="runs/bench", help="output folder for bench.json, table.md, manifest.json")
+    b.add_argument("--quick", action="store_true", help="tiny sizes and a 0.5 s horizon (a smoke run of every section)")
+    b.add_argument("--sizes", type=int, nargs="+", help="batch sizes N of the forward rows (default 1 256 4096 65536)")
+    b.add_argument("--T", type=float, help="horizon [s] of the forward rows and baselines (default 45)")
+    b.add_argument("--repeats", type=int, help="timed runs per row, the best reported (default 3)")
+    b.add_argument("--baseline-n", type=int, help="N of the NumPy baseline and the multi-device row (default 4096)")
+    b.add_argument("--grad-batch", type=int, help="batch of the gradient measurement (default 256)")
+    b.add_argument("--grad-T", type=float, help="horizon [s] of the gradient measurement (default 45)")
+    b.add_argument("--dtypes", nargs="+", choices=["float32", "float64"], help="dtypes of the forward rows and baselines")
+    b.add_argument("--modes", nargs="+", choices=["continuous", "sampled"], help="controller modes of the forward rows")
+    b.add_argument("--sections", nargs="+", choices=["baselines", "gradient", "recompiles", "scaling", "mc"],
+                   help="what to measure besides the forward rows (default: all)")
+    b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=bench_command)
+    for sp in (s, m, e, t, b):
         sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
     return p
 

@@ -1,0 +1,20 @@
+"""The benchmark suite, as a script: `omnijax bench` (see `tuning.bench` for what it measures).
+
+    python experiments/bench.py --out runs/bench                 # the full suite (tens of minutes on 2 cores)
+    python experiments/bench.py --quick --out runs/bench_quick   # every section at tiny sizes
+    cp runs/bench/bench.json docs/bench.json                     # what README's Performance section shows
+
+Every option of `omnijax bench --help` applies.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without install
+
+from tuning import cli  # noqa: E402
+
+if __name__ == "__main__":
+    raise SystemExit(cli.main(["bench", *sys.argv[1:]]))
