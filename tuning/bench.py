@@ -7,8 +7,9 @@ Sections of the result (`run`; also `bench.json` and `table.md` in --out, with `
 
   forward    `jit(vmap(simulate))`, summary only, sample-steps/s = N * n_steps / run time, for every
              dtype x mode x N, on one JAX device; compilation timed apart (AOT lower + compile);
-             the best of `repeats` runs (fewer when one run takes over `LONG_RUN_S`); the same
-             batch sharded over every JAX device as an extra row.
+             a first run, then the best of `repeats` runs (when a run takes over `LONG_RUN_S`, the
+             first run alone: the N = 65536 rows); the N = baseline_n batch sharded over every
+             JAX device as an extra row.
   baselines  on the same scenarios (`tuning.bench_numpy`): the same RK4 loop hand-vectorised in
              NumPy over the batch (float32 and float64, at N = baseline_n); scipy's `solve_ivp`
              and python-control's `input_output_response`, one scenario at a time (a few
@@ -25,6 +26,8 @@ Sections of the result (`run`; also `bench.json` and `table.md` in --out, with `
              cache (`_cache_size()`) are counted before and after.
   scaling    run time against N (the forward rows) and against T (a few horizons at N =
              scaling_n): the log-log slope, 1 for linear.
+  levers     static settings against their defaults, run in turn in the same rounds: the scan's
+             unroll (forward), jax.checkpoint on each step (reverse-mode gradient).
   mc         `omnijax mc` end to end (`tuning.montecarlo.run`, no plots) on the Monte Carlo config
              at a few N, and the time 10^6 scenarios would take at the largest N's throughput.
   goals      each goal of the benchmark issue against the measurement.
@@ -88,7 +91,7 @@ class BenchSettings:
     mc_config: str = str(CONFIGS / "mc_paper.toml")
     tune_config: str = str(CONFIGS / "tune_paper.toml")
     seed: int = 0
-    sections: tuple = ("forward", "baselines", "gradient", "recompiles", "scaling", "mc")
+    sections: tuple = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc")
 
     @classmethod
     def quick(cls, **overrides) -> "BenchSettings":
@@ -228,8 +231,10 @@ def forward_row(bs: BenchSettings, batch: dict, dtype: str, mode: str, devices, 
     settings = sim_settings(bs, dtype, mode, T, **kw)
     args = _shard_batch(_bn.jax_inputs(batch, dtype), devices)
     compiled, compile_s = aot(_bn.batched_simulate(settings), *args)
-    jax.block_until_ready(compiled(*args))  # first execution: allocations
-    t = best_of(lambda: jax.block_until_ready(compiled(*args)), bs.repeats)
+    call = lambda: jax.block_until_ready(compiled(*args))  # noqa: E731
+    t = best_of(call, 1)  # the first execution (allocations): reported alone if it ran over LONG_RUN_S
+    if t["best_s"] < LONG_RUN_S:
+        t = best_of(call, bs.repeats)
     n = len(batch["pose"])
     _, summary = t["result"]
     return dict(
@@ -488,6 +493,68 @@ def devices_row(bs: BenchSettings, batch: dict) -> list:
 
 
 # --------------------------------------------------------------------------------------------------
+# levers: static settings measured side by side
+# --------------------------------------------------------------------------------------------------
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Best wall time of each fn() over `repeats` rounds, the fns run in turn within each round, so
+    that a change of the machine's load hits every variant alike."""
+    best = {k: math.inf for k in fns}
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            for k, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                best[k] = min(best[k], time.perf_counter() - t0)
+    finally:
+        gc.enable()
+    return best
+
+
+def levers(bs: BenchSettings, batch: dict) -> dict:
+    """The static levers of the rollout, each against its default in the same rounds
+    (`interleaved`): the scan's `unroll` (forward, float32, continuous, N = baseline_n), and
+    `jax.checkpoint` on each step for the reverse-mode gradient (time and XLA's peak memory)."""
+    out = {}
+    args = _bn.jax_inputs(batch, "float32")
+    n = len(batch["pose"])
+    fns, compile_s = {}, {}
+    for u in (1, 2, 4):
+        compiled, compile_s[u] = aot(_bn.batched_simulate(sim_settings(bs, "float32", "continuous", unroll=u)), *args)
+        jax.block_until_ready(compiled(*args))
+        fns[u] = lambda c=compiled: jax.block_until_ready(c(*args))
+    best = interleaved(fns, bs.repeats)
+    steps = int(round(bs.T / bs.dt))
+    out["unroll"] = [dict(unroll=u, n=n, run_s=best[u], compile_s=compile_s[u], sample_steps_per_s=n * steps / best[u],
+                          speedup=best[1] / best[u]) for u in fns]
+
+    from omnijax import config as _config
+    from tuning import tune
+
+    d = _config.read_toml(bs.tune_config)
+    d["sim"].update(T=bs.grad_T, dt=bs.dt, dtype="float32")
+    d["tune"]["batch"] = bs.grad_batch
+    tuner = tune.Tuner.from_dict(d)
+    theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains), tuner.dtype)
+    idx = jnp.asarray(tuner.train_indices(0))
+    fns, rows = {}, {}
+    for ck in (True, False):
+        tuner._settings = dataclasses.replace(tuner._settings, checkpoint=ck)
+        tuner._loss_and_aux = tuner._build_loss()
+        compiled, c_s = aot(jax.jit(tuner._reverse), theta, idx)
+        jax.block_until_ready(compiled(theta, idx))
+        fns[ck] = lambda c=compiled: jax.block_until_ready(c(theta, idx))
+        rows[ck] = dict(checkpoint=ck, compile_s=c_s, peak_bytes=peak_bytes(compiled))
+    best = interleaved(fns, bs.repeats)
+    out["checkpoint"] = [rows[ck] | dict(run_s=best[ck], batch=bs.grad_batch, T=bs.grad_T) for ck in rows]
+    out["load"] = _load()
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
 # Monte Carlo end to end
 # --------------------------------------------------------------------------------------------------
 
@@ -612,6 +679,18 @@ def markdown(result: dict) -> str:
         for r in result["mc"]:
             lines.append(f"| {r['n']} | {r['T']:g} | {r['dtype']} | {r['mode']} | {r['wall_s']:.3g} | {r['evaluate_s']:.3g} "
                          f"| {r['sample_steps_per_s']:.3g} |")
+    lv = result["levers"]
+    if lv:
+        lines += ["", "Levers, each against its default in the same rounds:", "",
+                  "| lever | value | run [s] | compile [s] | effect | peak memory [MiB] |", "|---|---|---|---|---|---|"]
+        for r in lv["unroll"]:
+            lines.append(f"| scan unroll (forward float32, N={r['n']}) | {r['unroll']} | {r['run_s']:.3g} | {r['compile_s']:.3g} "
+                         f"| {r['speedup']:.2f}x vs unroll 1 | - |")
+        base_ck = next(r for r in lv["checkpoint"] if r["checkpoint"])
+        for r in lv["checkpoint"]:
+            mem = "-" if r["peak_bytes"] is None else f"{r['peak_bytes'] / 2**20:.1f}"
+            lines.append(f"| jax.checkpoint per step (reverse gradient, batch {r['batch']} x {r['T']:g} s) | {r['checkpoint']} "
+                         f"| {r['run_s']:.3g} | {r['compile_s']:.3g} | {base_ck['run_s'] / r['run_s']:.2f}x vs checkpoint | {mem} |")
     s, rc = result["scaling"], result["recompiles"]
     lines.append("")
     if s:
@@ -633,7 +712,7 @@ def markdown(result: dict) -> str:
 # --------------------------------------------------------------------------------------------------
 
 
-SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "mc")
+SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc")
 
 
 def run(bs: BenchSettings, progress: bool = True) -> dict:
@@ -673,12 +752,13 @@ def run(bs: BenchSettings, progress: bool = True) -> dict:
     grad = section("gradient", lambda: gradient(bs))
     rc = section("recompiles", lambda: recompiles(bs, _bn.sub_batch(batch, slice(0, min(bs.baseline_n, 64)))))
     sc = section("scaling", lambda: scaling(bs, forward, batch, one))
+    lv = section("levers", lambda: levers(bs, base_batch))
     mc = section("mc", lambda: monte_carlo(bs))
     bar.close()
     comp = compile_times(bs, forward, grad, mc)
     for r in forward:
         r.pop("summary", None)
-    result.update(forward=forward, baselines=base, gradient=grad, recompiles=rc, scaling=sc, mc=mc, compile_s=comp,
+    result.update(forward=forward, baselines=base, gradient=grad, recompiles=rc, scaling=sc, levers=lv, mc=mc, compile_s=comp,
                   peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                   wall_s=time.perf_counter() - t_start, load_end=_load())
     result["goals"] = goals(result)

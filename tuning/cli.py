@@ -169,7 +169,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--grad-T", type=float, help="horizon [s] of the gradient measurement (default 45)")
     b.add_argument("--dtypes", nargs="+", choices=["float32", "float64"], help="dtypes of the forward rows and baselines")
     b.add_argument("--modes", nargs="+", choices=["continuous", "sampled"], help="controller modes of the forward rows")
-    b.add_argument("--sections", nargs="+", choices=["baselines", "gradient", "recompiles", "scaling", "mc"],
+    b.add_argument("--sections", nargs="+", choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc"],
                    help="what to measure besides the forward rows (default: all)")
     b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
