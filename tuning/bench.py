@@ -679,7 +679,7 @@ def markdown(result: dict) -> str:
         for r in result["mc"]:
             lines.append(f"| {r['n']} | {r['T']:g} | {r['dtype']} | {r['mode']} | {r['wall_s']:.3g} | {r['evaluate_s']:.3g} "
                          f"| {r['sample_steps_per_s']:.3g} |")
-    lv = result["levers"]
+    lv = result.get("levers")
     if lv:
         lines += ["", "Levers, each against its default in the same rounds:", "",
                   "| lever | value | run [s] | compile [s] | effect | peak memory [MiB] |", "|---|---|---|---|---|---|"]
@@ -770,6 +770,11 @@ def main(args) -> int:
     manifest.json into args.out."""
     from tuning import outputs
 
+    if args.table:
+        import json
+
+        print(markdown(json.loads(Path(args.table).read_text())), end="")
+        return 0
     overrides = {k: v for k, v in dict(
         sizes=None if args.sizes is None else tuple(args.sizes), T=args.T, repeats=args.repeats,
         baseline_n=args.baseline_n, grad_batch=args.grad_batch, grad_T=args.grad_T,

@@ -172,6 +172,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--sections", nargs="+", choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc"],
                    help="what to measure besides the forward rows (default: all)")
     b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
+    b.add_argument("--table", metavar="BENCH_JSON", help="print the tables of a saved bench.json (e.g. docs/bench.json) and exit")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=bench_command)
     for sp in (s, m, e, t, b):
