@@ -15,11 +15,13 @@ Sections of the result (`run`; also `bench.json` and `table.md` in --out, with `
              and python-control's `input_output_response`, one scenario at a time (a few
              scenarios timed, the per-scenario cost extrapolated to sample-steps/s at the same dt);
              each with its accuracy: the max abs final-state error against a float64 DOP853
-             solution (rtol 1e-10, atol 1e-12) of the same scenarios.
+             solution (rtol 1e-10, atol 1e-12) of the same scenarios. The NumPy loop and the
+             multi-device row are timed in the same rounds as the omnijax row they are compared
+             with (`interleaved`); the goals use those ratios.
   gradient   on the tuning config: one forward evaluation of the tuning cost, one reverse-mode
-             value-and-gradient (`jax.checkpoint` on each step) and one forward-mode one; run and
-             compile time, and peak memory as XLA's compiled memory analysis reports it
-             (arguments + outputs + temporaries of the program).
+             value-and-gradient (`jax.checkpoint` on each step) and one forward-mode one, timed in
+             the same rounds; run and compile time, and peak memory as XLA's compiled memory
+             analysis reports it (arguments + outputs + temporaries of the program).
   compile    compile time of every entry point, and the recompile check: the compiled rollout is
              called again with other gains, disturbances and initial states, and the number of
              XLA compilations (`jax.monitoring`'s backend-compile events) and the size of the jit
@@ -242,7 +244,7 @@ def forward_row(bs: BenchSettings, batch: dict, dtype: str, mode: str, devices, 
         devices=len(devices), compile_s=compile_s, run_s=t["best_s"], times_s=t["times_s"],
         cpu_per_wall=t["cpu_per_wall"], sample_steps_per_s=n * settings.n_steps / t["best_s"],
         violated=int(np.sum(np.asarray(summary.violated))), load=_load(), **{k: v for k, v in kw.items()},
-        summary=summary,
+        summary=summary, call=call,
     )
 
 
@@ -258,13 +260,19 @@ def forward_final_states(bs: BenchSettings, batch: dict, dtype: str) -> np.ndarr
 # --------------------------------------------------------------------------------------------------
 
 
-def numpy_row(bs: BenchSettings, batch: dict, dtype: str, jax_summary) -> dict:
-    """The hand-vectorised NumPy RK4 loop on `batch`, and its max abs differences from omnijax's
-    summary of the same batch in the same dtype."""
+def numpy_row(bs: BenchSettings, batch: dict, dtype: str, jax_row: dict) -> dict:
+    """The hand-vectorised NumPy RK4 loop on `batch`, timed in the same rounds as omnijax's
+    rollout of the same batch in the same dtype (`interleaved`, so that both see the same load),
+    and its max abs differences from omnijax's summary."""
     n_steps = int(round(bs.T / bs.dt))
     _bn.numpy_rollout(batch, np.dtype(dtype), min(n_steps, 10), bs.dt)  # warm-up: allocator, imports
-    t = best_of(lambda: _bn.numpy_rollout(batch, np.dtype(dtype), n_steps, bs.dt), bs.repeats)
-    r, s = t["result"], jax_summary
+    out = {}
+
+    def numpy_call():
+        out["result"] = _bn.numpy_rollout(batch, np.dtype(dtype), n_steps, bs.dt)
+
+    best = interleaved({"omnijax": jax_row["call"], "numpy": numpy_call}, bs.repeats)
+    r, s = out["result"], jax_row["summary"]
     f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
     diff = dict(
         final_error=float(np.max(np.abs(f64(r["final_error"].T) - f64(s.final_error)))),
@@ -275,9 +283,9 @@ def numpy_row(bs: BenchSettings, batch: dict, dtype: str, jax_summary) -> dict:
     n = len(batch["pose"])
     return dict(
         implementation="numpy (hand-vectorised RK4)", dtype=dtype, mode="continuous", n=n, T=bs.T,
-        n_steps=n_steps, devices=1, run_s=t["best_s"], times_s=t["times_s"], cpu_per_wall=t["cpu_per_wall"],
-        sample_steps_per_s=n * n_steps / t["best_s"], max_abs_diff_vs_omnijax=diff, load=_load(),
-        final_state=r["final_state"],
+        n_steps=n_steps, devices=1, run_s=best["numpy"], sample_steps_per_s=n * n_steps / best["numpy"],
+        omnijax_run_s_same_rounds=best["omnijax"], omnijax_speedup_same_rounds=best["numpy"] / best["omnijax"],
+        rounds=bs.repeats, max_abs_diff_vs_omnijax=diff, load=_load(), final_state=r["final_state"],
     )
 
 
@@ -313,7 +321,7 @@ def baselines(bs: BenchSettings, batch: dict, forward: list, progress) -> tuple[
         row = next(r for r in forward if r["dtype"] == dtype and r["mode"] == "continuous"
                    and r["n"] == len(batch["pose"]) and r["devices"] == 1)
         row["final_state_error"] = err(forward_final_states(bs, first, dtype))
-        npy = numpy_row(bs, batch, dtype, row["summary"])
+        npy = numpy_row(bs, batch, dtype, row)
         npy["final_state_error"] = err(npy.pop("final_state"))
         rows.append(npy)
         progress(f"numpy {dtype}")
@@ -358,18 +366,18 @@ def gradient(bs: BenchSettings) -> dict:
         "reverse_value_and_grad": jax.jit(tuner._reverse),
         "forward_mode_value_and_grad": jax.jit(tuner._forward),
     }
-    rows = {}
+    rows, calls = {}, {}
     for name, fn in entries.items():
         compiled, compile_s = aot(fn, theta, idx)
-        jax.block_until_ready(compiled(theta, idx))
-        t = best_of(lambda: jax.block_until_ready(compiled(theta, idx)), bs.repeats)
-        out = t["result"]
+        out = jax.block_until_ready(compiled(theta, idx))
+        calls[name] = lambda c=compiled: jax.block_until_ready(c(theta, idx))
         value = out if name == "forward_cost" else out[0]
-        rows[name] = dict(compile_s=compile_s, run_s=t["best_s"], times_s=t["times_s"],
-                          cpu_per_wall=t["cpu_per_wall"], peak_bytes=peak_bytes(compiled),
-                          value=float(value), load=_load())
+        rows[name] = dict(compile_s=compile_s, peak_bytes=peak_bytes(compiled), value=float(value))
         if name != "forward_cost":
             rows[name]["grad_finite"] = bool(np.all(np.isfinite(np.asarray(out[2]))))
+    best = interleaved(calls, bs.repeats)  # the three in turn, so that the ratios see the same load
+    for name in rows:
+        rows[name].update(run_s=best[name], load=_load())
     base = rows["forward_cost"]["run_s"]
     for r in rows.values():
         r["ratio_to_forward"] = r["run_s"] / base
@@ -483,12 +491,16 @@ def scaling(bs: BenchSettings, forward: list, batch: dict, devices) -> dict:
     return dict(vs_n=vs_n, vs_T=vs_t)
 
 
-def devices_row(bs: BenchSettings, batch: dict) -> list:
-    """float32 continuous at N = baseline_n on every JAX device (sharded), if there are several."""
+def devices_row(bs: BenchSettings, batch: dict, one_device_row: dict) -> list:
+    """float32 continuous at N = baseline_n sharded over every JAX device, if there are several,
+    timed in the same rounds as the one-device rollout of the same batch (`interleaved`)."""
     devs = jax.devices()
     if len(devs) < 2 or len(batch["pose"]) % len(devs):
         return []
     row = forward_row(bs, batch, "float32", "continuous", devs)
+    best = interleaved({1: one_device_row["call"], len(devs): row["call"]}, bs.repeats)
+    row.update(run_same_rounds_s=best[len(devs)], one_device_run_same_rounds_s=best[1],
+               speedup_vs_one_device_same_rounds=best[1] / best[len(devs)])
     return [row]
 
 
@@ -614,10 +626,11 @@ def goals(result: dict) -> list:
         out.append(dict(goal=goal, value=value, target=target, met=bool(met), note=note))
 
     if jx and npy:
-        ratio = jx["sample_steps_per_s"] / npy["sample_steps_per_s"]
-        add(f"forward float32 N={n} vs hand-vectorised NumPy", ratio, ">= 20", ratio >= 20)
-    for r in ivp if jx else []:
-        ratio = jx["sample_steps_per_s"] / r["sample_steps_per_s"]
+        ratio = npy["omnijax_speedup_same_rounds"]
+        add(f"forward float32 N={n} vs hand-vectorised NumPy", ratio, ">= 20", ratio >= 20,
+            f"timed in the same {npy['rounds']} rounds, best of each")
+    for r in ivp if jx and npy else []:  # omnijax at its time in the NumPy rounds (the latest load)
+        ratio = (n * npy["n_steps"] / npy["omnijax_run_s_same_rounds"]) / r["sample_steps_per_s"]
         add(f"forward float32 N={n} vs per-scenario solve_ivp RK45 rtol {r['rtol']:g}", ratio, ">= 1000", ratio >= 1000,
             "solve_ivp per-scenario cost extrapolated from a few scenarios")
     if result["gradient"]:
@@ -666,6 +679,17 @@ def markdown(result: dict) -> str:
     for r in base:
         if r.get("skipped"):
             lines.append(f"| {r['implementation']} | skipped: {r['note']} | | | | | | | |")
+    lines.append("")
+    for r in base:
+        if "omnijax_run_s_same_rounds" in r:
+            lines.append(f"- Side by side, {r['rounds']} rounds, {r['dtype']}, N = {r['n']}: omnijax "
+                         f"{r['omnijax_run_s_same_rounds']:.3g} s, NumPy {r['run_s']:.3g} s: omnijax "
+                         f"{r['omnijax_speedup_same_rounds']:.2f}x NumPy.")
+    for r in result["forward"]:
+        if "speedup_vs_one_device_same_rounds" in r:
+            lines.append(f"- Side by side, float32, N = {r['n']}: {r['devices']} devices {r['run_same_rounds_s']:.3g} s, "
+                         f"one device {r['one_device_run_same_rounds_s']:.3g} s: "
+                         f"{r['speedup_vs_one_device_same_rounds']:.2f}x.")
     g = result["gradient"] or {"results": {}}
     lines += [] if not g["results"] else ["", f"Tuning cost, batch {g['batch']} x {g['T']:g} s, {g['dtype']}, {g['parameters']} parameters, one device "
               "(peak memory: XLA's compiled memory analysis):", "",
@@ -746,7 +770,9 @@ def run(bs: BenchSettings, progress: bool = True) -> dict:
     for dtype in bs.dtypes:  # the baselines' and the goals' comparison rows
         if not any(r["n"] == bs.baseline_n and r["dtype"] == dtype and r["mode"] == "continuous" for r in forward):
             forward.append(forward_row(bs, base_batch, dtype, "continuous", one))
-    forward += devices_row(bs, base_batch)
+    one_f32 = next(r for r in forward if r["n"] == bs.baseline_n and r["dtype"] == "float32"
+                   and r["mode"] == "continuous") if "float32" in bs.dtypes else None
+    forward += devices_row(bs, base_batch, one_f32) if one_f32 else []
     bar.update(1)
     base = section("baselines", lambda: baselines(bs, base_batch, forward, bar.set_postfix_str)[0])
     grad = section("gradient", lambda: gradient(bs))
@@ -758,6 +784,7 @@ def run(bs: BenchSettings, progress: bool = True) -> dict:
     comp = compile_times(bs, forward, grad, mc)
     for r in forward:
         r.pop("summary", None)
+        r.pop("call", None)
     result.update(forward=forward, baselines=base, gradient=grad, recompiles=rc, scaling=sc, levers=lv, mc=mc, compile_s=comp,
                   peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                   wall_s=time.perf_counter() - t_start, load_end=_load())
