@@ -6,6 +6,7 @@
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
     omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
     omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
+    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--T SECONDS] [--repeats K]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 """
@@ -146,6 +147,12 @@ def study_command(args) -> int:
     return 0
 
 
+def bench_command(args) -> int:
+    from tuning import bench
+
+    return bench.main(args)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnijax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -183,7 +190,24 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--export-configs", metavar="DIR", help="write the study config and each part's config into DIR, run nothing")
     st.add_argument("--quiet", action="store_true", help="no progress bars")
     st.set_defaults(func=study_command)
-    for sp in (s, m, e, t, st):
+    b = sub.add_parser("bench", help="benchmark rollouts, gradients and Monte Carlo against NumPy and scipy baselines")
+    b.add_argument("--out", default="runs/bench", help="output folder for bench.json, table.md, manifest.json")
+    b.add_argument("--quick", action="store_true", help="tiny sizes and a 0.5 s horizon (a smoke run of every section)")
+    b.add_argument("--sizes", type=int, nargs="+", help="batch sizes N of the forward rows (default 1 256 4096 65536)")
+    b.add_argument("--T", type=float, help="horizon [s] of the forward rows and baselines (default 45)")
+    b.add_argument("--repeats", type=int, help="timed runs per row, the best reported (default 3)")
+    b.add_argument("--baseline-n", type=int, help="N of the NumPy baseline and the multi-device row (default 4096)")
+    b.add_argument("--grad-batch", type=int, help="batch of the gradient measurement (default 256)")
+    b.add_argument("--grad-T", type=float, help="horizon [s] of the gradient measurement (default 45)")
+    b.add_argument("--dtypes", nargs="+", choices=["float32", "float64"], help="dtypes of the forward rows and baselines")
+    b.add_argument("--modes", nargs="+", choices=["continuous", "sampled"], help="controller modes of the forward rows")
+    b.add_argument("--sections", nargs="+", choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc"],
+                   help="what to measure besides the forward rows (default: all)")
+    b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
+    b.add_argument("--table", metavar="BENCH_JSON", help="print the tables of a saved bench.json (e.g. docs/bench.json) and exit")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=bench_command)
+    for sp in (s, m, e, t, st, b):
         sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
     from tuning import falsify  # its own arguments (tuning.falsify.add_parser)
 
