@@ -159,3 +159,19 @@ def test_counterexample_rounds_refuse_a_risk_they_cannot_average():
 def test_the_waveform_keys_cannot_be_distributions():
     with pytest.raises(C.ConfigError, match="disturbance.pwc_interval cannot be a distribution"):
         M.from_dict({"disturbance": {"pwc_interval": {"uniform": [0.5, 1.0]}}})
+
+
+def test_tune_with_counterexample_rounds_reports_the_worst_margin_before_and_after(tmp_path, capsys):
+    d = {**_PLANE, "tune": {"steps": 2, "batch": 4, "n_val": 4, "val_every": 1, "params": ["kb"]}}
+    cfg = tmp_path / "tune.toml"
+    M.write_toml(d, cfg)
+    out = tmp_path / "cegis"
+    args = ["tune", "--config", str(cfg), "--out", str(out), "--counterexample-rounds", "1",
+            "--falsify-starts", "2", "--falsify-steps", "2", "--quiet"]
+    assert cli.main(args) == 0
+    r = json.loads((out / "tune_rounds.json").read_text())
+    assert [h["round"] for h in r["rounds"]] == [0, 1] and r["counterexamples"] == 1
+    assert r["worst_margin_before"] == r["rounds"][0]["worst_margin"] and math.isfinite(r["worst_margin_after"])
+    assert r["rounds"][1]["gains"] != r["rounds"][0]["gains"]  # the round tuned k_b
+    assert json.loads((out / "manifest.json").read_text())["command"] == "tune --counterexample-rounds"
+    assert "before" in capsys.readouterr().out

@@ -113,6 +113,13 @@ def export_command(args) -> int:
 def tune_command(args) -> int:
     from tuning import tune
 
+    if args.counterexample_rounds:  # falsify -> tune -> falsify (tuning.falsify.counterexample_tuning)
+        from tuning import falsify
+
+        settings = falsify.FalsifySettings(starts=args.falsify_starts, steps=args.falsify_steps)
+        falsify.check_settings(settings)
+        return falsify.counterexample_command(args.config, args.out, args.counterexample_rounds, settings,
+                                              not args.quiet, "tune --counterexample-rounds")
     tuner = tune.Tuner.load(args.config, steps=args.steps)
     result = tuner.run(args.out, progress=not args.quiet)
     print(
@@ -180,6 +187,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="runs/tune", help="output folder; a rerun resumes (default: runs/tune)")
     t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--counterexample-rounds", type=int, default=0, metavar="R",
+                   help="R rounds of falsify -> tune: each adds the worst scenario found to the training set")
+    t.add_argument("--falsify-starts", type=int, default=32, help="random starts of each round's search (default 32)")
+    t.add_argument("--falsify-steps", type=int, default=20, help="gradient steps of each round's search (default 20)")
     t.set_defaults(func=tune_command)
     st = sub.add_parser("study", help="reproduce the paper and answer its open questions; writes a report")
     st.add_argument("--config", help="a study TOML (default: the built-in study, experiments/configs/study/study.toml)")

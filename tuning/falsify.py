@@ -597,19 +597,25 @@ def command(args) -> int:
 
 
 def _tune_command(args, settings, progress) -> int:
+    return counterexample_command(args.config, args.out, args.tune_rounds, settings, progress, "falsify --tune-rounds")
+
+
+def counterexample_command(config, out, rounds: int, settings: FalsifySettings, progress: bool, command: str) -> int:
+    """`omnijax falsify --tune-rounds R` and `omnijax tune --counterexample-rounds R`: the rounds of
+    `counterexample_tuning` on a tuning config, written to `out` with a manifest, and printed."""
     from tuning import outputs
 
-    tuner = _tune.Tuner.load(args.config)
-    out = Path(args.out)
-    r = counterexample_tuning(tuner, settings, args.tune_rounds, out, progress)
+    tuner = _tune.Tuner.load(config)
+    out = Path(out)
+    r = counterexample_tuning(tuner, settings, rounds, out, progress)
     outputs.write_json(out / "tune_rounds.json", r)
     resolved = tuner.resolved()
     resolved["falsify"] = dataclasses.asdict(settings)
-    outputs.write_json(out / "manifest.json", outputs.manifest("falsify --tune-rounds", resolved, seed=settings.seed))
+    outputs.write_json(out / "manifest.json", outputs.manifest(command, resolved, seed=settings.seed))
     for h in r["rounds"]:
         print(f"round {h['round']}: worst-case margin found {h['worst_margin']:.5g} with gains {h['gains']}")
     print(f"worst-case margin {r['worst_margin_before']:.5g} before, {r['worst_margin_after']:.5g} after "
-          f"{args.tune_rounds} round(s) of tuning with counterexamples; wrote {out}/tune_rounds.json, round_*/")
+          f"{rounds} round(s) of tuning with counterexamples; wrote {out}/tune_rounds.json, round_*/")
     return 0
 
 
