@@ -349,9 +349,9 @@ def baselines(bs: BenchSettings, batch: dict, forward: list, progress) -> tuple[
 # --------------------------------------------------------------------------------------------------
 
 
-def gradient(bs: BenchSettings) -> dict:
-    """One forward evaluation of the tuning cost against one value-and-gradient, reverse and forward
-    mode, on a batch of `grad_batch` scenarios of the tuning config over `grad_T`, float32."""
+def _gradient_tuner(bs: BenchSettings):
+    """The tuner of the tuning config on `grad_batch` scenarios over `grad_T`, float32, with its
+    starting parameters and first minibatch: what the gradient measurements evaluate."""
     from omnijax import config as _config
     from tuning import tune
 
@@ -360,7 +360,13 @@ def gradient(bs: BenchSettings) -> dict:
     d["tune"]["batch"] = bs.grad_batch
     tuner = tune.Tuner.from_dict(d)
     theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains), tuner.dtype)
-    idx = jnp.asarray(tuner.train_indices(0))
+    return tuner, theta, jnp.asarray(tuner.train_indices(0))
+
+
+def gradient(bs: BenchSettings) -> dict:
+    """One forward evaluation of the tuning cost against one value-and-gradient, reverse and forward
+    mode, on a batch of `grad_batch` scenarios of the tuning config over `grad_T`, float32."""
+    tuner, theta, idx = _gradient_tuner(bs)
     entries = {
         "forward_cost": jax.jit(lambda t, i: tuner._loss_and_aux(t, i)[0]),
         "reverse_value_and_grad": jax.jit(tuner._reverse),
@@ -543,15 +549,7 @@ def levers(bs: BenchSettings, batch: dict) -> dict:
     out["unroll"] = [dict(unroll=u, n=n, run_s=best[u], compile_s=compile_s[u], sample_steps_per_s=n * steps / best[u],
                           speedup=best[1] / best[u]) for u in fns]
 
-    from omnijax import config as _config
-    from tuning import tune
-
-    d = _config.read_toml(bs.tune_config)
-    d["sim"].update(T=bs.grad_T, dt=bs.dt, dtype="float32")
-    d["tune"]["batch"] = bs.grad_batch
-    tuner = tune.Tuner.from_dict(d)
-    theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains), tuner.dtype)
-    idx = jnp.asarray(tuner.train_indices(0))
+    tuner, theta, idx = _gradient_tuner(bs)
     fns, rows = {}, {}
     for ck in (True, False):
         tuner._settings = dataclasses.replace(tuner._settings, checkpoint=ck)

@@ -134,16 +134,12 @@ def tune_command(args) -> int:
 
 
 def study_command(args) -> int:
-    from tuning import montecarlo, study
+    from tuning import study
 
     st = study.load(args.config, args.scale) if args.config else study.from_dict(study.DEFAULT, args.scale)
     if args.export_configs:
-        folder = Path(args.export_configs)
-        folder.mkdir(parents=True, exist_ok=True)
-        montecarlo.write_toml(st.raw, folder / "study.toml", study.HEADER)
-        for name, tables in study.part_configs(st).items():
-            montecarlo.write_toml(tables, folder / name, study.PART_HEADERS[name.split("_d")[0].removesuffix(".toml")])
-        print(f"wrote {folder}/study.toml and the configs of its parts")
+        study.export_configs(st, args.export_configs)
+        print(f"wrote {args.export_configs}/study.toml and the configs of its parts")
         return 0
     study.run(st, args.out, only=args.only, progress=not args.quiet)
     print((Path(args.out) / "headline.md").read_text(), end="")

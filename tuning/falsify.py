@@ -574,7 +574,7 @@ def command(args) -> int:
     _config._number("--bisect", args.bisect, lo=0, strict=False, integer=True)
     progress = not args.quiet
     if args.tune_rounds:
-        return _tune_command(args, settings, progress)
+        return counterexample_command(args.config, args.out, args.tune_rounds, settings, progress, "falsify --tune-rounds")
     f = Falsifier(load(args.config), settings)
     result = f.run(progress=progress)
     result["measured_grad_cost"] = f.measured_grad_cost()
@@ -594,10 +594,6 @@ def command(args) -> int:
     print(f"wrote {args.out}/worst.toml (omnijax simulate --config {args.out}/worst.toml), result.json, manifest.json"
           + ("" if args.no_plots else ", worst_errors.png, worst_margins.png, budget.png"))
     return 0
-
-
-def _tune_command(args, settings, progress) -> int:
-    return counterexample_command(args.config, args.out, args.tune_rounds, settings, progress, "falsify --tune-rounds")
 
 
 def counterexample_command(config, out, rounds: int, settings: FalsifySettings, progress: bool, command: str) -> int:

@@ -183,25 +183,22 @@ class Evaluator:
         space, seed, settings = mc.space, mc.sampling.seed, cfg.settings
         base = dataclasses.replace(cfg, scenario=self.args[1])
 
+        def rollout(controller, args, u, noise_seed, save):
+            _, _, reference, bounds = args
+            scenario = _scenarios.scenario(base, space, _scenarios.values(space, u), noise_seed)
+            return _rollout.simulate(controller, scenario, reference, bounds, settings, save)
+
         def one(args, index, save):
-            controller, _, reference, bounds = args
             u, noise_seed = _scenarios.draw_u(seed, index, space.dim, dtype)
-            x = _scenarios.values(space, u)
-            scenario = _scenarios.scenario(base, space, x, noise_seed)
-            traj, summary = _rollout.simulate(controller, scenario, reference, bounds, settings, save)
-            return (u, x, noise_seed, summary) if not save else traj
+            traj, summary = rollout(args[0], args, u, noise_seed, save)
+            return (u, _scenarios.values(space, u), noise_seed, summary) if not save else traj
 
         def with_controller(args, controller, index):
-            _, _, reference, bounds = args
             u, noise_seed = _scenarios.draw_u(seed, index, space.dim, dtype)
-            scenario = _scenarios.scenario(base, space, _scenarios.values(space, u), noise_seed)
-            return _rollout.simulate(controller, scenario, reference, bounds, settings, False)[1]
+            return rollout(controller, args, u, noise_seed, False)[1]
 
         def from_u(args, u, noise_seed):
-            controller, _, reference, bounds = args
-            scenario = _scenarios.scenario(base, space, _scenarios.values(space, u), noise_seed)
-            _, summary = _rollout.simulate(controller, scenario, reference, bounds, settings, False)
-            return summary
+            return rollout(args[0], args, u, noise_seed, False)[1]
 
         self._summaries = jax.jit(jax.vmap(lambda a, i: one(a, i, False), in_axes=(None, 0)))
         self._from_u = jax.jit(jax.vmap(from_u, in_axes=(None, 0, 0)))
@@ -390,6 +387,35 @@ def report(mc: MonteCarlo, samples: dict) -> dict:
         "certificate": _stats.certificate(violations, n, mc.sampling.certify_eps, mc.sampling.certify_beta),
         "distributions": distributions(samples, conf),
     }
+
+
+def outcome(samples: dict, confidence: float, certify=None) -> dict:
+    """The statistics one row of a table needs, from `flatten_summary` arrays of one controller:
+    P(all constraints hold) with intervals, violations by family and at t = 0, tracking and torque
+    (position errors are the norm of the x, y components); certify = (eps, beta) adds a certificate."""
+    violated = samples["violated"].astype(bool)
+    n = int(violated.size)
+    pos_rms = np.hypot(samples["rms_error"][:, 0], samples["rms_error"][:, 1])
+    pos_final = np.hypot(samples["final_error"][:, 0], samples["final_error"][:, 1])
+    peak = samples["peak_torque"].max(axis=1)
+    out = {
+        "n": n,
+        "satisfaction": _stats.proportion(int(np.sum(~violated)), n, confidence),
+        # A start outside a barrier (z2(0) depends on k_a) is infeasible, not a closed-loop failure.
+        "violations_at_start": int(np.sum(violated & (samples["first_violation_time"] <= 0.0))),
+        "family_violations": {f: int(np.sum(samples[f"family_violated_{f}"])) for f in ("z1", "z2", "pose", "twist")},
+        "numerical_failures": int(np.sum(samples["failed"])),
+        "rms_position_error_mean": float(pos_rms.mean()),
+        "rms_position_error_p95": float(np.quantile(pos_rms, 0.95)),
+        "final_position_error_mean": float(pos_final.mean()),
+        "final_heading_error_mean": float(samples["final_error"][:, 2].mean()),
+        "peak_torque_mean": float(peak.mean()),
+        "peak_torque_p95": float(np.quantile(peak, 0.95)),
+        "worst_margin_min": float(samples["worst_margin"].min()),
+    }
+    if certify is not None:
+        out["certificate"] = _stats.certificate(int(np.sum(violated)), n, *certify)
+    return out
 
 
 def run(mc: MonteCarlo, out, devices=None, progress: bool = True, plots: bool = True) -> dict:

@@ -38,7 +38,6 @@ import numpy as np
 from omnijax import config as _config
 from omnijax import reference as _reference
 from tuning import montecarlo as _mc
-from tuning import stats as _stats
 from tuning import tune as _tune
 
 ConfigError = _config.ConfigError
@@ -195,16 +194,12 @@ class Study:
 
 
 def _scale_ranges(value, f):
-    """A number, a distribution table or a list of them with every bound multiplied by f."""
+    """A number, a distribution table or a list of them with every parameter multiplied by f (for
+    uniform, loguniform, normal and truncnormal alike this scales the random variable by f)."""
     if isinstance(value, list):
         return [_scale_ranges(v, f) for v in value]
     if isinstance(value, dict):
-        (kind, params), = value.items()
-        if kind in ("uniform", "loguniform"):
-            return {kind: [p * f for p in params]}
-        if kind == "normal":
-            return {kind: [params[0] * f, params[1] * f]}
-        return {kind: [p * f for p in params]}  # truncnormal: mean, std, lo, hi all scale
+        return {kind: [p * f for p in params] for kind, params in value.items()}
     return value * f
 
 
@@ -234,22 +229,40 @@ HEADER = """The built-in study of `omnijax study` (tuning.study.DEFAULT), writte
 omnijax study --export-configs experiments/configs/study
 Run: omnijax study --config experiments/configs/study/study.toml [--scale S] [--only PART ...]"""
 PART_HEADERS = {
-    "study_paper": "Part 1 of the study: the paper's Sect. 4 scenario. Run: omnijax simulate --config FILE",
-    "study_mc": "Part 2 of the study: Monte Carlo of the paper's gains. Run: omnijax mc --config FILE [--n N]",
-    "study_tune": "Part 3 of the study: tuning and test-set certification. Run: omnijax tune --config FILE",
-    **{f"study_{law}": f"Part 5 of the study: {label}, disturbance ranges x the factor in the\n"
-       "file name. Run: omnijax mc --config FILE [--n N]" for law, label in LAW_LABELS.items()},
+    "paper": "Part 1 of the study: the paper's Sect. 4 scenario. Run: omnijax simulate --config FILE",
+    "mc": "Part 2 of the study: Monte Carlo of the paper's gains. Run: omnijax mc --config FILE [--n N]",
+    "tune": "Part 3 of the study: tuning and test-set certification. Run: omnijax tune --config FILE",
+    "law": "Part 5 of the study: {label}, disturbance ranges x the factor in the\n"
+           "file name. Run: omnijax mc --config FILE [--n N]",
 }
 
 
 def part_configs(study: Study) -> dict[str, dict]:
     """Each part as a config the plain commands run: file name -> tables."""
+    return {name: tables for name, (tables, _) in _part_configs(study).items()}
+
+
+def _part_configs(study: Study) -> dict[str, tuple[dict, str]]:
     paper = {"sim": {"T": study.settings.paper_T}}
-    out = {"study_paper.toml": paper, "study_mc.toml": study.mc_tables, "study_tune.toml": study.tune_tables}
-    for law in LAW_LABELS:
+    out = {
+        "study_paper.toml": (paper, PART_HEADERS["paper"]),
+        "study_mc.toml": (study.mc_tables, PART_HEADERS["mc"]),
+        "study_tune.toml": (study.tune_tables, PART_HEADERS["tune"]),
+    }
+    for law, label in LAW_LABELS.items():
         for f in study.settings.disturbance_scale:
-            out[f"study_{law}_d{f:g}.toml"] = study.law_tables(law, f)
+            out[f"study_{law}_d{f:g}.toml"] = (study.law_tables(law, f), PART_HEADERS["law"].format(label=label))
     return out
+
+
+def export_configs(study: Study, folder) -> None:
+    """Write the study config (`study.toml`) and each part's config, with a header saying how to run
+    it, into `folder`."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    _mc.write_toml(study.raw, folder / "study.toml", HEADER)
+    for name, (tables, header) in _part_configs(study).items():
+        _mc.write_toml(tables, folder / name, header)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -277,32 +290,6 @@ def paper_claims(traj, summary, settled_after: float, barrier) -> dict:
         "final_error": np.asarray(summary.final_error).tolist(),
         "peak_torque_Nm": np.asarray(summary.peak_torque).tolist(),
     }
-
-
-def outcome(samples: dict, confidence: float, certify=None) -> dict:
-    """The statistics one row of a table needs, from `flatten_summary` arrays of one controller."""
-    violated = samples["violated"].astype(bool)
-    n = int(violated.size)
-    pos_rms = np.hypot(samples["rms_error"][:, 0], samples["rms_error"][:, 1])
-    pos_final = np.hypot(samples["final_error"][:, 0], samples["final_error"][:, 1])
-    peak = samples["peak_torque"].max(axis=1)
-    out = {
-        "n": n,
-        "satisfaction": _stats.proportion(int(np.sum(~violated)), n, confidence),
-        # A start outside a barrier (z2(0) depends on k_a) is infeasible, not a closed-loop failure.
-        "violations_at_start": int(np.sum(violated & (samples["first_violation_time"] <= 0.0))),
-        "family_violations": {f: int(np.sum(samples[f"family_violated_{f}"])) for f in ("z1", "z2", "pose", "twist")},
-        "numerical_failures": int(np.sum(samples["failed"])),
-        "rms_position_error_mean": float(pos_rms.mean()),
-        "rms_position_error_p95": float(np.quantile(pos_rms, 0.95)),
-        "final_position_error_mean": float(pos_final.mean()),
-        "final_heading_error_mean": float(samples["final_error"][:, 2].mean()),
-        "peak_torque_mean": float(peak.mean()),
-        "worst_margin_min": float(samples["worst_margin"].min()),
-    }
-    if certify is not None:
-        out["certificate"] = _stats.certificate(int(np.sum(violated)), n, *certify)
-    return out
 
 
 def _sweep(ev, controllers, n: int, start: int = 0) -> dict:
@@ -336,7 +323,7 @@ def part_mc(study: Study, out: Path, progress: bool) -> dict:
     mc = _mc.from_dict(study.mc_tables)
     result = _mc.run(mc, out, progress=progress, plots=True)
     samples = dict(np.load(out / "samples.npz"))
-    result["outcome"] = outcome(samples, mc.sampling.confidence, (mc.sampling.certify_eps, mc.sampling.certify_beta))
+    result["outcome"] = _mc.outcome(samples, mc.sampling.confidence, (mc.sampling.certify_eps, mc.sampling.certify_beta))
     return result
 
 
@@ -372,7 +359,7 @@ def part_sweeps(study: Study, out: Path, progress: bool) -> dict:
         cells = []
         for k, (a, b) in enumerate((a, b) for a in rows for b in cols):
             one = {key: v[k] for key, v in samples.items()}
-            cells.append({rname: a, cname: b, **outcome(one, conf)})
+            cells.append({rname: a, cname: b, **_mc.outcome(one, conf)})
         table = {"rows": {"name": rname, "values": list(rows)}, "cols": {"name": cname, "values": list(cols)}, "cells": cells}
         # Theorem 1's claim, measured: does the settled error fall with eps and rise with gamma_d?
         x_r = np.array([c[rname] for c in cells])
@@ -403,7 +390,7 @@ def part_baselines(study: Study, out: Path, progress: bool) -> dict:
             mc = _mc.from_dict(study.law_tables(law, f))
             ev = _mc.Evaluator(mc)
             samples = _sweep(ev, _mc.stack_controllers([mc.cfg.controller]), mc.sampling.n)
-            rows.append({"law": law, "disturbance_scale": f, **outcome({k: v[0] for k, v in samples.items()}, mc.sampling.confidence)})
+            rows.append({"law": law, "disturbance_scale": f, **_mc.outcome({k: v[0] for k, v in samples.items()}, mc.sampling.confidence)})
     study_plots.baselines(rows, LAW_LABELS, out / "baselines.png")
     return {"rows": rows}
 
@@ -417,7 +404,7 @@ def part_saturation(study: Study, out: Path, progress: bool) -> dict:
     levels = study.settings.torque_max
     n = study.settings.scaled("n_saturation", study.scale)
     samples = _sweep(ev, _mc.stack_controllers([c0._replace(torque_max=(t, t, t)) for t in levels]), n)
-    rows = [{"torque_max": t, **outcome({k: v[i] for k, v in samples.items()}, mc.sampling.confidence)} for i, t in enumerate(levels)]
+    rows = [{"torque_max": t, **_mc.outcome({k: v[i] for k, v in samples.items()}, mc.sampling.confidence)} for i, t in enumerate(levels)]
     study_plots.saturation(rows, out / "saturation.png")
     return {"n_per_level": n, "levels": rows}
 
@@ -460,10 +447,7 @@ def run(study: Study, out, only=None, progress: bool = True) -> dict:
             raise ConfigError(f"{out} holds a study of a different config or scale (fingerprint {old}, now {fp}): use another --out")
     else:
         outputs.write_json(state_path, {"fingerprint": fp})
-    configs = out / "configs"
-    configs.mkdir(exist_ok=True)
-    for name, tables in part_configs(study).items():
-        _mc.write_toml(tables, configs / name)
+    export_configs(study, out / "configs")
 
     results, timing = {}, {}
     bar = tqdm(only, desc="study", unit="part", disable=not progress)

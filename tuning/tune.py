@@ -400,28 +400,16 @@ class Tuner:
 
     def compare_on_test_set(self, tuned: Gains) -> dict:
         """The paper's (the config's) gains and the tuned ones on the same fresh test samples."""
-        from tuning import stats as _stats
 
         labelled = (("initial", self.mc.cfg.controller.gains), ("tuned", tuned))
         controllers = [self.mc.cfg.controller._replace(gains=Gains(*(np.asarray(x, float) for x in g))) for _, g in labelled]
         # Both gain sets in one compiled, sharded batch over the same test samples.
         batch = _mc.Evaluator(self.mc).summaries_for(_mc.stack_controllers(controllers), TEST_OFFSET, self.settings.n_test)
-        rows = {}
-        for k, (label, gains) in enumerate(labelled):
-            samples = {name: v[k] for name, v in batch.items()}
-            pos = np.hypot(samples["rms_error"][:, 0], samples["rms_error"][:, 1])
-            violations = int(np.sum(samples["violated"].astype(bool)))
-            p = _stats.proportion(len(pos) - violations, len(pos), self.mc.sampling.confidence)
-            rows[label] = {
-                "gains": _gain_columns(gains),
-                "rms_position_error_mean": float(pos.mean()),
-                "rms_position_error_p95": float(np.quantile(pos, 0.95)),
-                "peak_torque_mean": float(samples["peak_torque"].max(axis=1).mean()),
-                "peak_torque_p95": float(np.quantile(samples["peak_torque"].max(axis=1), 0.95)),
-                "worst_margin_min": float(samples["worst_margin"].min()),
-                "satisfaction": p,
-                "certificate": _stats.certificate(violations, len(pos), self.mc.sampling.certify_eps, self.mc.sampling.certify_beta),
-            }
+        certify = (self.mc.sampling.certify_eps, self.mc.sampling.certify_beta)
+        rows = {
+            label: {"gains": _gain_columns(gains), **_mc.outcome({k: v[i] for k, v in batch.items()}, self.mc.sampling.confidence, certify)}
+            for i, (label, gains) in enumerate(labelled)
+        }
         rows["test_index_range"] = [TEST_OFFSET, TEST_OFFSET + self.settings.n_test]
         return rows
 
