@@ -16,6 +16,7 @@ from typing import Generic, NamedTuple, TypeVar
 from jax.typing import ArrayLike
 
 from omnijax import barrier as _barrier
+from omnijax import vec3
 
 T = TypeVar("T")
 
@@ -41,10 +42,11 @@ class StateBounds(NamedTuple):
 
 
 def margins(z1, z2, x1, x2, k1, k2, bounds: StateBounds) -> Families:
-    """Normalised margins of every family at one time point; each field shape=(3,)."""
+    """Normalised margins of every family at one time point, of 3-vectors ((3,) arrays or
+    `Vec3`s); each field a `Vec3`."""
     return Families(
-        _barrier.margin(z1, k1),
-        _barrier.margin(z2, k2),
-        _barrier.margin(x1, bounds.pose_max),
-        _barrier.margin(x2, bounds.twist_max),
+        vec3.map(_barrier.margin, z1, k1),
+        vec3.map(_barrier.margin, z2, k2),
+        vec3.map(_barrier.margin, x1, bounds.pose_max),
+        vec3.map(_barrier.margin, x2, bounds.twist_max),
     )

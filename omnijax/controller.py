@@ -29,7 +29,9 @@ from jax.typing import ArrayLike
 
 from omnijax import barrier as _barrier
 from omnijax import robot as _robot
+from omnijax import vec3
 from omnijax.reference import RefPoint
+from omnijax.vec3 import Vec3
 
 _INF3 = (float("inf"),) * 3
 LAWS = ("blf", "quadratic", "no_adaptation")
@@ -62,16 +64,16 @@ class Controller(NamedTuple):
 
 
 class Errors(NamedTuple):
-    """The tracking errors of one state at one time; each shape=(3,)."""
+    """The tracking errors of one state at one time; each a `Vec3`."""
 
-    z1: jnp.ndarray
-    z2: jnp.ndarray
-    alpha1: jnp.ndarray
+    z1: Vec3
+    z2: Vec3
+    alpha1: Vec3
 
 
 def errors(ref: RefPoint, x1, x2, cos_t, sin_t, ka) -> Errors:
     """z1, alpha1 and z2 of Sect. 3 for pose x1, twist x2 and cos/sin of theta = x1[2]."""
-    z1 = x1 - ref.pos
+    z1 = vec3.of(x1) - ref.pos
     alpha1 = _robot.world_to_body(ref.vel - ka * z1, cos_t, sin_t)
     return Errors(z1, x2 - alpha1, alpha1)
 
@@ -81,8 +83,8 @@ def blf_law(
     gains: Gains,
     barrier: Barrier,
     ref: RefPoint,
-    x1: jnp.ndarray,
-    x2: jnp.ndarray,
+    x1,
+    x2,
     d_hat: jnp.ndarray,
     cos_t: jnp.ndarray,
     sin_t: jnp.ndarray,
@@ -94,47 +96,49 @@ def blf_law(
       coef: the controller's nominal `Coefficients` (not the plant's).
       gains, barrier: see `Gains`, `Barrier`.
       ref: the reference at this time.
-      x1, x2: pose and twist, shape=(3,); d_hat: the disturbance-bound estimate, shape=().
+      x1, x2: pose and twist, 3-vectors ((3,) arrays or `Vec3`s); d_hat: the disturbance-bound
+        estimate, shape=().
       cos_t, sin_t: cos and sin of theta = x1[2], shared with the kinematics by the caller.
       law: "blf" | "quadratic" | "no_adaptation" (static; see the module docstring).
 
     Returns:
-      (tau [N m] shape=(3,), d_hat' shape=(), `Errors`). The torque is not yet saturated.
+      (tau [N m] `Vec3`, d_hat' shape=(), `Errors` of `Vec3`s). The torque is not yet saturated.
     """
     if law not in LAWS:
         raise ValueError(f"sim.law = {law!r} must be one of {LAWS}")
     ka, kb = gains.ka, gains.kb
+    x2 = vec3.of(x2)
     e = errors(ref, x1, x2, cos_t, sin_t, ka)
     if law == "quadratic":  # no barrier in the law: the errors as they are
         z1, z2 = e.z1, e.z2
     else:  # clipped copies feed every barrier term: finite even in a step the rollout will reject
-        z1 = _barrier.clip_to_barrier(e.z1, barrier.k1)
-        z2 = _barrier.clip_to_barrier(e.z2, barrier.k2)
+        z1 = vec3.map(_barrier.clip_to_barrier, e.z1, barrier.k1)
+        z2 = vec3.map(_barrier.clip_to_barrier, e.z2, barrier.k2)
 
     # alpha1' with Jdot^T w = omega (-s w0 + c w1, -c w0 - s w1, 0) and z1' = J x2 - x1d'.
     w = ref.vel - ka * z1
-    omega = x2[2]
-    jdot_t_w = omega * jnp.stack([-sin_t * w[0] + cos_t * w[1], -cos_t * w[0] - sin_t * w[1], 0.0 * w[2]])
+    omega = x2.z
+    jdot_t_w = Vec3(omega * (-sin_t * w.x + cos_t * w.y), omega * (-cos_t * w.x - sin_t * w.y), 0.0 * w.z)
     z1_dot = _robot.body_to_world(x2, cos_t, sin_t) - ref.vel
     alpha1_dot = jdot_t_w + _robot.world_to_body(ref.acc - ka * z1_dot, cos_t, sin_t)
 
-    tanh_z2 = jnp.tanh(gains.eps * z2)
+    tanh_z2 = vec3.map(jnp.tanh, gains.eps * z2)
     if law == "quadratic":
         h = _robot.world_to_body(z1, cos_t, sin_t)  # cancels z1^T J z2 of V1'
-        d_hat_dot = jnp.sum(z2 * tanh_z2) - gains.gamma_d * d_hat
+        d_hat_dot = (z2 * tanh_z2).sum() - gains.gamma_d * d_hat
     else:
-        gap1 = _barrier.gap(z1, barrier.k1)
-        gap2 = _barrier.gap(z2, barrier.k2)
+        gap1 = vec3.map(_barrier.gap, z1, barrier.k1)
+        gap2 = vec3.map(_barrier.gap, z2, barrier.k2)
         # h of (10): h = (k2^2 - z2^2) * J^T (z1 / (k1^2 - z1^2)), componentwise.
         h = gap2 * _robot.world_to_body(z1 / gap1, cos_t, sin_t)
-        d_hat_dot = jnp.sum(z2 * tanh_z2 / gap2) - gains.gamma_d * d_hat  # (12)
+        d_hat_dot = (z2 * tanh_z2 / gap2).sum() - gains.gamma_d * d_hat  # (12)
     if law == "no_adaptation":
         d_hat, d_hat_dot = jnp.zeros_like(d_hat), jnp.zeros_like(d_hat_dot)
     v = kb * z2 + coef.A * x2 + coef.a2 * _robot.coriolis(x2) + d_hat * tanh_z2 + h - alpha1_dot
-    tau = -(coef.B_inv @ v)  # (10)
+    tau = -vec3.matvec(coef.B_inv, v)  # (10)
     return tau, d_hat_dot, e
 
 
-def saturate(tau: jnp.ndarray, torque_max: jnp.ndarray) -> jnp.ndarray:
+def saturate(tau, torque_max) -> Vec3:
     """Per-wheel limit |tau_i| <= torque_max_i; the identity where torque_max is inf."""
-    return jnp.clip(tau, -torque_max, torque_max)
+    return vec3.map(lambda t, m: jnp.clip(t, -m, m), tau, torque_max)

@@ -27,8 +27,10 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
-from omnijax import trig as _trig
 from jax.typing import ArrayLike
+
+from omnijax import trig as _trig
+from omnijax.vec3 import Vec3
 
 _ZERO3 = (0.0, 0.0, 0.0)
 
@@ -52,18 +54,27 @@ class Disturbance(NamedTuple):
 
     def __call__(self, t: jnp.ndarray) -> jnp.ndarray:
         """d(t), shape=(3,), for one scalar time t."""
-        d = self.bias + self.amp * _trig.cos(self.freq * t + self.phase)
-        d = d + jnp.where(t >= self.step_time, self.step_size, jnp.zeros_like(self.step_size))
-        noise = jnp.sum(self.noise_amp * _trig.cos(self.noise_freq * t + self.noise_phase), axis=-1)
-        return d + noise + self._pwc(t)
+        return self.components(t).array()
 
-    def _pwc(self, t):
-        m = np.shape(self.pwc)[-1]  # static: M = 0 adds nothing (and indexes nothing)
-        if m == 0:
-            return jnp.zeros_like(self.bias)
-        # The clip keeps t < 0 and t past the last interval on the first and the last value.
-        j = jnp.clip(jnp.floor(t / self.pwc_interval), 0, m - 1).astype(jnp.int32)
-        return self.pwc[:, j]
+    def components(self, t: jnp.ndarray) -> Vec3:
+        """d(t) for one scalar time t as a `Vec3`, one component per channel.
+
+        Each channel is computed on its own row of the coefficients, so that the rollout can hold
+        them as `Vec3`s (`omnijax.vec3.split`) and never slice a batched array inside its loop.
+        """
+        return Vec3(*(self._channel(i, t) for i in range(3)))
+
+    def _channel(self, i: int, t):
+        d = self.bias[i] + self.amp[i] * _trig.cos(self.freq[i] * t + self.phase[i])
+        d = d + jnp.where(t >= self.step_time, self.step_size[i], jnp.zeros_like(self.step_size[i]))
+        if np.shape(self.noise_amp[i])[-1]:  # static: K = 0 adds nothing
+            d = d + jnp.sum(self.noise_amp[i] * _trig.cos(self.noise_freq[i] * t + self.noise_phase[i]))
+        m = np.shape(self.pwc[i])[-1]  # static: M = 0 adds nothing (and indexes nothing)
+        if m:
+            # The clip keeps t < 0 and t past the last interval on the first and the last value.
+            j = jnp.clip(jnp.floor(t / self.pwc_interval), 0, m - 1).astype(jnp.int32)
+            d = d + self.pwc[i][j]
+        return d
 
 
 def band_limited_noise(key, std: ArrayLike, cutoff: float, n_terms: int, dtype=None):

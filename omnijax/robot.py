@@ -10,6 +10,8 @@ x2 = (v_x, v_y, omega) the twist in the body frame [m/s, m/s, rad/s], tau the th
 with A = diag(a1, a1, a3), S(x2) = (omega v_y, -omega v_x, 0) and the coefficients a1, a2, a3, b1, b2
 derived from the physical parameters below. The model's errors Delta A, Delta a2, Delta B of the paper
 enter by giving the plant and the controller different `RobotParams`.
+
+The functions of the motion take 3-vectors as (3,) arrays or `omnijax.vec3.Vec3`s and return `Vec3`s.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 from jax.typing import ArrayLike
+
+from omnijax import vec3
+from omnijax.vec3 import Vec3
 
 SQRT3 = 3.0**0.5
 
@@ -101,25 +106,30 @@ def rotation(cos_t: jnp.ndarray, sin_t: jnp.ndarray) -> jnp.ndarray:
     )
 
 
-def coriolis(x2: jnp.ndarray) -> jnp.ndarray:
-    """S(x2) = (omega v_y, -omega v_x, 0) of eq. (3); shape=(3,)."""
-    vx, vy, w = x2[0], x2[1], x2[2]
-    return jnp.stack([w * vy, -w * vx, jnp.zeros_like(w)])
+def coriolis(x2) -> Vec3:
+    """S(x2) = (omega v_y, -omega v_x, 0) of eq. (3)."""
+    vx, vy, w = vec3.of(x2)
+    return Vec3(w * vy, -w * vx, jnp.zeros_like(w))
 
 
-def body_to_world(x2: jnp.ndarray, cos_t: jnp.ndarray, sin_t: jnp.ndarray) -> jnp.ndarray:
-    """J(theta) x2 written out (no 3x3 matrix product in the hot loop); shape=(3,)."""
-    vx, vy, w = x2[0], x2[1], x2[2]
-    return jnp.stack([cos_t * vx - sin_t * vy, sin_t * vx + cos_t * vy, w])
+def body_to_world(x2, cos_t, sin_t) -> Vec3:
+    """J(theta) x2 written out (no 3x3 matrix product in the hot loop)."""
+    vx, vy, w = vec3.of(x2)
+    return Vec3(cos_t * vx - sin_t * vy, sin_t * vx + cos_t * vy, w)
 
 
-def world_to_body(v: jnp.ndarray, cos_t: jnp.ndarray, sin_t: jnp.ndarray) -> jnp.ndarray:
-    """J(theta)^T v written out; shape=(3,)."""
-    return jnp.stack([cos_t * v[0] + sin_t * v[1], -sin_t * v[0] + cos_t * v[1], v[2]])
+def world_to_body(v, cos_t, sin_t) -> Vec3:
+    """J(theta)^T v written out."""
+    v0, v1, v2 = vec3.of(v)
+    return Vec3(cos_t * v0 + sin_t * v1, -sin_t * v0 + cos_t * v1, v2)
 
 
-def acceleration(
-    coef: Coefficients, x2: jnp.ndarray, tau: jnp.ndarray, d: jnp.ndarray
-) -> jnp.ndarray:
-    """x2' of eq. (4): A x2 + a2 S(x2) + B tau + d; every argument and the result shape=(3,)."""
-    return coef.A * x2 + coef.a2 * coriolis(x2) + coef.B @ tau + d
+def acceleration(coef: Coefficients, x2, tau, d) -> Vec3:
+    """x2' of eq. (4): A x2 + a2 S(x2) + B tau + d; x2, tau, d and the result are 3-vectors."""
+    return coef.A * vec3.of(x2) + coef.a2 * coriolis(x2) + vec3.matvec(coef.B, tau) + d
+
+
+def as_components(coef: Coefficients) -> Coefficients:
+    """The coefficients with A as a `Vec3` and B, B_inv as `Vec3`s of rows, the layout of the
+    rollout's time loop (see `omnijax.vec3`); `acceleration` and the controller accept both."""
+    return coef._replace(A=vec3.of(coef.A), B=vec3.matrix(coef.B), B_inv=vec3.matrix(coef.B_inv))

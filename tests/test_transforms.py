@@ -116,3 +116,27 @@ def test_torque_limit_is_respected(mode):
     assert np.abs(np.asarray(traj.tau)).max() <= limit + 1e-12
     assert np.isclose(np.asarray(s.peak_torque).max(), limit)
     assert np.all(np.isfinite(np.asarray(traj.pose)))
+
+
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_fusion_boundaries_change_no_result_or_gradient(mode):
+    """`SimSettings.fusion_boundaries` only changes how XLA fuses the step: the same trajectory,
+    summary and gradient (to rounding) with and without, under vmap."""
+    sc = _scenarios(3)
+    period = 0.02 if mode == "sampled" else None
+    out = {}
+    for fb in (True, False):
+        s = oj.SimSettings(T=1.0, mode=mode, control_period=period, fusion_boundaries=fb)
+
+        def cost(ka, sc_i, s=s):
+            _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), sc_i, settings=s, save_trajectory=False)
+            return jnp.sum(summ.rms_error)
+
+        ka = jnp.array([1.5, 1.4, 1.6])
+        traj, summ = jax.vmap(lambda x: oj.simulate(scenario=x, settings=s), in_axes=(_axes(sc),))(sc)
+        grad = jax.vmap(jax.grad(cost), in_axes=(None, _axes(sc)))(ka, sc)
+        out[fb] = (traj, summ, grad)
+    for a, b in zip(jtu.tree_leaves(out[True]), jtu.tree_leaves(out[False])):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="sim.fusion_boundaries"):
+        oj.SimSettings(fusion_boundaries=1)

@@ -29,7 +29,8 @@ Sections of the result (`run`; also `bench.json` and `table.md` in --out, with `
   scaling    run time against N (the forward rows) and against T (a few horizons at N =
              scaling_n): the log-log slope, 1 for linear.
   levers     static settings against their defaults, run in turn in the same rounds: the scan's
-             unroll (forward), jax.checkpoint on each step (reverse-mode gradient).
+             unroll (forward), XLA fusion boundaries (`SimSettings.fusion_boundaries`, forward
+             and reverse-mode gradient), jax.checkpoint on each step (reverse-mode gradient).
   mc         `omnijax mc` end to end (`tuning.montecarlo.run`, no plots) on the Monte Carlo config
              at a few N, and the time 10^6 scenarios would take at the largest N's throughput.
   goals      each goal of the benchmark issue against the measurement.
@@ -534,8 +535,9 @@ def interleaved(fns: dict, repeats: int) -> dict:
 
 def levers(bs: BenchSettings, batch: dict) -> dict:
     """The static levers of the rollout, each against its default in the same rounds
-    (`interleaved`): the scan's `unroll` (forward, float32, continuous, N = baseline_n), and
-    `jax.checkpoint` on each step for the reverse-mode gradient (time and XLA's peak memory)."""
+    (`interleaved`): the scan's `unroll` (forward, float32, continuous, N = baseline_n), the fusion
+    boundaries (forward, and the reverse-mode gradient), and `jax.checkpoint` on each step for the
+    reverse-mode gradient (time and XLA's peak memory)."""
     out = {}
     args = _bn.jax_inputs(batch, "float32")
     n = len(batch["pose"])
@@ -549,17 +551,33 @@ def levers(bs: BenchSettings, batch: dict) -> dict:
     out["unroll"] = [dict(unroll=u, n=n, run_s=best[u], compile_s=compile_s[u], sample_steps_per_s=n * steps / best[u],
                           speedup=best[1] / best[u]) for u in fns]
 
-    tuner, theta, idx = _gradient_tuner(bs)
-    fns, rows = {}, {}
-    for ck in (True, False):
-        tuner._settings = dataclasses.replace(tuner._settings, checkpoint=ck)
-        tuner._loss_and_aux = tuner._build_loss()
-        compiled, c_s = aot(jax.jit(tuner._reverse), theta, idx)
-        jax.block_until_ready(compiled(theta, idx))
-        fns[ck] = lambda c=compiled: jax.block_until_ready(c(theta, idx))
-        rows[ck] = dict(checkpoint=ck, compile_s=c_s, peak_bytes=peak_bytes(compiled))
+    fns, compile_s = {}, {}
+    for fb in (True, False):
+        settings = sim_settings(bs, "float32", "continuous", fusion_boundaries=fb)
+        compiled, compile_s[fb] = aot(_bn.batched_simulate(settings), *args)
+        jax.block_until_ready(compiled(*args))
+        fns[fb] = lambda c=compiled: jax.block_until_ready(c(*args))
     best = interleaved(fns, bs.repeats)
-    out["checkpoint"] = [rows[ck] | dict(run_s=best[ck], batch=bs.grad_batch, T=bs.grad_T) for ck in rows]
+    out["fusion_boundaries_forward"] = [
+        dict(fusion_boundaries=fb, n=n, run_s=best[fb], compile_s=compile_s[fb],
+             sample_steps_per_s=n * steps / best[fb], speedup=best[True] / best[fb]) for fb in fns
+    ]
+
+    def reverse_rows(key, values):
+        tuner, theta, idx = _gradient_tuner(bs)
+        fns, rows = {}, {}
+        for v in values:
+            tuner._settings = dataclasses.replace(tuner._settings, **{key: v})
+            tuner._loss_and_aux = tuner._build_loss()
+            compiled, c_s = aot(jax.jit(tuner._reverse), theta, idx)
+            jax.block_until_ready(compiled(theta, idx))
+            fns[v] = lambda c=compiled: jax.block_until_ready(c(theta, idx))
+            rows[v] = {key: v, "compile_s": c_s, "peak_bytes": peak_bytes(compiled)}
+        best = interleaved(fns, bs.repeats)
+        return [rows[v] | dict(run_s=best[v], batch=bs.grad_batch, T=bs.grad_T) for v in rows]
+
+    out["checkpoint"] = reverse_rows("checkpoint", (True, False))
+    out["fusion_boundaries_reverse"] = reverse_rows("fusion_boundaries", (True, False))
     out["load"] = _load()
     return out
 
@@ -708,6 +726,15 @@ def markdown(result: dict) -> str:
         for r in lv["unroll"]:
             lines.append(f"| scan unroll (forward float32, N={r['n']}) | {r['unroll']} | {r['run_s']:.3g} | {r['compile_s']:.3g} "
                          f"| {r['speedup']:.2f}x vs unroll 1 | - |")
+        for r in lv.get("fusion_boundaries_forward", []):
+            lines.append(f"| fusion boundaries (forward float32, N={r['n']}) | {r['fusion_boundaries']} | {r['run_s']:.3g} "
+                         f"| {r['compile_s']:.3g} | {r['speedup']:.2f}x vs on | - |")
+        rev = lv.get("fusion_boundaries_reverse", [])
+        for r in rev:
+            base = next(x for x in rev if x["fusion_boundaries"])
+            mem = "-" if r["peak_bytes"] is None else f"{r['peak_bytes'] / 2**20:.1f}"
+            lines.append(f"| fusion boundaries (reverse gradient, batch {r['batch']} x {r['T']:g} s) | {r['fusion_boundaries']} "
+                         f"| {r['run_s']:.3g} | {r['compile_s']:.3g} | {base['run_s'] / r['run_s']:.2f}x vs on | {mem} |")
         base_ck = next(r for r in lv["checkpoint"] if r["checkpoint"])
         for r in lv["checkpoint"]:
             mem = "-" if r["peak_bytes"] is None else f"{r['peak_bytes'] / 2**20:.1f}"

@@ -22,6 +22,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from omnijax import vec3
+
 TERMS = ("tracking", "barrier", "effort", "state")
 
 
@@ -52,16 +54,19 @@ class CostWeights:
     def __call__(self, rec, barrier, bounds) -> jnp.ndarray:
         """The four *unweighted* integrands at one time point, shape=(4,) (see `TERMS`).
 
-        rec: the rollout's record at one point (fields z1, z2, pose, twist, tau of shape (3,));
+        rec: the rollout's record at one point (fields z1, z2, pose, twist, tau: 3-vectors, `Vec3`s
+        in the rollout or (3,) arrays);
         barrier: the controller's `Barrier`; bounds: the `StateBounds`. The squared margins
         1 - (z/k)^2 are smooth where the normalised 1 - |z|/k is not (at z = 0).
         """
-        w = jnp.asarray(self.tracking_w, rec.z1.dtype)
-        b = lambda x, k: jnp.sum(relaxed_log_barrier(1.0 - (x / k) ** 2, self.delta))  # noqa: E731
-        tracking = jnp.sum(w * rec.z1**2)
-        blf = b(rec.z1, barrier.k1) + b(rec.z2, barrier.k2)
-        effort = jnp.sum(rec.tau**2)
-        state = b(rec.pose, bounds.pose_max) + b(rec.twist, bounds.twist_max)
+        def b(x, k):
+            return vec3.map(lambda q: relaxed_log_barrier(q, self.delta), 1.0 - (x / k) ** 2).sum()
+
+        z1 = vec3.of(rec.z1)
+        tracking = (self.tracking_w * z1**2).sum()
+        blf = b(z1, barrier.k1) + b(vec3.of(rec.z2), barrier.k2)
+        effort = (vec3.of(rec.tau) ** 2).sum()
+        state = b(vec3.of(rec.pose), bounds.pose_max) + b(vec3.of(rec.twist), bounds.twist_max)
         return jnp.stack([tracking, blf, effort, state])
 
     @property

@@ -116,8 +116,8 @@ class SoftMin:
 
     def __call__(self, rec, barrier, bounds) -> jnp.ndarray:
         m = _constraints.margins(rec.z1, rec.z2, rec.pose, rec.twist, barrier.k1, barrier.k2, bounds)
-        m = jnp.concatenate([getattr(m, f) for f in self.families])
-        return jnp.sum(jnp.exp(-jnp.maximum(m, M_FLOOR) / self.temperature))[None]
+        terms = [jnp.exp(-jnp.maximum(c, M_FLOOR) / self.temperature) for f in self.families for c in getattr(m, f)]
+        return sum(terms)[None]
 
     @property
     def components(self) -> int:
