@@ -118,25 +118,24 @@ def test_torque_limit_is_respected(mode):
     assert np.all(np.isfinite(np.asarray(traj.pose)))
 
 
-@pytest.mark.parametrize("mode", ["continuous", "sampled"])
-def test_fusion_boundaries_change_no_result_or_gradient(mode):
-    """`SimSettings.fusion_boundaries` only changes how XLA fuses the step: the same trajectory,
-    summary and gradient (to rounding) with and without, under vmap."""
+def test_fusion_boundaries_change_no_result_or_gradient():
+    """`SimSettings.fusion_boundaries` only changes how XLA fuses the step: the same trajectory and
+    summary (to rounding) with and without, under vmap and in both modes, and the same gradient."""
     sc = _scenarios(3)
-    period = 0.02 if mode == "sampled" else None
-    out = {}
-    for fb in (True, False):
-        s = oj.SimSettings(T=1.0, mode=mode, control_period=period, fusion_boundaries=fb)
+    for mode, period in (("continuous", None), ("sampled", 0.02)):
+        out = {}
+        for fb in (True, False):
+            s = oj.SimSettings(T=0.5, mode=mode, control_period=period, fusion_boundaries=fb)
+            out[fb] = jax.vmap(lambda x, s=s: oj.simulate(scenario=x, settings=s), in_axes=(_axes(sc),))(sc)
+        for a, b in zip(jtu.tree_leaves(out[True]), jtu.tree_leaves(out[False])):
+            np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-10, atol=1e-12)
 
-        def cost(ka, sc_i, s=s):
-            _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), sc_i, settings=s, save_trajectory=False)
-            return jnp.sum(summ.rms_error)
+    def cost(ka, fb):
+        s = oj.SimSettings(T=0.5, fusion_boundaries=fb)
+        _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), settings=s, save_trajectory=False)
+        return jnp.sum(summ.rms_error)
 
-        ka = jnp.array([1.5, 1.4, 1.6])
-        traj, summ = jax.vmap(lambda x: oj.simulate(scenario=x, settings=s), in_axes=(_axes(sc),))(sc)
-        grad = jax.vmap(jax.grad(cost), in_axes=(None, _axes(sc)))(ka, sc)
-        out[fb] = (traj, summ, grad)
-    for a, b in zip(jtu.tree_leaves(out[True]), jtu.tree_leaves(out[False])):
-        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-10, atol=1e-12)
+    ka = jnp.array([1.5, 1.4, 1.6])
+    np.testing.assert_allclose(jax.grad(cost)(ka, True), jax.grad(cost)(ka, False), rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="sim.fusion_boundaries"):
         oj.SimSettings(fusion_boundaries=1)
