@@ -93,9 +93,9 @@ def of(v) -> Vec3:
     """A `Vec3` of a 3-vector (a `Vec3`, or an array or sequence of leading dimension 3)."""
     if isinstance(v, Vec3):
         return v
-    if np.ndim(v) == 0 or np.shape(v)[0] != 3:
+    if np.ndim(v) == 0:
         raise ValueError(f"a 3-vector needs a leading dimension of 3, got shape {np.shape(v)}")
-    return Vec3(v[0], v[1], v[2])
+    return Vec3(*_parts(v))
 
 
 def map(fn: Callable, *args) -> Vec3:  # noqa: A001 (the tree_map of 3-vectors)

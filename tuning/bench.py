@@ -541,27 +541,21 @@ def levers(bs: BenchSettings, batch: dict) -> dict:
     out = {}
     args = _bn.jax_inputs(batch, "float32")
     n = len(batch["pose"])
-    fns, compile_s = {}, {}
-    for u in (1, 2, 4):
-        compiled, compile_s[u] = aot(_bn.batched_simulate(sim_settings(bs, "float32", "continuous", unroll=u)), *args)
-        jax.block_until_ready(compiled(*args))
-        fns[u] = lambda c=compiled: jax.block_until_ready(c(*args))
-    best = interleaved(fns, bs.repeats)
     steps = int(round(bs.T / bs.dt))
-    out["unroll"] = [dict(unroll=u, n=n, run_s=best[u], compile_s=compile_s[u], sample_steps_per_s=n * steps / best[u],
-                          speedup=best[1] / best[u]) for u in fns]
 
-    fns, compile_s = {}, {}
-    for fb in (True, False):
-        settings = sim_settings(bs, "float32", "continuous", fusion_boundaries=fb)
-        compiled, compile_s[fb] = aot(_bn.batched_simulate(settings), *args)
-        jax.block_until_ready(compiled(*args))
-        fns[fb] = lambda c=compiled: jax.block_until_ready(c(*args))
-    best = interleaved(fns, bs.repeats)
-    out["fusion_boundaries_forward"] = [
-        dict(fusion_boundaries=fb, n=n, run_s=best[fb], compile_s=compile_s[fb],
-             sample_steps_per_s=n * steps / best[fb], speedup=best[True] / best[fb]) for fb in fns
-    ]
+    def forward_rows(key, values):
+        fns, compile_s = {}, {}
+        for v in values:
+            settings = sim_settings(bs, "float32", "continuous", **{key: v})
+            compiled, compile_s[v] = aot(_bn.batched_simulate(settings), *args)
+            jax.block_until_ready(compiled(*args))
+            fns[v] = lambda c=compiled: jax.block_until_ready(c(*args))
+        best = interleaved(fns, bs.repeats)
+        return [{key: v, "n": n, "run_s": best[v], "compile_s": compile_s[v],
+                 "sample_steps_per_s": n * steps / best[v], "speedup": best[values[0]] / best[v]} for v in values]
+
+    out["unroll"] = forward_rows("unroll", (1, 2, 4))
+    out["fusion_boundaries_forward"] = forward_rows("fusion_boundaries", (True, False))
 
     def reverse_rows(key, values):
         tuner, theta, idx = _gradient_tuner(bs)
