@@ -1,4 +1,4 @@
-"""Barrier terms of the BLFs (7) and (9), and signed constraint margins.
+"""The barriers of the BLFs (7) and (9): their widths (`Barrier`), the guarded terms, signed margins.
 
 The barrier Lyapunov function V = (1/2) log(k^2 / (k^2 - z^2)) is defined only for |z| < k: its
 derivative carries 1 / (k^2 - z^2), which changes sign at the barrier and is infinite on it. A
@@ -15,11 +15,21 @@ exactly the paper's; states beyond it are counted as violations by the rollout a
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 # Normalised margin 1 - |z|/k below which barrier terms are evaluated at the clipped error. 1e-6 is
 # far below any margin a sane closed loop gets near, and still resolved in float32 (eps ~ 1.2e-7).
 MARGIN_FLOOR = 1e-6
+
+
+class Barrier(NamedTuple):
+    """Barrier widths of (7) and (9), shape=(3,) each; the paper's consistent set by default."""
+
+    k1: ArrayLike = (0.6, 0.3, 0.8)  # bounds on |z1| [m, m, rad]
+    k2: ArrayLike = (1.2, 1.2, 1.2)  # bounds on |z2| [m/s, m/s, rad/s]
 
 
 def clip_to_barrier(z: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:

@@ -2,7 +2,7 @@
 
 `load(path)` reads a TOML file with the standard library's tomllib; `from_dict(d)` builds and checks
 a `SimConfig` from its tables. Every key is optional and defaults to the paper's value (Sect. 4 of the
-seed paper, with the consistent barrier set of `../shared/docs/paper-notes.md`). `validate` checks
+seed paper, with the consistent barrier set: see docs/decisions.md). `validate` checks
 already-built objects with the same messages, for users of the Python API.
 
 Errors are `ConfigError` (a ValueError) whose message names the field, the value and the bound, e.g.
@@ -23,13 +23,16 @@ import numpy as np
 from omnijax import constraints as _constraints
 from omnijax import controller as _controller
 from omnijax import disturbance as _disturbance
+from omnijax import integrators as _integrators
 from omnijax import reference as _reference
 from omnijax import robot as _robot
 from omnijax import rollout as _rollout
+from omnijax import scenario as _scenario
+from omnijax import schema
+from omnijax import settings as _settings
+from omnijax.schema import ConfigError, check_keys, fail, number
 
-
-class ConfigError(ValueError):
-    """A user input that is out of range, of the wrong type or unknown; the message says which."""
+__all__ = ["ConfigError", "SimConfig", "default_bounds", "from_dict", "load", "read_toml", "validate"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,10 +40,10 @@ class SimConfig:
     """Everything `omnijax.simulate` takes, built from a config, plus the resolved config itself."""
 
     controller: _controller.Controller
-    scenario: _rollout.Scenario
+    scenario: _scenario.Scenario
     reference: Any
     bounds: _constraints.StateBounds
-    settings: _rollout.SimSettings
+    settings: _settings.SimSettings
     resolved: dict  # every table and key, defaults filled in; JSON-serialisable
 
     def simulate(self, save_trajectory: bool = True):
@@ -51,160 +54,105 @@ class SimConfig:
 
 
 # ----------------------------------------------------------------------------------------------------
-# Field checks. Each returns the parsed value or raises ConfigError naming `path`.
-
-
-def _fail(path, value, bound):
-    raise ConfigError(f"{path} = {value!r} {bound}")
-
-
-def _number(path, value, *, lo=None, strict=True, integer=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(path, value, "must be a number" if not integer else "must be an integer")
-    if integer and not isinstance(value, int):
-        _fail(path, value, "must be an integer")
-    if not math.isfinite(value):
-        _fail(path, value, "must be finite (no NaN or inf)")
-    if lo is not None and (value <= lo if strict else value < lo):
-        _fail(path, value, f"must be {'>' if strict else '>='} {lo}")
-    return value if integer else float(value)
-
-
-def _vector(path, value, n=3, **kw):
-    if not isinstance(value, (list, tuple)):
-        _fail(path, value, f"must be a list of {n} numbers")
-    if len(value) != n:
-        _fail(path, value, f"must have exactly {n} entries, not {len(value)}")
-    return [_number(f"{path}[{i}]", v, **kw) for i, v in enumerate(value)]
+# The schema: table -> key -> parser (`omnijax.schema`). Defaults come from the NamedTuples and
+# dataclasses the tables build (`_defaults`), never from literals here.
 
 
 def _pwc(path, value):
     """Three lists of M numbers each (M >= 0, the same for every channel)."""
     if not isinstance(value, list) or len(value) != 3 or not all(isinstance(row, list) for row in value):
-        _fail(path, value, "must be a list of 3 lists of numbers (one per channel)")
+        fail(path, value, "must be a list of 3 lists of numbers (one per channel)")
     if len({len(row) for row in value}) != 1:
-        _fail(path, value, f"must have the same number of values per channel, not {[len(r) for r in value]}")
-    return [[_number(f"{path}[{i}][{j}]", v) for j, v in enumerate(row)] for i, row in enumerate(value)]
+        fail(path, value, f"must have the same number of values per channel, not {[len(r) for r in value]}")
+    return [[number(f"{path}[{i}][{j}]", v) for j, v in enumerate(row)] for i, row in enumerate(value)]
 
 
-def _choice(path, value, choices):
-    if not isinstance(value, str) or value not in choices:
-        _fail(path, value, f"must be one of {', '.join(map(repr, choices))}")
-    return value
+_ROBOT = {k: (schema.NONNEGATIVE if k == "c" else schema.POSITIVE) for k in _robot.RobotParams._fields}
+_VEC = schema.Vector(schema.Real())
+_POS_VEC = schema.Vector(schema.POSITIVE)
+_NONNEG_VEC = schema.Vector(schema.NONNEGATIVE)
 
-
-def _check_keys(section, table, known):
-    if not isinstance(table, Mapping):
-        _fail(section, table, "must be a table")
-    unknown = sorted(set(table) - set(known))
-    if unknown:
-        raise ConfigError(
-            f"{section}: unknown key {unknown[0]!r}; known keys are {', '.join(sorted(known))}"
-        )
-
-
-# Specs: key -> (parser, default). Parsers take (path, value).
-_POS = dict(lo=0.0)
-_NONNEG = dict(lo=0.0, strict=False)
-
-
-def _scalar(**kw):
-    return lambda p, v: _number(p, v, **kw)
-
-
-def _vec3(**kw):
-    return lambda p, v: _vector(p, v, 3, **kw)
-
-
-_ROBOT = {
-    "Iv": _scalar(**_POS),
-    "Iw": _scalar(**_POS),
-    "m": _scalar(**_POS),
-    "c": _scalar(**_NONNEG),
-    "k": _scalar(**_POS),
-    "L": _scalar(**_POS),
-    "r": _scalar(**_POS),
-}
-
-_SECTIONS = {
-    "robot": {**_ROBOT, "input_matrix": lambda p, v: _choice(p, v, _robot.INPUT_MATRICES)},
+SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
+    "robot": {**_ROBOT, "input_matrix": schema.Choice(_robot.INPUT_MATRICES)},
     "plant": dict(_ROBOT),
-    "gains": {"ka": _vec3(**_POS), "kb": _vec3(**_POS), "eps": _scalar(**_POS), "gamma_d": _scalar(**_NONNEG)},
-    "barrier": {"k1": _vec3(**_POS), "k2": _vec3(**_POS)},
-    "constraints": {"pose_max": _vec3(**_POS), "twist_max": _vec3(**_POS)},
-    "initial": {"pose": _vec3(), "twist": _vec3(), "dhat": _scalar()},
+    "gains": {"ka": _POS_VEC, "kb": _POS_VEC, "eps": schema.POSITIVE, "gamma_d": schema.NONNEGATIVE},
+    "barrier": {"k1": _POS_VEC, "k2": _POS_VEC},
+    "constraints": {"pose_max": _POS_VEC, "twist_max": _POS_VEC},
+    "initial": {"pose": _VEC, "twist": _VEC, "dhat": schema.Real()},
     "disturbance": {
-        "bias": _vec3(),
-        "amp": _vec3(),
-        "freq": _vec3(),
-        "phase": _vec3(),
-        "step_time": _scalar(**_NONNEG),
-        "step_size": _vec3(),
-        "noise_std": _vec3(**_NONNEG),
-        "noise_cutoff": _scalar(**_POS),
-        "noise_terms": lambda p, v: _number(p, v, lo=0, strict=False, integer=True),
-        "noise_seed": lambda p, v: _number(p, v, lo=0, strict=False, integer=True),
-        "pwc": lambda p, v: _pwc(p, v),
-        "pwc_interval": _scalar(**_POS),
+        "bias": _VEC,
+        "amp": _VEC,
+        "freq": _VEC,
+        "phase": _VEC,
+        "step_time": schema.NONNEGATIVE,
+        "step_size": _VEC,
+        "noise_std": _NONNEG_VEC,
+        "noise_cutoff": schema.POSITIVE,
+        "noise_terms": schema.Integer(lo=0),
+        "noise_seed": schema.Integer(lo=0),
+        "pwc": _pwc,
+        "pwc_interval": schema.POSITIVE,
     },
-    "reference": None,  # depends on `kind`, see _REFERENCES
+    "reference": None,  # depends on `kind`, see REFERENCES
     "sim": {
-        "T": _scalar(**_POS),
-        "dt": _scalar(**_POS),
-        "integrator": lambda p, v: _choice(p, v, ("rk4", "euler")),
-        "dtype": lambda p, v: _choice(p, v, _rollout.DTYPES),
-        "mode": lambda p, v: _choice(p, v, _rollout.MODES),
-        "law": lambda p, v: _choice(p, v, _controller.LAWS),
-        "control_period": _scalar(**_POS),
-        "torque_max": lambda p, v: _vector(p, v, 3, **_POS) if isinstance(v, list) else [_number(p, v, **_POS)] * 3,
+        "T": schema.POSITIVE,
+        "dt": schema.POSITIVE,
+        "integrator": schema.Choice(_integrators.INTEGRATORS),
+        "dtype": schema.Choice(_settings.DTYPES),
+        "mode": schema.Choice(_settings.MODES),
+        "law": schema.Choice(_controller.LAWS),
+        "control_period": schema.POSITIVE,
+        "torque_max": schema.RealOrVector(schema.POSITIVE),
     },
 }
+"""The tables of a simulation config and the parser of each key (`[reference]`: see REFERENCES)."""
 
-_REFERENCES = {
+_SIM_KEYS = ("T", "dt", "integrator", "dtype", "mode", "law")  # the `SimSettings` fields of [sim]
+
+REFERENCES = {
     "paper": (_reference.FigureEight, {}),
-    "figure_eight": (_reference.FigureEight, {k: _scalar(**(_POS if "period" in k else {})) for k in _reference.FigureEight._fields}),
+    "figure_eight": (
+        _reference.FigureEight,
+        {k: (schema.POSITIVE if "period" in k else schema.Real()) for k in _reference.FigureEight._fields},
+    ),
     "circle": (
         _reference.Circle,
-        {k: _scalar(**(_POS if k in ("radius", "period") else {})) for k in _reference.Circle._fields},
+        {k: (schema.POSITIVE if k in ("radius", "period") else schema.Real()) for k in _reference.Circle._fields},
     ),
-    "setpoint": (_reference.SetPoint, {"target": _vec3()}),
+    "setpoint": (_reference.SetPoint, {"target": _VEC}),
 }
-
-_DEFAULT_NOISE = {"noise_std": [0.0, 0.0, 0.0], "noise_cutoff": 1.0, "noise_terms": 0, "noise_seed": 0}
+"""`[reference] kind` -> (the reference class, the spec of its other keys)."""
 
 
 def _defaults() -> dict:
-    """The paper's values for every key (the resolved config of an empty file)."""
-    robot = _robot.RobotParams()._asdict()
-    d = _disturbance.Disturbance()
+    """The paper's values for every key (the resolved config of an empty file), from the types."""
+    robot = schema.defaults_of(_robot.RobotParams)
+    initial = schema.defaults_of(_scenario.InitialState)
+    settings = schema.defaults_of(_settings.SimSettings)
+    disturbance = schema.defaults_of(_disturbance.Disturbance)
     return {
-        "robot": {**robot, "input_matrix": "printed"},
+        "robot": {**robot, "input_matrix": settings["input_matrix"]},
         "plant": dict(robot),
-        "gains": {k: (list(v) if isinstance(v, tuple) else v) for k, v in _controller.Gains()._asdict().items()},
-        "barrier": {k: list(v) for k, v in _controller.Barrier()._asdict().items()},
+        "gains": schema.defaults_of(_controller.Gains),
+        "barrier": schema.defaults_of(_controller.Barrier),
         "constraints": {},  # derived from the barrier and the reference when absent
-        "initial": {"pose": list(_rollout.InitialState().pose), "twist": [0.0, 0.0, 0.0], "dhat": 0.2},
+        "initial": {"pose": initial["pose"], "twist": initial["twist"], "dhat": initial["d_hat"]},
         "disturbance": {
-            "bias": list(d.bias),
-            "amp": list(d.amp),
-            "freq": list(d.freq),
-            "phase": list(d.phase),
-            "step_time": 0.0,
-            "step_size": list(d.step_size),
-            **_DEFAULT_NOISE,
+            **{k: v for k, v in disturbance.items() if not k.startswith(("noise_", "pwc"))},
+            **schema.defaults_of(_disturbance.NoiseSpec),
             "pwc": [[], [], []],
-            "pwc_interval": 1.0,
+            "pwc_interval": disturbance["pwc_interval"],
         },
         "reference": {"kind": "paper"},
-        "sim": {"T": 45.0, "dt": 0.01, "integrator": "rk4", "dtype": "float64", "mode": "continuous", "law": "blf"},
+        "sim": {k: settings[k] for k in _SIM_KEYS},
     }
 
 
 def _parse_reference(table) -> dict:
-    _check_keys("reference", table, ["kind", *sorted({k for _, ks in _REFERENCES.values() for k in ks})])
-    kind = _choice("reference.kind", table.get("kind", "paper"), tuple(_REFERENCES))
-    cls, spec = _REFERENCES[kind]
-    _check_keys(f"reference (kind = {kind!r})", table, ["kind", *spec])
+    check_keys("reference", table, ["kind", *sorted({k for _, ks in REFERENCES.values() for k in ks})])
+    kind = schema.Choice(tuple(REFERENCES))("reference.kind", table.get("kind", "paper"))
+    cls, spec = REFERENCES[kind]
+    check_keys(f"reference (kind = {kind!r})", table, ["kind", *spec])
     out = {"kind": kind}
     for key, default in cls()._asdict().items():
         if key in spec:
@@ -218,16 +166,14 @@ def _parse(d: Mapping) -> dict:
     """Type- and range-check every table of a raw config; returns the resolved dict."""
     if not isinstance(d, Mapping):
         raise ConfigError(f"a config must be a table of tables, got {type(d).__name__}")
-    _check_keys("config", d, list(_SECTIONS))
+    check_keys("config", d, list(SECTIONS))
     out = _defaults()
-    for section, spec in _SECTIONS.items():
+    for section, spec in SECTIONS.items():
         table = d.get(section, {})
-        if section == "reference":
+        if spec is None:
             out["reference"] = _parse_reference(table)
-            continue
-        _check_keys(section, table, list(spec))
-        for key, value in table.items():
-            out[section][key] = spec[key](f"{section}.{key}", value)
+        else:
+            out[section].update(schema.parse_table(section, table, spec))
     for key in _ROBOT:  # the plant defaults to the nominal model
         if key not in d.get("plant", {}):
             out["plant"][key] = out["robot"][key]
@@ -255,13 +201,13 @@ def _build(r: dict) -> SimConfig:
         barrier=_controller.Barrier(**r["barrier"]),
         torque_max=sim.get("torque_max", [math.inf] * 3),
     )
-    scenario = _rollout.Scenario(
+    scenario = _scenario.Scenario(
         plant=_robot.RobotParams(**r["plant"]),
         disturbance=disturbance,
-        initial=_rollout.InitialState(r["initial"]["pose"], r["initial"]["twist"], r["initial"]["dhat"]),
+        initial=_scenario.InitialState(r["initial"]["pose"], r["initial"]["twist"], r["initial"]["dhat"]),
     )
     ref = dict(r["reference"])
-    cls, _ = _REFERENCES[ref.pop("kind")]
+    cls, _ = REFERENCES[ref.pop("kind")]
     reference = cls(**ref)
     derived = default_bounds(controller.barrier, reference, settings)
     cons = r["constraints"]
@@ -272,12 +218,10 @@ def _build(r: dict) -> SimConfig:
     return SimConfig(controller, scenario, reference, bounds, settings, r)
 
 
-def _make_settings(sim: dict, input_matrix: str) -> _rollout.SimSettings:
-    kw = {k: sim[k] for k in ("T", "dt", "integrator", "dtype", "mode", "law") if k in sim}
-    if "control_period" in sim:
-        kw["control_period"] = sim["control_period"]
+def _make_settings(sim: dict, input_matrix: str) -> _settings.SimSettings:
+    kw = {k: sim[k] for k in (*_SIM_KEYS, "control_period") if k in sim}
     try:
-        return _rollout.SimSettings(**kw, input_matrix=input_matrix)
+        return _settings.SimSettings(**kw, input_matrix=input_matrix)
     except ValueError as e:
         raise ConfigError(str(e)) from None
 
@@ -334,9 +278,9 @@ def _check_values(path, value, lo=None, strict=True, allow_inf=False):
     for i, x in enumerate(np.ravel(a)):
         p = path + (f"[{i}]" if a.ndim else "")
         if np.isnan(x) or (np.isinf(x) and not allow_inf):
-            _fail(p, float(x), "must be finite (no NaN or inf)")
+            fail(p, float(x), "must be finite (no NaN or inf)")
         if lo is not None and (x <= lo if strict else x < lo):
-            _fail(p, float(x), f"must be {'>' if strict else '>='} {lo}")
+            fail(p, float(x), f"must be {'>' if strict else '>='} {lo}")
 
 
 def _check_tree(prefix, tree, **kw):

@@ -30,6 +30,7 @@ from jax.typing import ArrayLike
 from omnijax import barrier as _barrier
 from omnijax import robot as _robot
 from omnijax import vec3
+from omnijax.barrier import Barrier
 from omnijax.reference import RefPoint
 from omnijax.vec3 import Vec3
 
@@ -44,13 +45,6 @@ class Gains(NamedTuple):
     kb: ArrayLike = (2.0, 2.0, 2.0)  # K_b of (10) [1/s]
     eps: ArrayLike = 3.0  # slope of tanh(eps z2) in (10) and (12) [s/m]
     gamma_d: ArrayLike = 4.0  # leakage of the adaptive law (12) [1/s]
-
-
-class Barrier(NamedTuple):
-    """Barrier widths of (7) and (9), shape=(3,) each; the paper's consistent set by default."""
-
-    k1: ArrayLike = (0.6, 0.3, 0.8)  # bounds on |z1| [m, m, rad]
-    k2: ArrayLike = (1.2, 1.2, 1.2)  # bounds on |z2| [m/s, m/s, rad/s]
 
 
 class Controller(NamedTuple):

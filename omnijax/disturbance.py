@@ -77,6 +77,16 @@ class Disturbance(NamedTuple):
         return d
 
 
+class NoiseSpec(NamedTuple):
+    """How a config asks for band-limited noise (`band_limited_noise`): its std per channel (3,)
+    [m/s^2, m/s^2, rad/s^2], cutoff [rad/s], number of terms K (0: none) and the seed of its key."""
+
+    noise_std: tuple = _ZERO3
+    noise_cutoff: float = 1.0
+    noise_terms: int = 0
+    noise_seed: int = 0
+
+
 def band_limited_noise(key, std: ArrayLike, cutoff: float, n_terms: int, dtype=None):
     """Fourier coefficients of a stationary band-limited random disturbance.
 

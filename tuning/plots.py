@@ -1,23 +1,19 @@
-"""Figures of a rollout: the paper's Figs. 2 and 3 and a margin plot (matplotlib, Agg backend)."""
+"""Figures of a rollout: the paper's Figs. 2 and 3 and a margin plot (matplotlib `Figure`s; the caller saves them)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 _AXES = ("x", "y", r"\theta")
 _TWIST = ("v_x", "v_y", r"\omega")
 
 
-def fig2_errors(traj, k1, k2, path: Path, title: str = "") -> Path:
+def fig2_errors(traj, k1, k2, title: str = "") -> Figure:
     """Fig. 2 of the paper: z1i and z2i against time, with the barrier lines +-k1i, +-k2i."""
     t = np.asarray(traj.t)
-    fig, axes = plt.subplots(2, 3, figsize=(12, 5.5), sharex=True)
+    fig = Figure(figsize=(12, 5.5), layout="tight")
+    axes = fig.subplots(2, 3, sharex=True)
     for row, (z, k, name) in enumerate(((traj.z1, k1, "z_{1%d}"), (traj.z2, k2, "z_{2%d}"))):
         z = np.asarray(z)
         for i in range(3):
@@ -30,17 +26,15 @@ def fig2_errors(traj, k1, k2, path: Path, title: str = "") -> Path:
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(title or "Tracking errors z1, z2 and their barriers (dashed)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def fig3_tracking(traj, reference_pose, path: Path, title: str = "") -> Path:
+def fig3_tracking(traj, reference_pose, title: str = "") -> Figure:
     """Fig. 3 of the paper: path against reference, torques, d_hat and alpha1."""
     t = np.asarray(traj.t)
     pose, ref = np.asarray(traj.pose), np.asarray(reference_pose)
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig = Figure(figsize=(11, 8), layout="tight")
+    axes = fig.subplots(2, 2)
     ax = axes[0, 0]
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
     ax.plot(pose[:, 0], pose[:, 1], lw=1.3, label="robot")
@@ -58,22 +52,17 @@ def fig3_tracking(traj, reference_pose, path: Path, title: str = "") -> Path:
         ax.plot(t, np.asarray(traj.alpha1)[:, i], lw=1, label=rf"$\alpha_{{1{i + 1}}}$")
     ax.set_xlabel("t [s]"), ax.set_ylabel(r"$\alpha_1$"), ax.legend(), ax.grid(alpha=0.3)
     fig.suptitle(title or "Tracking, torques, adaptive estimate and virtual control")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def margins_plot(traj, path: Path, title: str = "") -> Path:
+def margins_plot(traj, title: str = "") -> Figure:
     """The normalised margin of every constraint family against time (>= 0 satisfied)."""
     t = np.asarray(traj.t)
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig = Figure(figsize=(9, 4), layout="tight")
+    ax = fig.subplots()
     for name, m in traj.margins._asdict().items():
         ax.plot(t, np.asarray(m).min(axis=1), lw=1.2, label=name)
     ax.axhline(0.0, color="tab:red", ls="--", lw=1)
     ax.set_xlabel("t [s]"), ax.set_ylabel("min normalised margin"), ax.legend(), ax.grid(alpha=0.3)
     ax.set_title(title or "Constraint margins (below the red line: violated)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import math
 
+from tuning.study.config import LAW_LABELS
+from tuning.tune.report import comparison_table
+
 _P_HEAD = "| P(all constraints hold) | 95 % Clopper-Pearson |"
 
 
@@ -24,8 +27,6 @@ def _tmax(t) -> str:
 
 
 def _baseline_label(law: str) -> str:
-    from tuning.study import LAW_LABELS
-
     return LAW_LABELS[law]
 
 
@@ -95,7 +96,7 @@ def report(study, results: dict, machine: dict) -> str:
         "(its config, seed, versions and devices are in `manifest.json`, all numbers in `study.json`). "
         "Each part's config is in `configs/`, runnable alone with `omnijax simulate|mc|tune`.",
         "",
-        f"Machine: {machine['cpu']}, {machine['cpu_count']} cores; JAX {machine['jax']} on {', '.join(machine['devices'])}.",
+        f"Machine: {machine['cpu']}, {machine['cpu_count']} cores; JAX {machine['versions']['jax']} on {', '.join(machine['devices'])}.",
         "",
         "| part | wall time [s] | load average at its start |",
         "|---|---|---|",
@@ -156,8 +157,6 @@ def report(study, results: dict, machine: dict) -> str:
             "",
         ]
         if "test" in r:
-            from tuning.tune import comparison_table
-
             test = r["test"]
             out += [comparison_table(test), ""]
             out += ["| gain | paper | tuned |", "|---|---|---|"]

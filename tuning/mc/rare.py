@@ -28,7 +28,8 @@ import math
 import numpy as np
 from scipy import stats
 
-from tuning.montecarlo import Evaluator, MonteCarlo
+from tuning.mc.config import MonteCarlo
+from tuning.mc.evaluator import Evaluator
 
 FAILED_SCORE = -1.0e3  # a numerical failure counts as a deep violation
 

@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import numpy as np
+from matplotlib.figure import Figure
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from tuning.cost import TERMS  # noqa: E402
+from tuning.tune.cost import TERMS
 
 
-def learning_curves(history: list, val_history: list, path: Path) -> Path:
+def learning_curves(history: list, val_history: list) -> Figure:
     steps = np.array([r["step"] for r in history])
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fig = Figure(figsize=(14, 4), layout="tight")
+    axes = fig.subplots(1, 3)
     ax = axes[0]
     ax.plot(steps, [r["loss"] for r in history], lw=1.2, label="training loss")
     vs, vv = zip(*val_history) if val_history else ((), ())
@@ -32,7 +28,4 @@ def learning_curves(history: list, val_history: list, path: Path) -> Path:
     for k in gain_keys:
         ax.plot(steps, [r[k] for r in history], lw=1.1, label=k)
     ax.set_xlabel("step"), ax.set_ylabel("gain"), ax.legend(fontsize=7, ncol=2), ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

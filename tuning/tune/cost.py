@@ -22,7 +22,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from omnijax import vec3
+from omnijax import schema, vec3
+from omnijax.schema import field
 
 TERMS = ("tracking", "barrier", "effort", "state")
 
@@ -42,14 +43,15 @@ def relaxed_log_barrier(q: jnp.ndarray, delta: float) -> jnp.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class CostWeights:
-    """Weights of the cost terms (static: a change recompiles). tracking_w weighs z1's axes."""
+    """The `[cost]` table: weights of the cost terms (static: a change recompiles); tracking_w
+    weighs z1's axes; delta is the relaxed log-barrier's switch point, in (0, 1)."""
 
-    tracking: float = 1.0
-    barrier: float = 0.01
-    effort: float = 1e-3
-    state: float = 0.0
-    tracking_w: tuple = (1.0, 1.0, 1.0)
-    delta: float = 0.05
+    tracking: float = field(1.0, schema.NONNEGATIVE)
+    barrier: float = field(0.01, schema.NONNEGATIVE)
+    effort: float = field(1e-3, schema.NONNEGATIVE)
+    state: float = field(0.0, schema.NONNEGATIVE)
+    tracking_w: tuple = field((1.0, 1.0, 1.0), lambda p, v: tuple(schema.Vector(schema.NONNEGATIVE)(p, v)))
+    delta: float = field(0.05, schema.Real(lo=0.0, hi=1.0))
 
     def __call__(self, rec, barrier, bounds) -> jnp.ndarray:
         """The four *unweighted* integrands at one time point, shape=(4,) (see `TERMS`).

@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 
-def budget_curves(result: dict, path: Path) -> Path:
+def budget_curves(result: dict) -> Figure:
     """Best exact margin found so far against rollouts (a value-and-gradient counts `grad_cost`)."""
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4), layout="tight")
+    ax = fig.subplots()
     for name, label in (("gradient", "projected gradient (Adam)"), ("random", "random search")):
         if name in result:
             c = np.asarray(result[name]["curve"], float)
@@ -24,7 +20,4 @@ def budget_curves(result: dict, path: Path) -> Path:
     ax.set_title(f"Falsification, family {result['family']}: budget {result['budget_rollouts']} rollouts")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -13,7 +13,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from tuning.tune import Tuner
+from tuning.tune.tuner import Tuner
 
 
 def random_search(tuner: Tuner, budget: int, population: int = 4, sigma: float = 0.2, seed: int = 0) -> dict:

@@ -60,7 +60,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import omnijax
 from omnijax import rollout as _rollout
-from tuning import bench_numpy as _bn
+from tuning.bench import numpy_baseline as _bn
 
 CONFIGS = Path(__file__).resolve().parents[1] / "experiments" / "configs"
 LONG_RUN_S = 20.0  # a timed run longer than this is not repeated (the 65536 x 45 s rows)

@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import numpy as np
+from matplotlib.figure import Figure
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from omnijax.constraints import FAMILIES  # noqa: E402
-from tuning import stats as _stats  # noqa: E402
+from omnijax.constraints import FAMILIES
+from tuning.mc import stats as _stats
 
 
-def envelopes(traj, barrier, path: Path, percentiles=(5, 50, 95)) -> Path:
+def envelopes(traj, barrier, percentiles=(5, 50, 95)) -> Figure:
     """5/50/95 % envelopes of z1 and z2 over the sampled trajectories, with the barrier lines."""
     t = np.asarray(traj.t)[0]
     n = np.asarray(traj.z1).shape[0]
-    fig, axes = plt.subplots(2, 3, figsize=(12, 5.5), sharex=True)
+    fig = Figure(figsize=(12, 5.5), layout="tight")
+    axes = fig.subplots(2, 3, sharex=True)
     for row, (z, k, name) in enumerate(((traj.z1, barrier.k1, "z_{1%d}"), (traj.z2, barrier.k2, "z_{2%d}"))):
         lo, mid, hi = np.percentile(np.asarray(z), percentiles, axis=0)
         for i in range(3):
@@ -33,15 +29,13 @@ def envelopes(traj, barrier, path: Path, percentiles=(5, 50, 95)) -> Path:
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"Envelopes of z1, z2 over {n} sampled scenarios (barriers dashed)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def margin_histograms(samples: dict, path: Path) -> Path:
+def margin_histograms(samples: dict) -> Figure:
     """Histograms of each family's minimum margin over the horizon (< 0: violated)."""
-    fig, axes = plt.subplots(1, len(FAMILIES), figsize=(13, 3.4))
+    fig = Figure(figsize=(13, 3.4), layout="tight")
+    axes = fig.subplots(1, len(FAMILIES))
     for ax, fam in zip(axes, FAMILIES):
         m = samples[f"min_margin_{fam}"].min(axis=1)
         ax.hist(m, bins=40, color="tab:blue", alpha=0.8)
@@ -49,25 +43,20 @@ def margin_histograms(samples: dict, path: Path) -> Path:
         ax.set_title(f"{fam}: {np.mean(m < 0) * 100:.2f} % < 0", fontsize=10)
         ax.set_xlabel("min margin")
     axes[0].set_ylabel("samples")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def estimate_vs_n(samples: dict, confidence: float, path: Path) -> Path:
+def estimate_vs_n(samples: dict, confidence: float) -> Figure:
     """P(all constraints hold) and its Clopper-Pearson interval on the first N samples, against N."""
     ok = ~samples["violated"].astype(bool)
     total = len(ok)
     ns = np.unique(np.geomspace(10, total, num=min(40, total)).astype(int)) if total >= 10 else np.arange(1, total + 1)
     cum = np.cumsum(ok)
     rows = [_stats.proportion(int(cum[n - 1]), int(n), confidence) for n in ns]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4), layout="tight")
+    ax = fig.subplots()
     ax.fill_between(ns, [r["clopper_pearson"][0] for r in rows], [r["clopper_pearson"][1] for r in rows], alpha=0.3, label=f"Clopper-Pearson {confidence:.0%}")
     ax.plot(ns, [r["p_hat"] for r in rows], lw=1.3, label="estimate")
     ax.set_xscale("log")
     ax.set_xlabel("N samples"), ax.set_ylabel("P(all constraints hold)"), ax.grid(alpha=0.3), ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
 
 _NAMES = {"eps": r"$\varepsilon$", "gamma_d": r"$\gamma_d$", "ka_scale": r"$k_a$ / paper's", "kb_scale": r"$k_b$ / paper's"}
 
@@ -21,7 +18,7 @@ def _p_and_errorbars(rows):
     return p, np.stack([p - lo, hi - p])
 
 
-def heatmaps(table: dict, path: Path) -> Path:
+def heatmaps(table: dict) -> Figure:
     """Mean final position error and P(all constraints hold) over a 2-D grid of gains."""
     rn, cn = table["rows"]["name"], table["cols"]["name"]
     rv, cv = table["rows"]["values"], table["cols"]["values"]
@@ -29,9 +26,10 @@ def heatmaps(table: dict, path: Path) -> Path:
     shape = (len(rv), len(cv))
     err = np.array([c["final_position_error_mean"] for c in cells]).reshape(shape)
     p = np.array([c["satisfaction"]["p_hat"] for c in cells]).reshape(shape)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig = Figure(figsize=(11, 4.5), layout="tight")
+    axes = fig.subplots(1, 2)
     panels = (
-        (err, "mean final position error |z1(T)| [m]", "viridis", dict(norm=matplotlib.colors.LogNorm(vmin=max(err.min(), 1e-6), vmax=max(err.max(), 2e-6)))),
+        (err, "mean final position error |z1(T)| [m]", "viridis", dict(norm=LogNorm(vmin=max(err.min(), 1e-6), vmax=max(err.max(), 2e-6)))),
         (p, "P(all constraints hold)", "RdYlGn", dict(vmin=0.0, vmax=1.0)),
     )
     for ax, (z, title, cmap, kw) in zip(axes, panels):
@@ -47,16 +45,14 @@ def heatmaps(table: dict, path: Path) -> Path:
         fig.colorbar(im, ax=ax, shrink=0.85)
     n = cells[0]["n"]
     fig.suptitle(f"Sweep over {_NAMES.get(rn, rn)} x {_NAMES.get(cn, cn)}: {len(cells)} gain sets x {n} scenarios, one vmapped batch")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def baselines(rows: list, labels: dict, path: Path) -> Path:
+def baselines(rows: list, labels: dict) -> Figure:
     """P(all constraints hold) with Clopper-Pearson bars and RMS tracking error, per control law,
     against the factor on the disturbance ranges."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig = Figure(figsize=(11, 4.2), layout="tight")
+    axes = fig.subplots(1, 2)
     for k, (law, label) in enumerate(labels.items()):
         mine = [r for r in rows if r["law"] == law]
         x = np.array([r["disturbance_scale"] for r in mine]) * (1 + 0.02 * (k - 1))  # side by side
@@ -70,13 +66,10 @@ def baselines(rows: list, labels: dict, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle("Baselines on the same scenarios")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def saturation(rows: list, path: Path) -> Path:
+def saturation(rows: list) -> Figure:
     """P(all constraints hold) and tracking against the per-wheel torque limit (inf drawn at the right)."""
     limits = [float(r["torque_max"]) if r["torque_max"] != "inf" else math.inf for r in rows]
     finite = [t for t in limits if math.isfinite(t)]
@@ -86,7 +79,8 @@ def saturation(rows: list, path: Path) -> Path:
     rows = [rows[i] for i in order]
     x = x[order]
     p, bars = _p_and_errorbars(rows)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig = Figure(figsize=(11, 4.2), layout="tight")
+    axes = fig.subplots(1, 2)
     axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3)
     axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
     axes[1].plot(x, [r["rms_position_error_mean"] for r in rows], marker="o", label="mean RMS position error [m]")
@@ -101,7 +95,4 @@ def saturation(rows: list, path: Path) -> Path:
         ax.set_xlabel(r"per-wheel torque limit $\tau_{max}$ [N m]")
         ax.grid(alpha=0.3)
     fig.suptitle(f"Input saturation |tau_i| <= tau_max, {rows[0]['n']} scenarios per limit")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

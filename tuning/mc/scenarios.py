@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+
 import jax.numpy as jnp
 import jax.random as jr
 import jax.scipy.stats as jstats
@@ -33,9 +34,8 @@ import numpy as np
 from omnijax import config as _config
 from omnijax import disturbance as _disturbance
 from omnijax import reference as _reference
-from omnijax import rollout as _rollout
-
-ConfigError = _config.ConfigError
+from omnijax.scenario import Scenario
+from omnijax.schema import ConfigError, number
 U_MAX = 8.5
 KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4}
 SAMPLED_SECTIONS = ("initial", "disturbance", "plant")
@@ -97,7 +97,7 @@ def _parse_distribution(path: str, table: dict) -> tuple[str, tuple]:
     n = KINDS[kind]
     if not isinstance(p, list) or len(p) != n:
         raise ConfigError(f"{path}.{kind} = {p!r} must be a list of {n} numbers")
-    p = tuple(_config._number(f"{path}.{kind}[{i}]", v) for i, v in enumerate(p))
+    p = tuple(number(f"{path}.{kind}[{i}]", v) for i, v in enumerate(p))
     if kind == "uniform" and p[0] > p[1]:
         raise ConfigError(f"{path}.uniform = {list(p)}: lo = {p[0]} must be <= hi = {p[1]}")
     if kind == "normal" and p[1] < 0:
@@ -146,7 +146,7 @@ def split(d: dict) -> tuple[dict, tuple[Sampled, ...]]:
 def _canonical(s: Sampled):
     """Sections in SAMPLED_SECTIONS order, keys in schema order, then components: the order of u's
     entries does not depend on how the config was written."""
-    keys = list(_config._SECTIONS[s.section])
+    keys = list(_config.SECTIONS[s.section] or {})
     return (SAMPLED_SECTIONS.index(s.section), keys.index(s.key), -1 if s.index is None else s.index)
 
 
@@ -208,10 +208,17 @@ def check_initial_support(cfg: _config.SimConfig, sampled: tuple[Sampled, ...]) 
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioSpace:
-    """A base config and the random components around it (hashable: static under jit)."""
+    """The random components around a nominal scenario (hashable: static under jit).
+
+    sampled: the random components in canonical order; noise_terms: > 0 when every sample draws
+    its own band-limited noise realisation of noise_std (3,) and noise_cutoff [rad/s] (the config's
+    values; a sampled noise_std or noise_cutoff replaces them per sample).
+    """
 
     sampled: tuple[Sampled, ...]
-    noise_terms: int  # > 0: every sample draws its own band-limited noise realisation
+    noise_terms: int = 0
+    noise_std: tuple = (0.0, 0.0, 0.0)
+    noise_cutoff: float = 1.0
 
     @property
     def dim(self) -> int:
@@ -231,7 +238,8 @@ def from_config(d: dict) -> tuple[_config.SimConfig, ScenarioSpace]:
     noisy = dist["noise_terms"] > 0 and (
         any(v > 0 for v in dist["noise_std"]) or any(s.key == "noise_std" for s in sampled)
     )
-    return cfg, ScenarioSpace(sampled, dist["noise_terms"] if noisy else 0)
+    space = ScenarioSpace(sampled, dist["noise_terms"] if noisy else 0, tuple(dist["noise_std"]), dist["noise_cutoff"])
+    return cfg, space
 
 
 def _from_u(s: Sampled, u):
@@ -265,35 +273,29 @@ def values(space: ScenarioSpace, u):
     return jnp.stack([_from_u(s, u[j]) for j, s in enumerate(space.sampled)])
 
 
-def scenario(cfg: _config.SimConfig, space: ScenarioSpace, x, noise_seed):
-    """The `Scenario` of one sample: the nominal one with the random components set to x.
-
-    `cfg.scenario` must already be arrays of the run's dtype (`rollout._as_arrays`).
-    """
-    sc = cfg.scenario
-    tables = {"initial": sc.initial._asdict(), "disturbance": sc.disturbance._asdict(), "plant": sc.plant._asdict()}
-    dist = dict(cfg.resolved["disturbance"])
-    noise_params = {"noise_std": jnp.asarray(dist["noise_std"], x.dtype), "noise_cutoff": jnp.asarray(dist["noise_cutoff"], x.dtype)}
+def scenario_of(space: ScenarioSpace, base: Scenario, x, noise_seed) -> Scenario:
+    """The `Scenario` of one sample: `base` (the nominal scenario, arrays of the run's dtype) with
+    the random components set to x (dim,) and, with noise, the realisation of `noise_seed`."""
+    tables = {"initial": base.initial._asdict(), "disturbance": base.disturbance._asdict(), "plant": base.plant._asdict()}
+    noise = {"noise_std": jnp.asarray(space.noise_std, x.dtype), "noise_cutoff": jnp.asarray(space.noise_cutoff, x.dtype)}
     for j, s in enumerate(space.sampled):
-        if s.key in noise_params:
-            target = noise_params
-            field = s.key
+        if s.key in noise:
+            target, field = noise, s.key
         else:
-            target = tables[s.section]
-            field = _FIELD.get((s.section, s.key), (s.section, s.key))[1]
+            target, field = tables[s.section], _FIELD.get((s.section, s.key), (s.section, s.key))[1]
         if s.index is None:
             target[field] = x[j]
         else:
             target[field] = jnp.asarray(target[field]).at[s.index].set(x[j])
     if space.noise_terms:
         amp, freq, phase = _disturbance.band_limited_noise(
-            jr.PRNGKey(noise_seed), noise_params["noise_std"], noise_params["noise_cutoff"], space.noise_terms
+            jr.PRNGKey(noise_seed), noise["noise_std"], noise["noise_cutoff"], space.noise_terms
         )
         tables["disturbance"].update(noise_amp=amp, noise_freq=freq, noise_phase=phase)
-    return _rollout.Scenario(
-        plant=type(sc.plant)(**tables["plant"]),
-        disturbance=type(sc.disturbance)(**tables["disturbance"]),
-        initial=type(sc.initial)(**tables["initial"]),
+    return Scenario(
+        plant=type(base.plant)(**tables["plant"]),
+        disturbance=type(base.disturbance)(**tables["disturbance"]),
+        initial=type(base.initial)(**tables["initial"]),
     )
 
 

@@ -1,0 +1,26 @@
+"""What the world chooses for one rollout: the true plant, the disturbance and the initial state."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from jax.typing import ArrayLike
+
+from omnijax import robot as _robot
+from omnijax.disturbance import Disturbance
+
+
+class InitialState(NamedTuple):
+    """Initial condition (Sect. 4): pose (3,) [m, m, rad], twist (3,) [m/s, m/s, rad/s], d_hat ()."""
+
+    pose: ArrayLike = (-0.5, 0.2, 0.1)
+    twist: ArrayLike = (0.0, 0.0, 0.0)
+    d_hat: ArrayLike = 0.2
+
+
+class Scenario(NamedTuple):
+    """Everything the world chooses: the true plant, the disturbance and the initial state."""
+
+    plant: _robot.RobotParams = _robot.RobotParams()
+    disturbance: Disturbance = Disturbance()
+    initial: InitialState = InitialState()

@@ -1,0 +1,97 @@
+"""Static settings of a rollout (`SimSettings`) and their checks.
+
+Everything here is static under `jit`: changing a setting recompiles, changing any array does not.
+`check_settings` runs when a `SimSettings` is built, so a bad value is refused with a message naming
+the field before anything is traced.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from omnijax import controller as _controller
+from omnijax import integrators as _integrators
+from omnijax import robot as _robot
+
+MODES = ("continuous", "sampled")
+DTYPES = ("float64", "float32")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """Static settings of a rollout: changing them recompiles, changing any array does not.
+
+    T: horizon [s]; dt: integration step [s], dividing T; integrator: "rk4" | "euler";
+    mode: "continuous" | "sampled"; control_period: the controller's period in sampled mode [s], a
+    multiple of dt (None: dt); dtype: "float64" | "float32" (every input is cast to it);
+    input_matrix: B's first row, "printed" | "symmetric" (see `omnijax.robot.coefficients`);
+    law: "blf" (the paper's) | "quadratic" | "no_adaptation" (ablations, see `omnijax.controller`);
+    checkpoint: wrap each step in `jax.checkpoint` (reverse-mode memory O(horizon) carries, not
+    O(horizon) stage intermediates); unroll: `lax.scan` unroll factor; fusion_boundaries: keep
+    XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs (see
+    `_fusion_boundaries`; no effect on other backends, no effect on results).
+    """
+
+    T: float = 45.0
+    dt: float = 0.01
+    integrator: str = "rk4"
+    mode: str = "continuous"
+    control_period: float | None = None
+    dtype: str = "float64"
+    input_matrix: str = "printed"
+    law: str = "blf"
+    checkpoint: bool = False
+    unroll: int = 1
+    fusion_boundaries: bool = True
+
+    def __post_init__(self):
+        check_settings(self)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.T / self.dt))
+
+    @property
+    def substeps(self) -> int:
+        """Plant steps per controller period (1 in continuous mode)."""
+        if self.mode == "continuous" or self.control_period is None:
+            return 1
+        return int(round(self.control_period / self.dt))
+
+
+def is_multiple(a: float, b: float) -> bool:
+    n = round(a / b)
+    return n >= 1 and math.isclose(n * b, a, rel_tol=1e-9, abs_tol=0.0)
+
+
+def check_settings(s: SimSettings) -> None:
+    """Raise ValueError naming the field if a static setting is out of range."""
+    for name in ("T", "dt"):
+        v = getattr(s, name)
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ValueError(f"sim.{name} = {v!r} must be a finite number > 0")
+    if not is_multiple(s.T, s.dt):
+        raise ValueError(f"sim.dt = {s.dt!r} must divide sim.T = {s.T!r} into a whole number of steps")
+    if s.integrator not in _integrators.INTEGRATORS:
+        raise ValueError(f"sim.integrator = {s.integrator!r} must be one of {_integrators.INTEGRATORS}")
+    if s.mode not in MODES:
+        raise ValueError(f"sim.mode = {s.mode!r} must be one of {MODES}")
+    if s.dtype not in DTYPES:
+        raise ValueError(f"sim.dtype = {s.dtype!r} must be one of {DTYPES}")
+    if s.law not in _controller.LAWS:
+        raise ValueError(f"sim.law = {s.law!r} must be one of {_controller.LAWS}")
+    if s.input_matrix not in _robot.INPUT_MATRICES:
+        raise ValueError(f"robot.input_matrix = {s.input_matrix!r} must be one of {_robot.INPUT_MATRICES}")
+    if s.control_period is not None:
+        p = s.control_period
+        if not isinstance(p, (int, float)) or not math.isfinite(p) or p <= 0:
+            raise ValueError(f"sim.control_period = {p!r} must be a finite number > 0")
+        if not is_multiple(p, s.dt):
+            raise ValueError(f"sim.control_period = {p!r} must be a whole multiple of sim.dt = {s.dt!r}")
+        if s.mode == "sampled" and not is_multiple(s.T, p):
+            raise ValueError(f"sim.control_period = {p!r} must divide sim.T = {s.T!r}")
+    if not isinstance(s.fusion_boundaries, bool):
+        raise ValueError(f"sim.fusion_boundaries = {s.fusion_boundaries!r} must be true or false")
+    if not isinstance(s.unroll, int) or s.unroll < 1:
+        raise ValueError(f"sim.unroll = {s.unroll!r} must be an integer >= 1")

@@ -1,0 +1,1 @@
+"""`omnijax bench` (see `tuning.bench.run`)."""

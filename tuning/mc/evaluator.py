@@ -1,0 +1,166 @@
+"""The batched evaluation of a Monte Carlo config: samples by index, vmapped once and sharded.
+
+`at_indices`, `at_draws` and `for_controllers` are the jitted, vmapped forms of
+`tuning.mc.sample.rollout`: their traced inputs are a `Problem` and the per-sample indices or
+draws, their static ones the `ScenarioSpace`, the `SimSettings` and the seed, so that every
+Evaluator of the same config shares one compiled program. `Evaluator` lays a batch out over a
+`Mesh` of the devices (the sample axis sharded, the problem replicated) and returns NumPy arrays.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+import omnijax
+from tuning.mc import sample as _sample
+from tuning.mc.config import MonteCarlo
+from tuning.mc.sample import Problem
+
+__all__ = ["Evaluator", "at_draws", "at_indices", "flatten_summary", "for_controllers", "stack_controllers"]
+
+
+def _dtype(settings):
+    return jnp.dtype(settings.dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("space", "settings", "seed", "save"))
+def at_indices(problem: Problem, indices, *, space, settings, seed: int, save: bool = False):
+    """Samples `indices` (n,) of (space, seed): (u, x, noise_seed, Summary) batched, or with
+    save=True their `Trajectory`s."""
+
+    def one(index):
+        u, noise_seed = _sample.draw(seed, index, space.dim, _dtype(settings))
+        x = _sample.values(space, u)
+        traj, summary = _sample.rollout(problem, space, settings, x, noise_seed, save=save)
+        return traj if save else (u, x, noise_seed, summary)
+
+    return jax.vmap(one)(indices)
+
+
+@functools.partial(jax.jit, static_argnames=("space", "settings"))
+def at_draws(problem: Problem, u, noise_seed, *, space, settings):
+    """The batched `Summary` of the scenarios of standard normal draws u (n, dim), noise_seed (n,)."""
+
+    def one(u, noise_seed):
+        return _sample.rollout(problem, space, settings, _sample.values(space, u), noise_seed)[1]
+
+    return jax.vmap(one)(u, noise_seed)
+
+
+@functools.partial(jax.jit, static_argnames=("space", "settings", "seed"))
+def for_controllers(problem: Problem, controllers, indices, *, space, settings, seed: int):
+    """The batched `Summary` of pairs (controllers[i], sample indices[i]) (leading axis n on both)."""
+
+    def one(controller, index):
+        u, noise_seed = _sample.draw(seed, index, space.dim, _dtype(settings))
+        x = _sample.values(space, u)
+        return _sample.rollout(problem, space, settings, x, noise_seed, controller=controller)[1]
+
+    return jax.vmap(one)(controllers, indices)
+
+
+def flatten_summary(summary) -> dict[str, np.ndarray]:
+    """A batched `Summary` as flat NumPy arrays: e.g. `min_margin_z1` (n, 3), `family_violated_pose` (n,)."""
+    out = {}
+    for name, value in summary._asdict().items():
+        if isinstance(value, tuple) and hasattr(value, "_fields"):
+            for fam, v in value._asdict().items():
+                out[f"{name}_{fam}"] = np.asarray(v)
+        else:
+            out[name] = np.asarray(value)
+    return out
+
+
+def stack_controllers(controllers) -> omnijax.Controller:
+    """A list of `Controller`s as one with a leading axis on every leaf (for `summaries_for`)."""
+
+    def as_numpy(tree):  # tuples inside the NamedTuples are values ((3,) gains), not pytree nodes
+        if isinstance(tree, tuple) and hasattr(tree, "_fields"):
+            return type(tree)(*(as_numpy(v) for v in tree))
+        return np.asarray(tree, float)
+
+    return jtu.tree_map(lambda *xs: np.stack(xs), *(as_numpy(c) for c in controllers))
+
+
+class Evaluator:
+    """The samples of one Monte Carlo config on a `Mesh` of `devices`: the sample axis sharded, the
+    `Problem` replicated; every method returns NumPy arrays."""
+
+    def __init__(self, mc: MonteCarlo, devices=None):
+        self.mc = mc
+        self.devices = list(devices if devices is not None else jax.devices())
+        self.mesh = Mesh(np.array(self.devices), ("samples",))
+        self.sharding = NamedSharding(self.mesh, PartitionSpec("samples"))
+        self.replicated = NamedSharding(self.mesh, PartitionSpec())
+        self.dtype = jnp.dtype(mc.cfg.settings.dtype)
+        self.problem = jax.device_put(Problem.of(mc.cfg), self.replicated)
+        self.static = dict(space=mc.space, settings=mc.cfg.settings)
+
+    def padded(self, size: int) -> int:
+        """`size` rounded up to a multiple of the device count (every device gets equal work)."""
+        k = len(self.devices)
+        return -(-size // k) * k
+
+    def put(self, a):
+        """`a` (leading axis a multiple of the device count) with its leading axis sharded."""
+        return jax.device_put(a, self.sharding)
+
+    def indices(self, start: int, size: int):
+        """Sample indices [start, start + padded(size)) on the devices."""
+        return self.put(np.arange(start, start + self.padded(size), dtype=np.int32))
+
+    def summaries(self, start: int, size: int) -> dict[str, np.ndarray]:
+        """Per-sample outcomes of samples [start, start + size): index, u, x, noise_seed, Summary."""
+        idx = self.indices(start, size)
+        u, x, noise_seed, summary = at_indices(self.problem, idx, seed=self.mc.sampling.seed, **self.static)
+        out = {"index": np.asarray(idx), "u": np.asarray(u), "x": np.asarray(x), "noise_seed": np.asarray(noise_seed)}
+        out.update(flatten_summary(summary))
+        return {k: v[:size] for k, v in out.items()}
+
+    def summaries_for(self, controllers, start: int, size: int) -> dict[str, np.ndarray]:
+        """Per-sample outcomes of G controllers on the same samples [start, start + size).
+
+        controllers: a `Controller` whose leaves have a leading axis G (`stack_controllers`); gains,
+        barrier widths, torque limits and the nominal model are all traced, so a sweep over any of
+        them is one compiled program. The G * size rollouts are one flattened batch, sharded like
+        `summaries`. Returns `flatten_summary` arrays of shape (G, size, ...).
+        """
+        controllers = omnijax.as_arrays(controllers, self.dtype)
+        g = int(jtu.tree_leaves(controllers)[0].shape[0])
+        total = g * size
+        n = self.padded(total)
+        which = np.minimum(np.arange(n) // size, g - 1)
+        index = (start + np.arange(n) % size).astype(np.int32)
+        flat = jtu.tree_map(lambda a: self.put(np.asarray(a)[which]), controllers)
+        summary = for_controllers(self.problem, flat, self.put(index), seed=self.mc.sampling.seed, **self.static)
+        out = flatten_summary(summary)
+        return {k: v[:total].reshape((g, size) + v.shape[1:]) for k, v in out.items()}
+
+    def summaries_at(self, u, noise_seed):
+        """`Summary` (NumPy, batched) of the scenarios given by standard normal draws u (n, dim)
+        and noise seeds (n,): what an importance sampler evaluates."""
+        u = np.asarray(u, self.dtype)
+        size = len(u)
+        n = self.padded(size)
+
+        def pad(a):
+            return np.concatenate([a, np.repeat(a[-1:], n - size, axis=0)])
+
+        seeds = pad(np.asarray(noise_seed, np.int32))
+        summary = at_draws(self.problem, self.put(pad(u)), self.put(seeds), **self.static)
+        return jtu.tree_map(lambda a: np.asarray(a)[:size], summary)
+
+    def trajectories(self, indices) -> omnijax.Trajectory:
+        """Full trajectories of the given samples (a small subset: memory grows with the horizon)."""
+        indices = np.asarray(indices, dtype=np.int32)
+        n = self.padded(len(indices))
+        fill = indices[-1] if len(indices) else 0
+        idx = np.concatenate([indices, np.full(n - len(indices), fill, np.int32)])
+        traj = at_indices(self.problem, self.put(idx), seed=self.mc.sampling.seed, save=True, **self.static)
+        return jtu.tree_map(lambda a: np.asarray(a)[: len(indices)], traj)

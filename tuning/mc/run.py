@@ -1,0 +1,116 @@
+"""Batch Monte Carlo on disk: N sampled scenarios in chunks, with statistics, figures and a manifest.
+
+    mc = tuning.mc.load("experiments/configs/mc_paper.toml")
+    result = run(mc, "runs/mc")          # chunks on disk as they finish; a rerun resumes
+
+Sample i is a pure function of (seed, i) (see `tuning.mc.scenarios`), so results do not depend on
+the chunk size's timing, the device count or on interruptions. Each chunk is one call of the jitted,
+vmapped `tuning.mc.evaluator.at_indices`, its sample axis sharded over the local devices; only the
+per-sample `Summary` leaves the devices. A small subset of samples (the first `trajectories`
+indices) is re-run with full trajectories for the envelope plots.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tuning import io
+from tuning.mc import outcomes as _outcomes
+from tuning.mc import scenarios as _scenarios
+from tuning.mc.config import MonteCarlo, from_dict
+from tuning.mc.evaluator import Evaluator
+from omnijax.schema import ConfigError
+
+__all__ = ["evaluate", "run", "sample_config"]
+
+
+def chunk_config(mc: MonteCarlo) -> dict:
+    """What the chunk files depend on: everything but n (a larger n reuses the finished chunks) and
+    the `[rare]` table."""
+    r = mc.resolved()
+    r["sampling"] = {k: v for k, v in r["sampling"].items() if k in ("seed", "chunk_size")}
+    r.pop("rare")
+    return r
+
+
+def _chunk_path(out: Path, k: int) -> Path:
+    return out / "chunks" / f"chunk_{k:06d}.npz"
+
+
+def evaluate(mc: MonteCarlo, out, devices=None, progress: bool = True, evaluator=None) -> dict[str, np.ndarray]:
+    """All n per-sample outcomes, computing only the chunks that are not already in `out/chunks`."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    chunks_dir = out / "chunks"
+    io.claim(out, "mc", chunk_config(mc), empty=not any(chunks_dir.glob("chunk_*.npz")))
+    chunks_dir.mkdir(parents=True, exist_ok=True)
+    size = mc.sampling.chunk_size
+    n = mc.sampling.n
+    n_chunks = -(-n // size)
+    todo = [k for k in range(n_chunks) if not _chunk_path(out, k).exists()]
+    ev = evaluator or Evaluator(mc, devices)
+    done = min(n, (n_chunks - len(todo)) * size)
+    with tqdm(total=n, unit="sample", desc="mc", disable=not progress, initial=done) as bar:
+        for k in todo:
+            io.write_npz(_chunk_path(out, k), ev.summaries(k * size, size))
+            bar.update(min(size, n - k * size))
+    chunks = [io.read_npz(_chunk_path(out, k)) for k in range(n_chunks)]
+    return {name: np.concatenate([c[name] for c in chunks])[:n] for name in chunks[0]}
+
+
+def run(mc: MonteCarlo, out, devices=None, progress: bool = True, plots: bool = True) -> dict:
+    """Evaluate, write `summary.json`, `samples.npz`, the manifest and the figures into `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    ev = Evaluator(mc, devices)
+    samples = evaluate(mc, out, progress=progress, evaluator=ev)
+    t_eval = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    s = mc.sampling
+    result = _outcomes.report(samples, s.confidence, (s.certify_eps, s.certify_beta))
+    t_stats = time.perf_counter() - t1
+    io.write_npz(out / "samples.npz", {**samples, "x_names": np.array(mc.space.names or [""])[: mc.space.dim]})
+    n_traj = min(s.trajectories, s.n)
+    if plots and n_traj > 0:
+        from tuning.mc import plots as _plots
+
+        traj = ev.trajectories(np.arange(n_traj))
+        io.save_figure(_plots.envelopes(traj, mc.cfg.controller.barrier), out / "envelopes.png")
+        io.save_figure(_plots.margin_histograms(samples), out / "margins_hist.png")
+        io.save_figure(_plots.estimate_vs_n(samples, s.confidence), out / "estimate_vs_n.png")
+    if mc.rare.enabled:
+        from tuning.mc import rare
+
+        r = mc.rare
+        result["rare_event"] = rare.cross_entropy(
+            mc, r.n_per_level, r.rho, r.max_levels, r.n_final, r.seed, s.confidence, evaluator=ev
+        )
+    result["timing"] = {
+        "wall_s": time.perf_counter() - t0,
+        "evaluate_s": t_eval,
+        "statistics_s": t_stats,
+        "sample_steps_per_s": s.n * mc.cfg.settings.n_steps / t_eval if t_eval > 0 else None,
+    }
+    io.write_json(out / "summary.json", result)
+    io.write_manifest(out, "mc", mc.resolved(), seed=s.seed)
+    return result
+
+
+def sample_config(out, index: int) -> dict:
+    """A plain config that `omnijax simulate` runs to reproduce sample `index` of the run in `out`."""
+    out = Path(out)
+    manifest = io.read_json(out / "manifest.json")
+    mc = from_dict(manifest["config"])
+    samples = io.read_npz(out / "samples.npz")
+    where = np.nonzero(samples["index"] == index)[0]
+    if where.size == 0:
+        raise ConfigError(f"sample {index} is not in {out}/samples.npz (n = {len(samples['index'])})")
+    j = int(where[0])
+    if list(samples["x_names"][: mc.space.dim]) != mc.space.names:
+        raise ConfigError(f"{out}/samples.npz does not match its manifest (random components differ)")
+    return _scenarios.sample_config(mc.cfg.resolved, mc.space, samples["x"][j], samples["noise_seed"][j])

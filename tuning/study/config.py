@@ -1,0 +1,224 @@
+"""The study config: the built-in study (`DEFAULT`), its `[study]` table, and the configs of its parts.
+
+A study config is a Monte Carlo config (the scenario distribution, `[sim]`, `[sampling]`), plus the
+`[cost]` and `[tune]` tables of `tuning.tune` and a `[study]` table (`StudySettings`). `DEFAULT` is
+the built-in one; `experiments/configs/study/study.toml` is the same config written out, and its
+scenario distribution is `experiments/configs/mc_paper.toml`'s (a test ties the three together).
+`scale` multiplies every sample count (not the tuner's steps): 0.01 for a smoke test, 100 for
+10^6 Monte Carlo samples on a GPU.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from pathlib import Path
+
+from omnijax import config as _config
+from omnijax import schema
+from omnijax.schema import ConfigError, field
+from tuning import io
+from tuning import mc as _mc
+from tuning.tune.tuner import Tuner
+
+__all__ = ["DEFAULT", "LAW_LABELS", "PARTS", "Study", "StudySettings", "export_configs", "from_dict", "load", "part_configs"]
+
+PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation")
+LAW_LABELS = {
+    "blf": "BLF backstepping (paper, eqs. 10, 12)",
+    "quadratic": "quadratic-Lyapunov backstepping (no barrier terms)",
+    "no_adaptation": "BLF without the adaptive law (d_hat = 0)",
+}
+_TWO_PI = 2 * math.pi
+
+# The study's scenario distribution is that of experiments/configs/mc_paper.toml: initial pose errors
+# filling most of the barrier, disturbances of random bias (|b| <= 0.2), amplitude (<= 0.3), frequency
+# (0.01..2 rad/s, log-uniform) and phase -- up to ten times the paper's 0.05 --, the plant +-20 % off the
+# controller's model, the controller sampled at 50 Hz with zero-order hold and 4 N m per wheel.
+DEFAULT = {
+    "initial": {"pose": [{"uniform": [-0.5, 0.5]}, {"uniform": [-0.25, 0.25]}, {"uniform": [0.135, 1.435]}]},
+    "disturbance": {
+        "bias": [{"uniform": [-0.2, 0.2]}] * 3,
+        "amp": [{"uniform": [0.0, 0.3]}] * 3,
+        "freq": [{"loguniform": [0.01, 2.0]}] * 3,
+        "phase": [{"uniform": [0.0, _TWO_PI]}] * 3,
+    },
+    "plant": {
+        "m": {"uniform": [7.52, 11.28]},
+        "Iv": {"uniform": [9.0, 13.5]},
+        "Iw": {"uniform": [0.016864, 0.025296]},
+        "c": {"loguniform": [1e-6, 1e-4]},
+        "k": {"uniform": [0.8, 1.2]},
+    },
+    "sim": {"T": 45.0, "dt": 0.01, "dtype": "float32", "mode": "sampled", "control_period": 0.02, "torque_max": 4.0},
+    "sampling": {"seed": 0, "chunk_size": 4096, "trajectories": 64, "confidence": 0.95, "certify_eps": 0.01, "certify_beta": 0.001},
+    "cost": {"tracking": 1.0, "barrier": 0.01, "effort": 0.001, "delta": 0.05},
+    # k_a <= 1.7: z2(0) = -J^T (x_d'(0) - k_a z1(0)) stays inside the barrier k2 for every initial pose of
+    # the distribution (beyond, some starts are infeasible: the k_a x k_b sweep shows it).
+    "tune": {"params": ["ka", "kb", "eps", "gamma_d"], "bounds": {"ka": [0.3, 1.7]}, "steps": 30, "batch": 32,
+             "n_val": 128, "val_every": 5, "learning_rate": 0.05},
+    "study": {
+        "n_mc": 10000,
+        "n_test": 4000,
+        "n_sweep": 256,
+        "n_baseline": 2000,
+        "n_saturation": 1000,
+        "paper_T": 45.0,
+        "settled_after": 10.0,
+        "eps": [0.3, 1.0, 3.0, 10.0, 30.0],
+        "gamma_d": [0.1, 0.5, 1.0, 4.0, 16.0],
+        "gain_scale": [0.25, 0.5, 1.0, 2.0, 4.0],
+        "torque_max": [math.inf, 4.0, 2.0, 1.0, 0.75, 0.5, 0.35, 0.25],
+        "disturbance_scale": [1.0, 3.0, 6.0],
+    },
+}
+
+
+
+def _grid(positive_inf: bool = False) -> schema.ListOf:
+    """A non-empty list of numbers > 0 (inf too, where allowed: no limit)."""
+    item = schema.OrInfinity(schema.POSITIVE) if positive_inf else schema.POSITIVE
+    return schema.ListOf(item)
+
+
+@dataclasses.dataclass(frozen=True)
+class StudySettings:
+    """The `[study]` table. n_*: samples of each part at scale 1 (n_sweep per grid point, n_baseline
+    per law and scenario set, n_saturation per limit); paper_T: horizon of the paper's scenario [s];
+    settled_after: the time after which the paper's error is "settled" [s]; eps, gamma_d: the grid of
+    the first sweep; gain_scale: factors on the paper's k_a (rows) and k_b (columns) of the second;
+    torque_max: the per-wheel limits of the saturation part [N m] (inf: none); disturbance_scale:
+    the factors on every disturbance bias and amplitude range at which the baselines are compared
+    (1: the distribution itself)."""
+
+    n_mc: int = field(10000, schema.Integer(lo=1))
+    n_test: int = field(4000, schema.Integer(lo=1))
+    n_sweep: int = field(256, schema.Integer(lo=1))
+    n_baseline: int = field(2000, schema.Integer(lo=1))
+    n_saturation: int = field(1000, schema.Integer(lo=1))
+    paper_T: float = field(45.0, schema.POSITIVE)
+    settled_after: float = field(10.0, schema.NONNEGATIVE)
+    eps: tuple = field((0.3, 1.0, 3.0, 10.0, 30.0), _grid())
+    gamma_d: tuple = field((0.1, 0.5, 1.0, 4.0, 16.0), _grid())
+    gain_scale: tuple = field((0.25, 0.5, 1.0, 2.0, 4.0), _grid())
+    torque_max: tuple = field((math.inf, 4.0, 2.0, 1.0, 0.75, 0.5, 0.35, 0.25), _grid(positive_inf=True))
+    disturbance_scale: tuple = field((1.0, 3.0, 6.0), _grid())
+
+    def scaled(self, name: str, scale: float) -> int:
+        return max(1, int(round(getattr(self, name) * scale)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A parsed study config: the raw tables, `[study]`, the scale, and the configs of its parts."""
+
+    raw: dict
+    settings: StudySettings
+    scale: float
+
+    @property
+    def mc_tables(self) -> dict:
+        """The Monte Carlo config of the paper's gains (`omnijax mc`), at this scale."""
+        d = {k: copy.deepcopy(v) for k, v in self.raw.items() if k not in ("study", "tune", "cost")}
+        d.setdefault("sampling", {})["n"] = self.settings.scaled("n_mc", self.scale)
+        return d
+
+    @property
+    def tune_tables(self) -> dict:
+        """The tuning config (`omnijax tune`), its test set at this scale."""
+        d = {k: copy.deepcopy(v) for k, v in self.raw.items() if k != "study"}
+        d.setdefault("tune", {})["n_test"] = self.settings.scaled("n_test", self.scale)
+        return d
+
+    def law_tables(self, law: str, factor: float = 1.0) -> dict:
+        """The Monte Carlo config of one control law (`sim.law`), every disturbance bias and amplitude
+        range multiplied by `factor`."""
+        d = self.mc_tables
+        d["sim"] = {**d.get("sim", {}), "law": law}
+        d["sampling"]["n"] = self.settings.scaled("n_baseline", self.scale)
+        if factor != 1.0:
+            f = factor
+            dist = d.setdefault("disturbance", {})
+            for key in ("bias", "amp"):
+                if key in dist:
+                    dist[key] = _scale_ranges(dist[key], f)
+        return d
+
+
+    def fingerprint_config(self) -> dict:
+        """What a study folder's results depend on (`tuning.io.claim`)."""
+        return {"raw": self.raw, "scale": self.scale}
+
+
+def _scale_ranges(value, f):
+    """A number, a distribution table or a list of them with every parameter multiplied by f (for
+    uniform, loguniform, normal and truncnormal alike this scales the random variable by f)."""
+    if isinstance(value, list):
+        return [_scale_ranges(v, f) for v in value]
+    if isinstance(value, dict):
+        return {kind: [p * f for p in params] for kind, params in value.items()}
+    return value * f
+
+
+def from_dict(d: dict, scale: float = 1.0) -> Study:
+    """Parse and check a study config; every part's config is built (and so validated) here, before
+    anything is traced."""
+    if not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale <= 0:
+        raise ConfigError(f"--scale = {scale!r} must be a finite number > 0")
+    if not isinstance(d, dict):
+        raise ConfigError(f"a config must be a table of tables, got {type(d).__name__}")
+    d = copy.deepcopy(dict(d))
+    settings = schema.parse_into(StudySettings, "study", d.get("study", {}))
+    study = Study(d, settings, float(scale))
+    _mc.from_dict(study.mc_tables)
+    Tuner.from_dict(study.tune_tables)
+    for law in LAW_LABELS:
+        for f in settings.disturbance_scale:
+            _mc.from_dict(study.law_tables(law, f))
+    return study
+
+
+def load(path, scale: float = 1.0) -> Study:
+    return from_dict(_config.read_toml(path), scale)
+
+
+HEADER = """The built-in study of `omnijax study` (tuning.study.config.DEFAULT), written by
+omnijax study --export-configs experiments/configs/study
+Run: omnijax study --config experiments/configs/study/study.toml [--scale S] [--only PART ...]"""
+PART_HEADERS = {
+    "paper": "Part 1 of the study: the paper's Sect. 4 scenario. Run: omnijax simulate --config FILE",
+    "mc": "Part 2 of the study: Monte Carlo of the paper's gains. Run: omnijax mc --config FILE [--n N]",
+    "tune": "Part 3 of the study: tuning and test-set certification. Run: omnijax tune --config FILE",
+    "law": "Part 5 of the study: {label}, disturbance ranges x the factor in the\n"
+           "file name. Run: omnijax mc --config FILE [--n N]",
+}
+
+
+def part_configs(study: Study) -> dict[str, dict]:
+    """Each part as a config the plain commands run: file name -> tables."""
+    return {name: tables for name, (tables, _) in _part_configs(study).items()}
+
+
+def _part_configs(study: Study) -> dict[str, tuple[dict, str]]:
+    paper = {"sim": {"T": study.settings.paper_T}}
+    out = {
+        "study_paper.toml": (paper, PART_HEADERS["paper"]),
+        "study_mc.toml": (study.mc_tables, PART_HEADERS["mc"]),
+        "study_tune.toml": (study.tune_tables, PART_HEADERS["tune"]),
+    }
+    for law, label in LAW_LABELS.items():
+        for f in study.settings.disturbance_scale:
+            out[f"study_{law}_d{f:g}.toml"] = (study.law_tables(law, f), PART_HEADERS["law"].format(label=label))
+    return out
+
+
+def export_configs(study: Study, folder) -> None:
+    """Write the study config (`study.toml`) and each part's config, with a header saying how to run
+    it, into `folder`."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    io.write_toml(folder / "study.toml", study.raw, HEADER)
+    for name, (tables, header) in _part_configs(study).items():
+        io.write_toml(folder / name, tables, header)
+

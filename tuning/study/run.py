@@ -1,0 +1,113 @@
+"""`omnijax study`: one command reproduces the paper, answers the questions it leaves open, and
+writes a self-contained report.
+
+    result = run(from_dict(DEFAULT), "runs/study")   # or: omnijax study --out runs/study
+
+The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the parts are
+`tuning.study.parts`; the report is `tuning.study.report`. Parts, each in
+its own sub-folder of the output, each resumable (a finished part is not recomputed; the Monte Carlo
+chunks and the tuner's checkpoint resume within a part):
+
+  paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
+  mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
+  tune         gradient tuning from the paper's gains, certified on fresh samples (`tuning.tune`)
+  sweeps       Theorem 1's knobs: eps x gamma_d and k_a x k_b grids, each one vmapped batch
+  baselines    the quadratic-Lyapunov backstepping and the BLF law without adaptation (`sim.law`),
+               on the distribution and with its disturbances scaled up
+  saturation   P(satisfy) and tracking against the per-wheel torque limit
+
+`scale` multiplies every sample count (not the tuner's steps): 0.01 for a smoke test, 100 for
+10^6 Monte Carlo samples on a GPU. Every number of the report comes from the run that wrote it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from omnijax.schema import ConfigError
+from tuning import io
+from tuning.study import report as _report
+from tuning.study.config import PARTS, Study, export_configs
+from tuning.study.parts import PART_FUNCTIONS
+
+__all__ = ["readme_block", "run", "update_readme"]
+
+
+def run(study: Study, out, only=None, progress: bool = True) -> dict:
+    """Run the parts (all, or those in `only`) into `out` and write the report.
+
+    Each finished part leaves `out/<part>/result.json`; a rerun with the same config and scale skips
+    it, so a killed study resumes where it stopped. The report is rewritten from every finished part.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    only = tuple(PARTS if not only else only)
+    for p in only:
+        if p not in PARTS:
+            raise ConfigError(f"--only {p!r} must be one of {PARTS}")
+    io.claim(out, "study", study.fingerprint_config(), empty=not any(out.glob("*/result.json")))
+    export_configs(study, out / "configs")
+    with tqdm(only, desc="study", unit="part", disable=not progress) as bar:
+        for name in bar:
+            bar.set_postfix_str(name)
+            _run_part(study, out, name, progress)
+    # The report covers every finished part, also those of earlier calls, in the order of PARTS.
+    results = {name: io.read_json(out / name / "result.json") for name in PARTS if (out / name / "result.json").exists()}
+    timing = {name: r.get("wall_s") for name, r in results.items()}
+    machine = io.machine_info()
+    io.write_json(out / "study.json", {"scale": study.scale, "machine": machine, "parts": results, "wall_s": timing})
+    io.write_text(out / "headline.md", _report.headline(results) + "\n")
+    io.write_text(out / "report.md", _report.report(study, results, machine))
+    seed = study.raw.get("sampling", {}).get("seed", 0)
+    io.write_manifest(out, "study", {**study.raw, "scale": study.scale}, seed=seed)
+    return results
+
+
+def _run_part(study: Study, out: Path, name: str, progress: bool) -> None:
+    """One part into out/<name>, unless its result.json is there already."""
+    folder = out / name
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "result.json"
+    if path.exists():
+        return
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    t0 = time.perf_counter()
+    r = PART_FUNCTIONS[name](study, folder, progress)
+    r["wall_s"] = time.perf_counter() - t0
+    r["load_average_at_start"] = load
+    io.write_json(path, r)
+
+
+README_BEGIN = "<!-- study:begin -->"
+README_END = "<!-- study:end -->"
+README_FIGURES = (
+    ("Fig. 2 regenerated", "paper/fig2_errors.png"),
+    ("Monte Carlo envelopes of the paper's gains", "mc/envelopes.png"),
+    ("eps x gamma_d sweep", "sweeps/sweep_eps_gamma.png"),
+    ("k_a x k_b sweep", "sweeps/sweep_ka_kb.png"),
+    ("baselines", "baselines/baselines.png"),
+    ("input saturation", "saturation/saturation.png"),
+)
+
+
+def readme_block(out: Path, relative_to: Path) -> str:
+    """The README's study block: the headline table and main figures of the study in `out`."""
+    rel = Path(os.path.relpath(Path(out).resolve(), Path(relative_to).resolve())).as_posix()
+    lines = [README_BEGIN, "", (Path(out) / "headline.md").read_text().rstrip(), ""]
+    lines += [f"![{alt}]({rel}/{name})" for alt, name in README_FIGURES if (Path(out) / name).exists()]
+    lines += ["", f"The full report: [{rel}/report.md]({rel}/report.md).", "", README_END]
+    return "\n".join(lines)
+
+
+def update_readme(readme, out: Path) -> None:
+    """Rewrite the block between README_BEGIN and README_END of `readme` from the study in `out`."""
+    readme = Path(readme)
+    text = readme.read_text(encoding="utf-8")
+    if README_BEGIN not in text or README_END not in text:
+        raise ConfigError(f"{readme} has no study block: add the lines {README_BEGIN} and {README_END}")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    io.write_text(readme, head + readme_block(out, readme.parent) + tail)

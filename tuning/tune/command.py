@@ -1,0 +1,43 @@
+"""`omnijax tune`: gradient tuning of a config's gains, or counterexample rounds (falsify -> tune)."""
+
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    t = sub.add_parser("tune", help="tune the gains by gradient descent through the simulator")
+    t.add_argument("--config", required=True, help="a Monte Carlo config with [tune] and [cost] tables")
+    t.add_argument("--out", default="runs/tune", help="output folder; a rerun resumes (default: runs/tune)")
+    t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--counterexample-rounds", type=int, default=0, metavar="R",
+        help="R rounds of falsify -> tune: each adds the worst scenario found to the training set",
+    )
+    t.add_argument("--falsify-starts", type=int, default=32, help="random starts of each round's search (default 32)")
+    t.add_argument("--falsify-steps", type=int, default=20, help="gradient steps of each round's search (default 20)")
+    t.set_defaults(func=command)
+
+
+def command(args) -> int:
+    from tuning.tune import report
+    from tuning.tune.tuner import Tuner
+
+    if args.counterexample_rounds:  # falsify -> tune -> falsify (tuning.falsify.counterexample)
+        from tuning.falsify import counterexample, search
+
+        settings = search.FalsifySettings(starts=args.falsify_starts, steps=args.falsify_steps)
+        search.check_settings(settings)
+        return counterexample.command_rounds(
+            args.config, args.out, args.counterexample_rounds, settings, not args.quiet, "tune --counterexample-rounds"
+        )
+    tuner = Tuner.load(args.config, steps=args.steps)
+    result = tuner.run(args.out, progress=not args.quiet)
+    print(
+        f"gradient mode {result['gradient_mode']}; validation cost {result['initial_validation_cost']:.5g} -> "
+        f"{result['best_validation_cost']:.5g} after {result['steps']} steps"
+        + (" (early stop)" if result["early_stopped"] else "")
+    )
+    if "test" in result:
+        print(report.comparison_table(result["test"]))
+    print(f"wrote {args.out}/gains.toml, log.csv, comparison.md, learning_curves.png, summary.json, manifest.json")
+    return 0

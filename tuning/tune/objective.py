@@ -1,0 +1,125 @@
+"""The tuning objective: the cost of a minibatch of scenarios as a pure function of theta.
+
+`Objective` is the static description (hashable: the scenario space, the simulation settings, the
+cost weights, the parameterisation, the seed and the risk measure); `loss`, `value_and_grad` and
+`value_and_grad_forward` are jitted functions of (objective, theta, problem, indices, extra), where
+`problem` holds the traced controller, nominal scenario, reference and bounds
+(`tuning.mc.sample.Problem`), `indices` the minibatch's sample indices and `extra` optional fixed
+scenarios (counterexamples of `tuning.falsify`) that every minibatch is averaged with.
+
+Per sample: `tuning.mc.sample.rollout` with the cost's running integrand (`tuning.tune.cost`);
+the batch value is the mean of the weighted totals, or a CVaR of them, or the mean plus a CVaR of
+the negated worst margins (`risk`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from omnijax.settings import SimSettings
+from tuning.mc import sample as _sample
+from tuning.mc.scenarios import ScenarioSpace
+from tuning.tune import cost as _cost
+from tuning.tune.params import Parameterisation
+
+__all__ = ["Fixed", "Objective", "loss", "value_and_grad", "value_and_grad_forward"]
+
+RISKS = ("mean", "cvar_cost", "cvar_margin")
+
+
+class Fixed(NamedTuple):
+    """E fixed scenarios that every minibatch is averaged with (counterexamples).
+
+    x (E, dim): their random components; pwc (E, 3, M): their waveforms (M = 0: none);
+    noise_seed (E,); pwc_interval (): the waveforms' step [s].
+    """
+
+    x: jnp.ndarray
+    pwc: jnp.ndarray
+    noise_seed: jnp.ndarray
+    pwc_interval: jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Objective:
+    """What the loss of a minibatch depends on besides theta and the traced problem (static)."""
+
+    space: ScenarioSpace
+    settings: SimSettings
+    weights: _cost.CostWeights
+    param: Parameterisation
+    seed: int
+    risk: str = "mean"
+    alpha: float = 0.9
+    margin_weight: float = 1.0
+
+    def _one(self, problem, gains, x, noise_seed, pwc=None, pwc_interval=None):
+        controller = problem.controller._replace(gains=gains)
+        _, summary = _sample.rollout(
+            problem, self.space, self.settings, x, noise_seed,
+            controller=controller, pwc=pwc, pwc_interval=pwc_interval, running_cost=self.weights,
+        )
+        return summary.cost, summary.violated, summary.worst_margin
+
+    def per_sample(self, problem, gains, index):
+        """(cost integrals (4,), violated (), worst margin ()) of sample `index`."""
+        u, noise_seed = _sample.draw(self.seed, index, self.space.dim, jnp.dtype(self.settings.dtype))
+        return self._one(problem, gains, _sample.values(self.space, u), noise_seed)
+
+    def value(self, theta, problem, indices, extra: Fixed | None = None):
+        """(loss (), aux dict) of the minibatch `indices` (n,) (and the fixed scenarios `extra`)."""
+        gains = self.param.to_gains(theta)
+        integrals, violated, margin = jax.vmap(self.per_sample, in_axes=(None, None, 0))(problem, gains, indices)
+        terms = _cost.combine(integrals, self.weights)
+        if self.risk == "cvar_cost":
+            value = _cost.cvar(terms.total, self.alpha)
+        elif self.risk == "cvar_margin":
+            value = jnp.mean(terms.total) + self.margin_weight * _cost.cvar(-margin, self.alpha)
+        else:
+            value = jnp.mean(terms.total)
+        aux = {
+            **{name: jnp.mean(getattr(terms, name)) for name in _cost.TERMS},
+            "violating": jnp.sum(violated),
+            "worst_margin": jnp.min(margin),
+        }
+        if extra is not None:
+            one = functools.partial(self._one, problem, gains, pwc_interval=extra.pwc_interval)
+            fixed, _, fixed_margin = jax.vmap(one)(extra.x, extra.noise_seed, extra.pwc)
+            total = _cost.combine(fixed, self.weights).total
+            b, e = indices.shape[0], extra.x.shape[0]
+            value = (b * value + jnp.sum(total)) / (b + e)
+            aux["worst_margin"] = jnp.minimum(aux["worst_margin"], jnp.min(fixed_margin))
+        return value, aux
+
+
+@functools.partial(jax.jit, static_argnames="objective")
+def loss(objective: Objective, theta, problem, indices, extra=None):
+    """(value, aux) of `Objective.value`, jitted."""
+    return objective.value(theta, problem, indices, extra)
+
+
+@functools.partial(jax.jit, static_argnames="objective")
+def value_and_grad(objective: Objective, theta, problem, indices, extra=None):
+    """(value, aux, d value / d theta) by reverse mode."""
+    (value, aux), grad = jax.value_and_grad(objective.value, has_aux=True)(theta, problem, indices, extra)
+    return value, aux, grad
+
+
+@functools.partial(jax.jit, static_argnames="objective")
+def value_and_grad_forward(objective: Objective, theta, problem, indices, extra=None):
+    """(value, aux, d value / d theta) by forward mode (one tangent per parameter)."""
+
+    def value_and_aux(t):
+        value, aux = objective.value(t, problem, indices, extra)
+        return value, (value, aux)
+
+    grad, (value, aux) = jax.jacfwd(value_and_aux, has_aux=True)(theta)
+    return value, aux, grad
+
+
+GRADIENTS = {"reverse": value_and_grad, "forward": value_and_grad_forward}

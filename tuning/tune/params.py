@@ -1,0 +1,126 @@
+"""The tuner's parameters theta (P,) and the gains they stand for.
+
+theta are unconstrained reals mapped to positive gains: gain = exp(theta), or lo + (hi - lo)
+sigmoid(theta) inside the optional bounds of `[tune] bounds`. `[tune] params` says which of
+k_a, k_b, eps, gamma_d are tuned; `tie_axes` gives k_a and k_b one value for all three axes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from omnijax.controller import Gains
+from omnijax.schema import ConfigError, Real, Vector, fail
+from tuning import io
+
+__all__ = ["GAIN_NAMES", "Parameterisation", "gain_columns", "parse_bounds", "parse_params", "write_gains_toml"]
+
+GAIN_NAMES = ("ka", "kb", "eps", "gamma_d")
+_VECTOR = ("ka", "kb")
+
+
+def parse_params(path, v):
+    """`[tune] params`: a non-empty list of distinct gain names, in GAIN_NAMES order."""
+    if not isinstance(v, list) or not v or any(x not in GAIN_NAMES for x in v) or len(set(v)) != len(v):
+        fail(path, v, f"must be a non-empty list of distinct names from {list(GAIN_NAMES)}")
+    return tuple(x for x in GAIN_NAMES if x in v)
+
+
+def parse_bounds(path, v):
+    """`[tune] bounds`: a table name = [lo, hi] with 0 < lo < hi; ((name, lo, hi), ...)."""
+    if not isinstance(v, dict):
+        fail(path, v, "must be a table name = [lo, hi]")
+    out = []
+    for name, lohi in v.items():
+        if name not in GAIN_NAMES:
+            fail(f"{path}.{name}", lohi, f"names no gain; gains are {list(GAIN_NAMES)}")
+        lo, hi = Vector(Real(lo=0.0), 2)(f"{path}.{name}", lohi)
+        if not lo < hi:
+            fail(f"{path}.{name}", lohi, "needs lo < hi")
+        out.append((name, lo, hi))
+    return tuple(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Parameterisation:
+    """theta (P,) <-> Gains: which gains are tuned, tied across axes or not, and their bounds."""
+
+    base: tuple  # the untuned gains, as floats: (ka (3,), kb (3,), eps, gamma_d)
+    params: tuple
+    tie_axes: bool
+    bounds: tuple
+
+    @classmethod
+    def of(cls, gains: Gains, params: tuple, tie_axes: bool, bounds: tuple) -> "Parameterisation":
+        """The parameterisation around `gains` (the untuned gains keep these values)."""
+        base = (tuple(map(float, gains.ka)), tuple(map(float, gains.kb)), float(gains.eps), float(gains.gamma_d))
+        return cls(base, params, tie_axes, bounds)
+
+    @property
+    def size(self) -> int:
+        """P, the number of parameters."""
+        return sum(self.sizes())
+
+    def sizes(self):
+        return [(3 if (p in _VECTOR and not self.tie_axes) else 1) for p in self.params]
+
+    def _bound(self, name):
+        for b in self.bounds:
+            if b[0] == name:
+                return b[1], b[2]
+        return None
+
+    def to_gains(self, theta) -> Gains:
+        values = dict(zip(GAIN_NAMES, (jnp.asarray(v, theta.dtype) for v in self.base)))
+        i = 0
+        for name, size in zip(self.params, self.sizes()):
+            t = theta[i : i + size]
+            i += size
+            b = self._bound(name)
+            g = jnp.exp(t) if b is None else b[0] + (b[1] - b[0]) * jax.nn.sigmoid(t)
+            if name in _VECTOR:
+                g = jnp.broadcast_to(g, (3,))
+            else:
+                g = g[0]
+            values[name] = g
+        return Gains(**values)
+
+    def from_gains(self, gains: Gains) -> np.ndarray:
+        out = []
+        for name, size in zip(self.params, self.sizes()):
+            v = np.atleast_1d(np.asarray(getattr(gains, name), float))
+            if size == 1 and v.size == 3:
+                if not np.allclose(v, v[0]):
+                    raise ConfigError(f"tune.tie_axes = true needs equal components of gains.{name}, got {v.tolist()}")
+                v = v[:1]
+            b = self._bound(name)
+            if b is None:
+                out.append(np.log(v))
+            else:
+                if np.any(v <= b[0]) or np.any(v >= b[1]):
+                    raise ConfigError(f"gains.{name} = {v.tolist()} must lie inside tune.bounds.{name} = {[b[0], b[1]]}")
+                p = (v - b[0]) / (b[1] - b[0])
+                out.append(np.log(p / (1 - p)))
+        return np.concatenate(out)
+
+
+def gain_columns(gains: Gains) -> dict:
+    """The gains as flat named columns: ka1, ka2, ka3, kb1, kb2, kb3, eps, gamma_d."""
+    out = {}
+    for name in GAIN_NAMES:
+        v = np.atleast_1d(np.asarray(getattr(gains, name), float))
+        if v.size == 1:
+            out[name] = float(v[0])
+        else:
+            out.update({f"{name}{i + 1}": float(x) for i, x in enumerate(v)})
+    return out
+
+
+def write_gains_toml(gains: Gains, path) -> None:
+    """`[gains]` as TOML, usable in any config."""
+    g = {name: (np.asarray(getattr(gains, name), float).tolist()) for name in GAIN_NAMES}
+    io.write_toml(path, {"gains": g})
