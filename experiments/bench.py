@@ -4,7 +4,11 @@
     python experiments/bench.py --quick --out runs/bench_quick   # every section at tiny sizes
     cp runs/bench/bench.json docs/bench.json                     # what README's Performance section shows
 
-Every option of `omnijax bench --help` applies.
+Every option of `omnijax bench --help` applies. The gradient, levers and mc sections run on the
+built-in study's configs; docs/bench.json was measured on the paper's files instead:
+
+    python experiments/bench.py --out runs/bench \
+        --mc-config experiments/configs/mc_paper.toml --tune-config experiments/configs/tune_paper.toml
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without install
 
-from tuning import cli  # noqa: E402
+from tuning import cli
 
 if __name__ == "__main__":
     raise SystemExit(cli.main(["bench", *sys.argv[1:]]))

@@ -49,14 +49,26 @@ def main(argv=None) -> dict:
     result = {
         "budget_rollouts": budget,
         "initial_validation_cost": g_curve[0][1],
-        "gradient": {"final_validation_cost": g_curve[-1][1], "best_validation_cost": target, "wall_s": g_wall, "curve": g_curve},
-        "random_search": {"final_validation_cost": r["curve"][-1][1], "best_validation_cost": min(c for _, c in r["curve"]),
-                          "wall_s": r["wall_s"], "curve": r["curve"], "rollouts_to_reach_gradient_best": reached},
+        "gradient": {
+            "final_validation_cost": g_curve[-1][1],
+            "best_validation_cost": target,
+            "wall_s": g_wall,
+            "curve": g_curve,
+        },
+        "random_search": {
+            "final_validation_cost": r["curve"][-1][1],
+            "best_validation_cost": min(c for _, c in r["curve"]),
+            "wall_s": r["wall_s"],
+            "curve": r["curve"],
+            "rollouts_to_reach_gradient_best": reached,
+        },
     }
     print(f"budget {budget} training rollouts; validation cost from {g_curve[0][1]:.5g}:")
     print(f"  gradient (Adam):  best {target:.5g}  ({g_wall:.1f} s, compile included)")
-    print(f"  random search:    best {result['random_search']['best_validation_cost']:.5g}  ({r['wall_s']:.1f} s); "
-          f"reached the gradient's best: {'after ' + str(reached) + ' rollouts' if reached else 'no'}")
+    print(
+        f"  random search:    best {result['random_search']['best_validation_cost']:.5g}  ({r['wall_s']:.1f} s); "
+        f"reached the gradient's best: {'after ' + str(reached) + ' rollouts' if reached else 'no'}"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return result

@@ -5,14 +5,13 @@
 A constant bias b ~ N(1.0, 0.95^2) on the v_x channel (T = 2 s, dt = 0.01): the discrete loop violates
 exactly when b lies beyond a threshold on either side, found by bisection on single rollouts, so
 P(violation) = sf((b+ - 1)/0.95) + cdf((b- - 1)/0.95). The cross-entropy importance sampler
-(`tuning.rare`) estimates it; plain Monte Carlo would need (1 - p) / (p rel^2) rollouts for the same
+(`tuning.mc.rare`) estimates it; plain Monte Carlo would need (1 - p) / (p rel^2) rollouts for the same
 relative error.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import jax
@@ -22,8 +21,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from tuning import montecarlo as M  # noqa: E402
-from tuning import rare  # noqa: E402
+from tuning import io  # noqa: E402
+from tuning import mc as M  # noqa: E402
+from tuning.mc import rare  # noqa: E402
 
 MEAN, STD = 1.0, 0.95
 CONFIG = {
@@ -71,7 +71,7 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     result = validate()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    io.write_json(args.out, result)
     e = result["estimate"]
     print(
         f"true P = {result['p_true']:.4g}; estimate {e['p_violation']:.4g} +- {e['std_error']:.2g} "

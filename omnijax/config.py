@@ -14,7 +14,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -156,8 +157,10 @@ def _parse_reference(table) -> dict:
     out = {"kind": kind}
     for key, default in cls()._asdict().items():
         if key in spec:
-            out[key] = spec[key](f"reference.{key}", table[key]) if key in table else (
-                list(default) if isinstance(default, tuple) else float(default)
+            out[key] = (
+                spec[key](f"reference.{key}", table[key])
+                if key in table
+                else (list(default) if isinstance(default, tuple) else float(default))
             )
     return out
 
@@ -191,8 +194,15 @@ def _build(r: dict) -> SimConfig:
             key, np.asarray(dist["noise_std"]), dist["noise_cutoff"], dist["noise_terms"]
         )
     disturbance = _disturbance.Disturbance(
-        dist["bias"], dist["amp"], dist["freq"], dist["phase"], dist["step_time"], dist["step_size"], *noise,
-        np.asarray(dist["pwc"], float).reshape(3, -1), dist["pwc_interval"],
+        dist["bias"],
+        dist["amp"],
+        dist["freq"],
+        dist["phase"],
+        dist["step_time"],
+        dist["step_size"],
+        *noise,
+        np.asarray(dist["pwc"], float).reshape(3, -1),
+        dist["pwc_interval"],
     )
     robot = {k: r["robot"][k] for k in _ROBOT}
     controller = _controller.Controller(
@@ -264,9 +274,7 @@ def default_bounds(barrier, reference, settings) -> _constraints.StateBounds:
     kc2 = np.abs(pos).max(axis=0)
     speed = np.hypot(vel[:, 0], vel[:, 1]).max()
     kv2 = np.array([speed, speed, np.abs(vel[:, 2]).max()])
-    return _constraints.StateBounds(
-        np.asarray(barrier.k1, float) + kc2, np.asarray(barrier.k2, float) + kv2
-    )
+    return _constraints.StateBounds(np.asarray(barrier.k1, float) + kc2, np.asarray(barrier.k2, float) + kv2)
 
 
 def _fmt(v):

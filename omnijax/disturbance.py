@@ -26,7 +26,6 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
-
 from jax.typing import ArrayLike
 
 from omnijax import trig as _trig

@@ -7,7 +7,7 @@ already evaluated to observe the state at t (it is RK4's first stage), so no eva
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax.tree_util as jtu
 

@@ -46,8 +46,7 @@ from omnijax.scenario import InitialState, Scenario
 from omnijax.settings import SimSettings
 from omnijax.vec3 import Vec3
 
-__all__ = ["as_arrays", "simulate", "InitialState", "Scenario", "SimSettings", "Summary", "Trajectory"]
-
+__all__ = ["InitialState", "Scenario", "SimSettings", "Summary", "Trajectory", "as_arrays", "simulate"]
 
 
 class _State(NamedTuple):
@@ -65,9 +64,7 @@ def _closed_loop(controller: Controller, coef_c, coef_p, disturbance, reference,
     def field(t, y: _State):
         ref = _fusion.reference_at(reference, t, boundary)
         sin_t, cos_t = _trig.sincos(y.x1[2])
-        tau, d_hat_dot, e = _controller.blf_law(
-            coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t, law
-        )
+        tau, d_hat_dot, e = _controller.blf_law(coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t, law)
         tau = _controller.saturate(tau, tmax)
         dx1 = _robot.body_to_world(y.x2, cos_t, sin_t)
         dx2 = _robot.acceleration(coef_p, y.x2, tau, disturbance.components(t))
@@ -143,9 +140,7 @@ def _rollout_sampled(controller, scenario, reference, loop, coef_c, coef_p, grid
         x1, x2 = y
         ref = _fusion.reference_at(reference, t, boundary)
         sin_t, cos_t = _trig.sincos(x1[2])
-        tau, d_hat_dot, _ = _controller.blf_law(
-            coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law
-        )
+        tau, d_hat_dot, _ = _controller.blf_law(coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law)
         return boundary(t, (_controller.saturate(tau, tmax), d_hat_dot))
 
     init = scenario.initial
@@ -277,7 +272,5 @@ def simulate(
         )
     dtype = jnp.dtype(settings.dtype)
     reference = _reference.as_reference(reference)
-    controller, scenario, reference, bounds = (
-        as_arrays(x, dtype) for x in (controller, scenario, reference, bounds)
-    )
+    controller, scenario, reference, bounds = (as_arrays(x, dtype) for x in (controller, scenario, reference, bounds))
     return _simulate(controller, scenario, reference, bounds, settings, bool(save_trajectory), running_cost)

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Mapping, NoReturn, Sequence, TypeVar
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NoReturn, TypeVar
 
 Parser = Callable[[str, Any], Any]
 T = TypeVar("T")
@@ -43,7 +44,9 @@ def fail(path: str, value: Any, bound: str) -> NoReturn:
     raise ConfigError(f"{path} = {abridged(value)} {bound}")
 
 
-def number(path: str, value: Any, *, lo=None, hi=None, strict: bool = True, integer: bool = False, hi_strict: bool = True):
+def number(
+    path: str, value: Any, *, lo=None, hi=None, strict: bool = True, integer: bool = False, hi_strict: bool = True
+):
     """`value` as a float (an int if `integer`), or ConfigError: a number (bool is not one), finite, and
     > lo (>= lo if not strict), < hi (<= hi if not hi_strict) where given."""
     what = "must be an integer" if integer else "must be a number"

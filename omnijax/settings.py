@@ -50,14 +50,14 @@ class SimSettings:
 
     @property
     def n_steps(self) -> int:
-        return int(round(self.T / self.dt))
+        return round(self.T / self.dt)
 
     @property
     def substeps(self) -> int:
         """Plant steps per controller period (1 in continuous mode)."""
         if self.mode == "continuous" or self.control_period is None:
             return 1
-        return int(round(self.control_period / self.dt))
+        return round(self.control_period / self.dt)
 
 
 def is_multiple(a: float, b: float) -> bool:

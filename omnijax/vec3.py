@@ -16,7 +16,8 @@ either form and return `Vec3`s; `jnp.asarray(v)` or `v.array()` gives the (3,) a
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import jax.tree_util as jtu
@@ -98,7 +99,7 @@ def of(v) -> Vec3:
     return Vec3(*_parts(v))
 
 
-def map(fn: Callable, *args) -> Vec3:  # noqa: A001 (the tree_map of 3-vectors)
+def map(fn: Callable, *args) -> Vec3:
     """Vec3(fn(a0, b0, ...), fn(a1, b1, ...), fn(a2, b2, ...)); scalar arguments are broadcast."""
     parts = [_parts(a) for a in args]
     return Vec3(*(fn(*(p[i] for p in parts)) for i in range(3)))
@@ -121,6 +122,7 @@ def split(tree):
     For one sample's parameters (gains, barrier widths, disturbance coefficients of shape (3,) or
     (3, K), bounds), called once before a time loop so that the loop never slices a batched array.
     """
+
     def leaf(a):
         return Vec3(a[0], a[1], a[2]) if np.ndim(a) >= 1 and np.shape(a)[0] == 3 else a
 

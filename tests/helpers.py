@@ -43,11 +43,23 @@ def figure_eight(t):
     w1, w2, w3 = 2 * math.pi / 45, 4 * math.pi / 45, math.pi / 16
     pos = np.array([0.75 * math.sin(w1 * t), math.sin(w2 * t), math.pi / 4 * math.cos(w3 * t)])
     vel = np.array([0.75 * w1 * math.cos(w1 * t), w2 * math.cos(w2 * t), -math.pi / 4 * w3 * math.sin(w3 * t)])
-    acc = np.array([-0.75 * w1**2 * math.sin(w1 * t), -(w2**2) * math.sin(w2 * t), -math.pi / 4 * w3**2 * math.cos(w3 * t)])
+    acc = np.array(
+        [-0.75 * w1**2 * math.sin(w1 * t), -(w2**2) * math.sin(w2 * t), -math.pi / 4 * w3**2 * math.cos(w3 * t)]
+    )
     return pos, vel, acc
 
 
-def numpy_closed_loop(model, plant, gains, barrier, disturbance, reference=figure_eight, input_matrix="printed", torque_max=None, law="blf"):
+def numpy_closed_loop(
+    model,
+    plant,
+    gains,
+    barrier,
+    disturbance,
+    reference=figure_eight,
+    input_matrix="printed",
+    torque_max=None,
+    law="blf",
+):
     """The closed-loop right-hand side f(t, [x1, x2, d_hat]) as NumPy, for solve_ivp.
 
     model, plant: dicts of Iv, Iw, m, c, k, L, r; gains: dict ka, kb (3,), eps, gamma_d;

@@ -12,14 +12,27 @@ import math
 import numpy as np
 import pytest
 
-from tuning import bench, cli
+from tuning import cli
+from tuning.bench import forward, timing
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    argv = ["bench", "--quick", "--sizes", "16", "--baseline-n", "16", "--sections", "baselines", "recompiles",
-            "--out", str(out), "--quiet"]
+    argv = [
+        "bench",
+        "--quick",
+        "--sizes",
+        "16",
+        "--baseline-n",
+        "16",
+        "--sections",
+        "baselines",
+        "recompiles",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert cli.main(argv) == 0
     return out, json.loads((out / "bench.json").read_text())
 
@@ -29,7 +42,7 @@ def test_writes_json_table_and_manifest(quick):
     assert (out / "table.md").read_text().startswith("Machine: ")
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["command"] == "bench" and manifest["config"]["T"] == 0.5
-    assert r["machine"]["cpu_count"] >= 1 and r["machine"]["jax"]
+    assert r["machine"]["cpu_count"] >= 1 and r["machine"]["versions"]["jax"]  # tuning.io.machine_info
 
 
 def test_every_row_has_a_finite_positive_throughput(quick):
@@ -78,7 +91,7 @@ def test_compile_counter_counts_a_new_shape():
     import jax
     import jax.numpy as jnp
 
-    counter = bench.CompileCounter()
+    counter = timing.CompileCounter()
     f = jax.jit(lambda x: jnp.sin(x) * 2.0)
     a, b, c = jnp.asarray([1.0, 2.0, 3.0]), jnp.asarray([4.0, 5.0, 6.0]), jnp.asarray([1.0, 2.0])
     f(a).block_until_ready()
@@ -90,5 +103,17 @@ def test_compile_counter_counts_a_new_shape():
 
 
 def test_loglog_slope_is_one_for_linear_growth():
-    assert bench.loglog_slope([1, 2, 4, 8], [3, 6, 12, 24]) == pytest.approx(1.0)
-    assert bench.loglog_slope([1], [1]) is None
+    assert forward.loglog_slope([1, 2, 4, 8], [3, 6, 12, 24]) == pytest.approx(1.0)
+    assert forward.loglog_slope([1], [1]) is None
+
+
+def test_table_prints_a_saved_bench_json_of_the_older_schema(capsys):
+    """docs/bench.json predates `tuning.io.machine_info` (cpu_model, jax, jax_devices): --table reads it."""
+    from pathlib import Path
+
+    saved = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
+    assert cli.main(["bench", "--table", str(saved)]) == 0
+    text = capsys.readouterr().out
+    machine = json.loads(saved.read_text())["machine"]
+    assert text.startswith(f"Machine: {machine['cpu_model']}, {machine['cpu_count']} cores, JAX {machine['jax']}")
+    assert "| goal | measured | target | met |" in text

@@ -133,7 +133,13 @@ def test_invalid_toml_and_missing_file(tmp_path):
 
 def test_validate_checks_python_objects_too():
     with pytest.raises(C.ConfigError, match=r"gains.kb\[2\]"):
-        C.validate(oj.Controller(gains=oj.Gains(kb=(1.0, 1.0, -1.0))), oj.Scenario(), oj.FigureEight(), oj.StateBounds(), oj.SimSettings())
+        C.validate(
+            oj.Controller(gains=oj.Gains(kb=(1.0, 1.0, -1.0))),
+            oj.Scenario(),
+            oj.FigureEight(),
+            oj.StateBounds(),
+            oj.SimSettings(),
+        )
     C.validate(oj.Controller(), oj.Scenario(), oj.FigureEight(), oj.StateBounds(), oj.SimSettings())
 
 
@@ -146,12 +152,12 @@ def test_experiment_configs_load():
         with open(p, "rb") as f:
             d = tomllib.load(f)
         if "tune" in d:  # a tuning config
-            from tuning import tune
+            from tuning.tune import Tuner
 
-            tune.Tuner.load(p)
+            Tuner.load(p)
         elif "sampling" in d:  # a Monte Carlo config
-            from tuning import montecarlo
+            from tuning import mc
 
-            montecarlo.load(p)
+            mc.load(p)
         else:
             C.load(p)

@@ -6,22 +6,20 @@ import omnijax as oj
 
 
 def test_paper_disturbance():
-    d = oj.rollout._as_arrays(oj.Disturbance(), jnp.float64)
+    d = oj.as_arrays(oj.Disturbance(), jnp.float64)
     for t in (0.0, 10.0, 40.0):
         np.testing.assert_allclose(d(jnp.asarray(t)), np.full(3, 0.05 * np.cos(t / 50)), rtol=1e-14)
 
 
 def test_step():
-    d = oj.rollout._as_arrays(oj.Disturbance(amp=(0.0,) * 3, step_time=2.0, step_size=(1.0, -2.0, 0.5)), jnp.float64)
+    d = oj.as_arrays(oj.Disturbance(amp=(0.0,) * 3, step_time=2.0, step_size=(1.0, -2.0, 0.5)), jnp.float64)
     np.testing.assert_array_equal(d(jnp.asarray(1.99)), 0.0)
     np.testing.assert_array_equal(d(jnp.asarray(2.0)), [1.0, -2.0, 0.5])
 
 
 def _noise(seed, std=(0.3, 0.1, 0.0)):
     amp, freq, phase = oj.band_limited_noise(jax.random.PRNGKey(seed), jnp.asarray(std), 2.0, 64)
-    return oj.rollout._as_arrays(
-        oj.Disturbance(amp=(0.0,) * 3, noise_amp=amp, noise_freq=freq, noise_phase=phase), jnp.float64
-    )
+    return oj.as_arrays(oj.Disturbance(amp=(0.0,) * 3, noise_amp=amp, noise_freq=freq, noise_phase=phase), jnp.float64)
 
 
 def test_noise_is_reproducible_from_its_key_and_differs_across_keys():
@@ -41,7 +39,7 @@ def test_noise_variance_matches_std_on_average_over_keys():
 
 def test_piecewise_constant_values_at_known_times_and_bound():
     pwc = ((0.3, -0.2, 0.1), (0.0, 0.25, -0.25), (-0.1, 0.0, 0.3))
-    d = oj.rollout._as_arrays(oj.Disturbance(amp=(0.0,) * 3, pwc=pwc, pwc_interval=0.5), jnp.float64)
+    d = oj.as_arrays(oj.Disturbance(amp=(0.0,) * 3, pwc=pwc, pwc_interval=0.5), jnp.float64)
     values = np.asarray(pwc)
     for t, j in ((0.0, 0), (0.49, 0), (0.5, 1), (0.99, 1), (1.0, 2), (7.0, 2)):  # the last value is held
         np.testing.assert_array_equal(d(jnp.asarray(t)), values[:, j])
@@ -50,8 +48,8 @@ def test_piecewise_constant_values_at_known_times_and_bound():
 
 
 def test_empty_piecewise_constant_term_changes_nothing():
-    a = oj.rollout._as_arrays(oj.Disturbance(), jnp.float64)
-    b = oj.rollout._as_arrays(oj.Disturbance(pwc=((), (), ()), pwc_interval=0.1), jnp.float64)
+    a = oj.as_arrays(oj.Disturbance(), jnp.float64)
+    b = oj.as_arrays(oj.Disturbance(pwc=((), (), ()), pwc_interval=0.1), jnp.float64)
     for t in (0.0, 3.3, 40.0):
         np.testing.assert_array_equal(a(jnp.asarray(t)), b(jnp.asarray(t)))
 

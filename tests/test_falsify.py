@@ -3,15 +3,16 @@ search against random search on the default scenario set, and the exported worst
 
 import json
 import math
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from omnijax import config as C
-from tuning import cli
+from tuning import cli, io
 from tuning import falsify as F
-from tuning import montecarlo as M
+from tuning import mc as M
 
 # Two random components on a 2 s figure-eight (float64; Euler steps of 20 ms under a 50 Hz sampled
 # controller, to keep compilation short): the initial x-error and a bias along x. The initial heading
@@ -46,10 +47,9 @@ def test_search_finds_the_worst_scenario_of_a_dense_grid(plane):
 def test_gradients_are_finite_for_every_start_including_those_that_cross_the_barrier(plane):
     # The same compiled objective with the torque limited to 1 N m per wheel (the limit is an array
     # argument): the strong biases at the box's corners then drive z2 across its barrier.
-    controller, scenario, reference, bounds = plane.ev.args
-    weak = controller._replace(torque_max=jnp.full((3,), 1.0))
+    weak = plane.problem._replace(controller=plane.problem.controller._replace(torque_max=jnp.full((3,), 1.0)))
     s = np.array([[0.5, 0.51], [0.5, 0.49], [0.0, 1.0], [1.0, 0.0]])  # 4 points: the search's batch shape
-    soft, exact, violated, g = plane.value_and_grad(s, args=(weak, scenario, reference, bounds))
+    soft, exact, violated, g = plane.value_and_grad(s, problem=weak)
     assert violated[2:].all() and not violated[:2].any()  # the corners cross, the center does not
     assert np.isfinite(g).all() and np.isfinite(soft).all()
     assert np.all(np.abs(g).sum(axis=1) > 0)  # a crossing start still has a direction
@@ -60,7 +60,7 @@ def test_gradients_are_finite_for_every_start_including_those_that_cross_the_bar
 
 
 def _paper_set(tmp_path, T=3.0):
-    text = open("experiments/configs/mc_paper.toml").read()
+    text = (Path(__file__).resolve().parents[1] / "experiments" / "configs" / "mc_paper.toml").read_text()
     assert "T = 45.0\n" in text
     path = tmp_path / "mc_short.toml"
     path.write_text(text.replace("T = 45.0\n", f"T = {T}\n"))  # shortened from 45 s to keep the test short
@@ -70,7 +70,9 @@ def _paper_set(tmp_path, T=3.0):
 def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reproduces(tmp_path, capsys):
     cfg = _paper_set(tmp_path)
     out = tmp_path / "fal"
-    assert cli.main(["falsify", "--config", str(cfg), "--out", str(out), "--starts", "8", "--steps", "6", "--quiet"]) == 0
+    assert (
+        cli.main(["falsify", "--config", str(cfg), "--out", str(out), "--starts", "8", "--steps", "6", "--quiet"]) == 0
+    )
     r = json.loads((out / "result.json").read_text())
     print(capsys.readouterr().out)
     assert r["budget_rollouts"] == 8 * 6 * 5 == r["gradient"]["rollouts"] == r["random"]["rollouts"]
@@ -91,9 +93,14 @@ def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reprod
 
 def test_adversarial_waveform_respects_d_max_and_bisection_brackets_the_breaking_size():
     # No random component: the search is over the 3 x 4 values of a piecewise-constant disturbance.
-    plain = {"sim": {**_PLANE["sim"], "torque_max": 2.0}, "initial": {"pose": [0.0, 0.0, math.pi / 4]},
-             "disturbance": {"amp": [0.0, 0.0, 0.0]}}
-    f = F.Falsifier(M.from_dict(plain), F.FalsifySettings(starts=4, steps=6, learning_rate=0.2, d_max=1.0, pwc_intervals=4))
+    plain = {
+        "sim": {**_PLANE["sim"], "torque_max": 2.0},
+        "initial": {"pose": [0.0, 0.0, math.pi / 4]},
+        "disturbance": {"amp": [0.0, 0.0, 0.0]},
+    }
+    f = F.Falsifier(
+        M.from_dict(plain), F.FalsifySettings(starts=4, steps=6, learning_rate=0.2, d_max=1.0, pwc_intervals=4)
+    )
     r = f.run(baseline=False)
     d = f.scenario_config(r["worst"])
     pwc = np.asarray(d["disturbance"]["pwc"])
@@ -129,14 +136,15 @@ def test_a_config_with_nothing_to_search_is_refused(tmp_path):
 
 def test_counterexample_tuner_averages_the_minibatch_and_the_counterexamples():
     from omnijax import rollout
-    from tuning import cost as _cost
-    from tuning import scenarios
-    from tuning import tune as _tune
+    from tuning.falsify import counterexample
+    from tuning.mc import scenarios
+    from tuning.tune import cost as _cost
+    from tuning.tune.tuner import Tuner
 
     d = {**_PLANE, "sim": {**_PLANE["sim"], "T": 1.0}, "tune": {"params": ["kb"], "batch": 4, "n_val": 4}}
-    base = _tune.Tuner.from_dict(d)
+    base = Tuner.from_dict(d)
     x, seed = np.array([0.25, -2.0]), 0
-    cx = F.CounterexampleTuner(base.mc, base.settings, base.weights, counterexamples=((x, np.zeros((3, 0)), seed),))
+    cx = counterexample.with_counterexamples(base, [(x, np.zeros((3, 0)), seed)], 1.0)
     theta = jnp.asarray(base.param.from_gains(base.mc.cfg.controller.gains))
     idx = base.train_indices(0)
     (v_base, _), (v_cx, aux) = base.evaluate(theta, idx), cx.evaluate(theta, idx)
@@ -149,25 +157,38 @@ def test_counterexample_tuner_averages_the_minibatch_and_the_counterexamples():
 
 
 def test_counterexample_rounds_refuse_a_risk_they_cannot_average():
-    from tuning import tune as _tune
+    from tuning.falsify import counterexample
+    from tuning.tune.tuner import Tuner
 
-    base = _tune.Tuner.from_dict({**_PLANE, "tune": {"risk": "cvar_cost"}})
-    with pytest.raises(C.ConfigError, match="tune.risk = 'cvar_cost': counterexample rounds need risk = 'mean'"):
-        F.CounterexampleTuner(base.mc, base.settings, base.weights, counterexamples=((np.zeros(2), np.zeros((3, 0)), 0),))
+    base = Tuner.from_dict({**_PLANE, "tune": {"risk": "cvar_cost"}})
+    with pytest.raises(C.ConfigError, match=r"tune\.risk = 'cvar_cost': counterexample rounds need risk = 'mean'"):
+        counterexample.with_counterexamples(base, [(np.zeros(2), np.zeros((3, 0)), 0)], 1.0)
 
 
 def test_the_waveform_keys_cannot_be_distributions():
-    with pytest.raises(C.ConfigError, match="disturbance.pwc_interval cannot be a distribution"):
+    with pytest.raises(C.ConfigError, match=r"disturbance\.pwc_interval cannot be a distribution"):
         M.from_dict({"disturbance": {"pwc_interval": {"uniform": [0.5, 1.0]}}})
 
 
 def test_tune_with_counterexample_rounds_reports_the_worst_margin_before_and_after(tmp_path, capsys):
     d = {**_PLANE, "tune": {"steps": 2, "batch": 4, "n_val": 4, "val_every": 1, "params": ["kb"]}}
     cfg = tmp_path / "tune.toml"
-    M.write_toml(d, cfg)
+    io.write_toml(cfg, d)
     out = tmp_path / "cegis"
-    args = ["tune", "--config", str(cfg), "--out", str(out), "--counterexample-rounds", "1",
-            "--falsify-starts", "2", "--falsify-steps", "2", "--quiet"]
+    args = [
+        "tune",
+        "--config",
+        str(cfg),
+        "--out",
+        str(out),
+        "--counterexample-rounds",
+        "1",
+        "--falsify-starts",
+        "2",
+        "--falsify-steps",
+        "2",
+        "--quiet",
+    ]
     assert cli.main(args) == 0
     r = json.loads((out / "tune_rounds.json").read_text())
     assert [h["round"] for h in r["rounds"]] == [0, 1] and r["counterexamples"] == 1

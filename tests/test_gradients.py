@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 import omnijax as oj
-from omnijax import rollout
 
 SETTINGS = oj.SimSettings(T=10.0, dt=0.01)
-GAINS = rollout._as_arrays(oj.Gains(), jnp.float64)
+GAINS = oj.as_arrays(oj.Gains(), jnp.float64)
 
 
 def cost_of(traj, dt):
@@ -20,7 +19,8 @@ def cost_of(traj, dt):
     return track + effort + traj.dhat[-1] + 0.1 * jnp.sum(traj.z2[-1] ** 2)
 
 
-def gain_cost(gains, scenario=oj.Scenario(), settings=SETTINGS):
+def gain_cost(gains, scenario=None, settings=SETTINGS):
+    scenario = oj.Scenario() if scenario is None else scenario
     traj, _ = oj.simulate(oj.Controller(gains=gains), scenario, settings=settings)
     return cost_of(traj, settings.dt)
 
@@ -71,7 +71,7 @@ def test_checkpointed_gradient_equals_plain():
 @pytest.mark.slow
 def test_gradient_wrt_scenario_and_initial_state_matches_differences():
     def f(v):
-        base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+        base = oj.as_arrays(oj.Scenario(), jnp.float64)
         scenario = base._replace(
             plant=base.plant._replace(m=v[0]),
             disturbance=base.disturbance._replace(amp=v[1:4]),
@@ -90,7 +90,7 @@ def test_grad_of_vmap_equals_vmap_of_grad():
     settings = oj.SimSettings(T=2.0)
 
     def one(gains, amp):
-        base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+        base = oj.as_arrays(oj.Scenario(), jnp.float64)
         return gain_cost(gains, base._replace(disturbance=base.disturbance._replace(amp=amp)), settings)
 
     total = jax.grad(lambda g: jnp.sum(jax.vmap(one, in_axes=(None, 0))(g, amps)))(GAINS)

@@ -19,7 +19,7 @@ def _numpy_reference(law):
     d = lambda t: np.array([0.3, -0.2, 0.1]) + np.array([0.2, 0.2, 0.1]) * np.cos(np.array([1.0, 0.5, 2.0]) * t)  # noqa: E731
     f = H.numpy_closed_loop(H.PAPER_ROBOT, H.PAPER_ROBOT, H.PAPER_GAINS, H.PAPER_BARRIER, d, law=law)
     y0 = [-0.4, 0.15, 0.3, 0.1, 0.0, -0.1, 0.0 if law == "no_adaptation" else 0.5]
-    n = int(round(T / DT))
+    n = round(T / DT)
     sol = solve_ivp(f, (0.0, T), y0, t_eval=np.linspace(0.0, T, n + 1), method="DOP853", rtol=1e-10, atol=1e-12)
     assert sol.success
     return sol.y.T
@@ -35,7 +35,10 @@ def test_each_law_matches_the_numpy_statement(law):
 
 
 def test_the_laws_differ_and_no_adaptation_keeps_d_hat_at_zero():
-    out = {law: oj.simulate(scenario=SCENARIO, settings=oj.SimSettings(T=T, dt=DT, law=law))[0] for law in oj.controller.LAWS}
+    out = {
+        law: oj.simulate(scenario=SCENARIO, settings=oj.SimSettings(T=T, dt=DT, law=law))[0]
+        for law in oj.controller.LAWS
+    }
     assert np.all(np.asarray(out["no_adaptation"].dhat) == 0.0)
     assert np.max(np.abs(out["blf"].z1 - out["quadratic"].z1)) > 1e-4
     assert np.max(np.abs(out["blf"].z1 - out["no_adaptation"].z1)) > 1e-4
@@ -51,7 +54,7 @@ def test_sampled_mode_takes_the_law_too():
 def test_config_reads_and_checks_the_law():
     assert C.from_dict({"sim": {"law": "quadratic"}}).settings.law == "quadratic"
     assert C.from_dict({}).settings.law == "blf"
-    with pytest.raises(C.ConfigError, match="sim.law = 'lqr'"):
+    with pytest.raises(C.ConfigError, match=r"sim\.law = 'lqr'"):
         C.from_dict({"sim": {"law": "lqr"}})
-    with pytest.raises(ValueError, match="sim.law"):
+    with pytest.raises(ValueError, match=r"sim\.law"):
         oj.SimSettings(law="lqr")

@@ -13,9 +13,9 @@ import pytest
 
 import omnijax as oj
 from omnijax import config as C
-from tuning import montecarlo as M
-from tuning import scenarios as SC
-from tuning import stats as S
+from tuning import mc as M
+from tuning.mc import scenarios as SC
+from tuning.mc import stats as S
 
 CROSSING = {
     "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0], "amp": [0.05, {"normal": [0.05, 0.02]}, 0.05]},
@@ -73,7 +73,12 @@ def test_inverse_cdf_draws_have_the_right_distributions():
     u = jax.vmap(lambda i: SC.draw_u(5, i, 4, jnp.float64)[0])(jnp.arange(4000))
     x = np.asarray(jax.vmap(lambda v: SC.values(space, v))(u))
     for j, dist in enumerate(
-        [stats.uniform(8.0, 3.0), stats.loguniform(1.0, 100.0), stats.truncnorm(-0.4, 0.2, loc=1.0, scale=0.5), stats.norm(0.3, 0.2)]
+        [
+            stats.uniform(8.0, 3.0),
+            stats.loguniform(1.0, 100.0),
+            stats.truncnorm(-0.4, 0.2, loc=1.0, scale=0.5),
+            stats.norm(0.3, 0.2),
+        ]
     ):
         assert stats.kstest(x[:, j], dist.cdf).pvalue > 1e-3, j
 
@@ -202,7 +207,7 @@ def test_a_different_config_in_the_same_folder_is_refused(tmp_path):
     small = dict(CROSSING, sampling={"n": 10, "chunk_size": 8, "trajectories": 0})
     M.evaluate(M.from_dict(small), tmp_path, progress=False)
     other = dict(small, sim={"T": 1.0})
-    with pytest.raises(C.ConfigError, match="different Monte Carlo config"):
+    with pytest.raises(C.ConfigError, match=r"a mc run of a different config .*sim.T = 2.0 there, 1.0 now"):
         M.evaluate(M.from_dict(other), tmp_path, progress=False)
     # A larger n with the same config reuses the finished chunks.
     more = M.evaluate(M.from_dict(dict(small, sampling={"n": 20, "chunk_size": 8})), tmp_path, progress=False)
@@ -213,10 +218,15 @@ def test_cli_mc_and_export_sample(tmp_path):
     from tuning import cli
 
     cfg = tmp_path / "mc.toml"
-    cfg.write_text('[disturbance]\nbias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]\n[sim]\nT = 1.0\n[sampling]\nn = 20\nchunk_size = 16\ntrajectories = 0\n')
+    cfg.write_text(
+        "[disturbance]\nbias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]\n[sim]\nT = 1.0\n"
+        "[sampling]\nn = 20\nchunk_size = 16\ntrajectories = 0\n"
+    )
     assert cli.main(["mc", "--config", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-plots"]) == 0
     assert cli.main(["export-sample", str(tmp_path / "run"), "3", "--out", str(tmp_path / "s3.toml")]) == 0
-    assert cli.main(["simulate", "--config", str(tmp_path / "s3.toml"), "--out", str(tmp_path / "sim"), "--no-plots"]) == 0
+    assert (
+        cli.main(["simulate", "--config", str(tmp_path / "s3.toml"), "--out", str(tmp_path / "sim"), "--no-plots"]) == 0
+    )
     got = json.loads((tmp_path / "sim" / "summary.json").read_text())["worst_margin"]
     np.testing.assert_allclose(got, np.load(tmp_path / "run" / "samples.npz")["worst_margin"][3], rtol=1e-12)
     bad = tmp_path / "bad.toml"

@@ -3,10 +3,10 @@
 import sys
 from pathlib import Path
 
-from tuning import montecarlo as M
+from tuning import mc as M
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import rare_validation  # noqa: E402
+import rare_validation
 
 sys.path.pop(0)
 

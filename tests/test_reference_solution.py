@@ -54,7 +54,9 @@ def _scenario(spec):
     def d(t):
         return np.asarray(bias) + np.asarray(amp) * np.cos(np.asarray(freq) * t + np.array([0.0, 0.5, 1.0]))
 
-    f = H.numpy_closed_loop(H.PAPER_ROBOT, spec["plant"], spec["gains"], H.PAPER_BARRIER, d, input_matrix=spec["input_matrix"])
+    f = H.numpy_closed_loop(
+        H.PAPER_ROBOT, spec["plant"], spec["gains"], H.PAPER_BARRIER, d, input_matrix=spec["input_matrix"]
+    )
     y0 = np.concatenate([pose, twist, [dhat]])
     return controller, scenario, f, y0
 

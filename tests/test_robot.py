@@ -17,9 +17,7 @@ def test_paper_coefficients():
 def test_input_matrix_layouts(layout, b13):
     c = oj.coefficients(oj.RobotParams(), layout)
     s3 = np.sqrt(3.0)
-    expected = np.array(
-        [[-c.b1, -c.b1, 2 * getattr(c, b13)], [s3 * c.b1, -s3 * c.b1, 0.0], [c.b2, c.b2, c.b2]]
-    )
+    expected = np.array([[-c.b1, -c.b1, 2 * getattr(c, b13)], [s3 * c.b1, -s3 * c.b1, 0.0], [c.b2, c.b2, c.b2]])
     np.testing.assert_allclose(c.B, expected)
     np.testing.assert_allclose(c.B_inv @ c.B, np.eye(3), atol=1e-12)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tuning import stats as S
+from tuning.mc import stats as S
 
 
 @pytest.mark.parametrize("p", [0.5, 0.01, 0.999])
@@ -22,7 +22,11 @@ def test_clopper_pearson_covers_at_least_nominally(p, n):
     assert covered.mean() >= 0.95 - mc_err
     assert lower.mean() >= 0.95 - mc_err
     # Exact coverage (a sum over every count) is >= nominal for Clopper-Pearson, by construction.
-    exact = sum(stats.binom.pmf(k, n, p) for k in range(n + 1) if S.proportion(k, n, 0.95)["clopper_pearson"][0] <= p <= S.proportion(k, n, 0.95)["clopper_pearson"][1])
+    exact = sum(
+        stats.binom.pmf(k, n, p)
+        for k in range(n + 1)
+        if S.proportion(k, n, 0.95)["clopper_pearson"][0] <= p <= S.proportion(k, n, 0.95)["clopper_pearson"][1]
+    )
     assert exact >= 0.95 - 1e-12
 
 

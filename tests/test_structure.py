@@ -7,7 +7,6 @@ import jax.numpy as jnp
 from jax.extend import core as jcore
 
 import omnijax as oj
-from omnijax import rollout
 
 N = 7
 
@@ -42,7 +41,7 @@ def _trig_shapes(jaxpr, counts, depth=0):
 
 
 def test_reference_is_unbatched_inside_the_vmapped_time_loop():
-    base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+    base = oj.as_arrays(oj.Scenario(), jnp.float64)
 
     def run(pose):
         sc = base._replace(initial=base.initial._replace(pose=pose))

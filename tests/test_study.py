@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 
 from omnijax import config as C
-from tuning import cli, montecarlo, study
+from tuning import cli, io
+from tuning.study import config as study
+from tuning.study import runner as study_run
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -22,8 +24,17 @@ def _tiny() -> dict:
     d["sampling"].update(chunk_size=64, trajectories=4)
     d["tune"].update(steps=2, batch=8, n_val=16, val_every=1)
     d["study"].update(
-        n_mc=120, n_test=40, n_sweep=12, n_baseline=24, n_saturation=12, paper_T=1.5, settled_after=1.0,
-        eps=[1.0, 10.0], gamma_d=[0.5, 4.0], gain_scale=[0.5, 4.0], torque_max=[math.inf, 0.3],
+        n_mc=120,
+        n_test=40,
+        n_sweep=12,
+        n_baseline=24,
+        n_saturation=12,
+        paper_T=1.5,
+        settled_after=1.0,
+        eps=[1.0, 10.0],
+        gamma_d=[0.5, 4.0],
+        gain_scale=[0.5, 4.0],
+        torque_max=[math.inf, 0.3],
         disturbance_scale=[6.0],
     )
     return d
@@ -33,7 +44,7 @@ def _tiny() -> dict:
 def tiny_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("study")
     cfg = folder / "tiny.toml"
-    montecarlo.write_toml(_tiny(), cfg)
+    io.write_toml(cfg, _tiny())
     out = folder / "out"
     assert cli.main(["study", "--config", str(cfg), "--out", str(out), "--scale", "0.5", "--quiet"]) == 0
     return cfg, out
@@ -64,7 +75,14 @@ def _proportions(obj):
 def test_report_and_every_figure_it_shows_exist(tiny_run):
     _, out = tiny_run
     report = (out / "report.md").read_text()
-    for section in ("paper reproduced", "Monte Carlo of the paper's gains", "Tuning", "Theorem 1's knobs", "Baselines", "Input saturation"):
+    for section in (
+        "paper reproduced",
+        "Monte Carlo of the paper's gains",
+        "Tuning",
+        "Theorem 1's knobs",
+        "Baselines",
+        "Input saturation",
+    ):
         assert section in report, section
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
     assert len(images) >= 10
@@ -110,7 +128,10 @@ def test_a_rerun_resumes_without_recomputing(tiny_run):
     cfg, out = tiny_run
     before = {p: (out / p / "result.json").stat().st_mtime_ns for p in study.PARTS}
     report = (out / "report.md").read_text()
-    assert cli.main(["study", "--config", str(cfg), "--out", str(out), "--scale", "0.5", "--quiet", "--only", "sweeps"]) == 0
+    assert (
+        cli.main(["study", "--config", str(cfg), "--out", str(out), "--scale", "0.5", "--quiet", "--only", "sweeps"])
+        == 0
+    )
     assert {p: (out / p / "result.json").stat().st_mtime_ns for p in study.PARTS} == before
     assert (out / "report.md").read_text() == report
     # Another scale is another study: refused, not mixed into this folder.
@@ -121,12 +142,12 @@ def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
     d = _tiny()
     d["study"]["n_mc"] = 0
     cfg = tmp_path / "bad.toml"
-    montecarlo.write_toml(d, cfg)
+    io.write_toml(cfg, d)
     assert cli.main(["study", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
     assert "study.n_mc = 0" in capsys.readouterr().err
     assert cli.main(["study", "--scale", "-1", "--out", str(tmp_path / "o")]) == 2
     assert "--scale" in capsys.readouterr().err
-    with pytest.raises(C.ConfigError, match="study.eps"):
+    with pytest.raises(C.ConfigError, match=r"study\.eps"):
         study.from_dict({**_tiny(), "study": {"eps": []}})
     assert not (tmp_path / "o").exists()
 
@@ -140,10 +161,21 @@ def test_the_shipped_study_configs_are_the_built_in_ones():
         assert C.read_toml(folder / name) == json.loads(json.dumps(tables)), name
 
 
+def test_the_shipped_monte_carlo_config_is_the_studys_distribution():
+    # experiments/configs/mc_paper.toml is the study's scenario distribution written by hand (with
+    # comments): every table but [sampling] must equal the built-in study's.
+    shipped = C.read_toml(ROOT / "experiments" / "configs" / "mc_paper.toml")
+    built_in = study.from_dict(study.DEFAULT).mc_tables
+    assert sorted(shipped) == sorted(built_in)
+    for table in shipped:
+        if table != "sampling":
+            assert shipped[table] == json.loads(json.dumps(built_in[table])), table
+
+
 def test_readme_shows_the_study_that_the_command_wrote():
     docs = ROOT / "docs" / "study"
     readme = (ROOT / "README.md").read_text()
-    assert study.readme_block(docs, ROOT) in readme
+    assert study_run.readme_block(docs, ROOT) in readme
     assert json.loads((docs / "manifest.json").read_text())["config"]["scale"] == 1.0
-    for _, name in study.README_FIGURES:
+    for _, name in study_run.README_FIGURES:
         assert (docs / name).read_bytes()[:8] == PNG, name

@@ -16,7 +16,7 @@ def _scenarios(n):
     rng = np.random.default_rng(0)
     pose = np.array([-0.5, 0.2, 0.1]) + rng.uniform(-0.05, 0.05, (n, 3))
     amp = rng.uniform(0.0, 0.2, (n, 3))
-    base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+    base = oj.as_arrays(oj.Scenario(), jnp.float64)
     return base._replace(
         initial=base.initial._replace(pose=jnp.asarray(pose)),
         disturbance=base.disturbance._replace(amp=jnp.asarray(amp)),
@@ -24,7 +24,7 @@ def _scenarios(n):
 
 
 def _axes(batched: oj.Scenario):
-    axes = jtu.tree_map(lambda _: None, oj.rollout._as_arrays(oj.Scenario(), jnp.float64))
+    axes = jtu.tree_map(lambda _: None, oj.as_arrays(oj.Scenario(), jnp.float64))
     return axes._replace(initial=axes.initial._replace(pose=0), disturbance=axes.disturbance._replace(amp=0))
 
 
@@ -49,8 +49,8 @@ def test_vmap_equals_loop_of_single_runs():
     trajs, sums = run(batch)
     for i in range(5):
         traj, s = oj.simulate(scenario=_take(batch, i), settings=SHORT)
-        jtu.tree_map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), trajs, traj)
-        jtu.tree_map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), sums, s)
+        jtu.tree_map(lambda a, b, i=i: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), trajs, traj)
+        jtu.tree_map(lambda a, b, i=i: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), sums, s)
 
 
 def test_summary_alone_equals_summary_with_trajectory():
@@ -137,5 +137,5 @@ def test_fusion_boundaries_change_no_result_or_gradient():
 
     ka = jnp.array([1.5, 1.4, 1.6])
     np.testing.assert_allclose(jax.grad(cost)(ka, True), jax.grad(cost)(ka, False), rtol=1e-10, atol=1e-12)
-    with pytest.raises(ValueError, match="sim.fusion_boundaries"):
+    with pytest.raises(ValueError, match=r"sim\.fusion_boundaries"):
         oj.SimSettings(fusion_boundaries=1)

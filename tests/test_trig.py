@@ -15,7 +15,9 @@ def test_sincos_matches_libm_to_a_few_ulp(dtype, ulps):
     assert s.dtype == dtype
     xs = x.astype(np.float64)
     for got, ref in ((s, np.sin(xs)), (c, np.cos(xs))):
-        err = np.abs(got.astype(np.float64) - ref) / np.spacing(np.maximum(np.abs(ref), np.finfo(dtype).tiny).astype(dtype)).astype(np.float64)
+        err = np.abs(got.astype(np.float64) - ref) / np.spacing(
+            np.maximum(np.abs(ref), np.finfo(dtype).tiny).astype(dtype)
+        ).astype(np.float64)
         assert np.max(err[np.abs(ref) > 1e-3]) <= ulps
         assert np.max(np.abs(got - ref)) <= 4 * np.finfo(dtype).eps
 

@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tuning import cost as C
-from tuning import tune as T
+from omnijax.schema import ConfigError
+from tuning.tune import cost as C
+from tuning.tune import tuner as T
 
 CROSSING = {
     "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0]},
@@ -39,10 +40,10 @@ def test_tuning_cost_gradient_matches_differences_and_forward_mode_with_crossing
     tuner = T.Tuner.from_dict(CROSSING)
     idx = np.arange(8, dtype=np.int32)
     theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains))
-    value, aux, g_rev = tuner.value_and_grad["reverse"](theta, idx)
+    value, aux, g_rev = tuner.value_and_grad(theta, idx, "reverse")
     assert 0 < int(aux["violating"]) < 8  # the batch holds barrier-crossing scenarios
     assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(g_rev)))
-    _, _, g_fwd = tuner.value_and_grad["forward"](theta, idx)
+    _, _, g_fwd = tuner.value_and_grad(theta, idx, "forward")
     np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-9, atol=1e-12)
     f = jax.jit(lambda t: tuner.evaluate(t, idx)[0])
     fd = np.zeros(theta.size)
@@ -59,8 +60,17 @@ def _one_gain_problem(**tune):
         "sim": {"T": 3.0},
         "sampling": {"n": 10},
         "cost": {"tracking": 1.0, "barrier": 0.0, "effort": 0.02},
-        "tune": {"params": ["kb"], "tie_axes": True, "fresh_batches": False, "n_train": 4, "batch": 4,
-                 "n_val": 4, "patience": 100, "schedule": "constant", **tune},
+        "tune": {
+            "params": ["kb"],
+            "tie_axes": True,
+            "fresh_batches": False,
+            "n_train": 4,
+            "batch": 4,
+            "n_val": 4,
+            "patience": 100,
+            "schedule": "constant",
+            **tune,
+        },
     }
     return T.Tuner.from_dict(d)
 
@@ -120,12 +130,22 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
 
 
 def test_bounds_and_risk_options():
-    d = dict(CROSSING, tune={"params": ["kb", "eps"], "tie_axes": True, "bounds": {"kb": [0.5, 10.0]}, "risk": "cvar_cost", "alpha": 0.5})
+    d = dict(
+        CROSSING,
+        tune={
+            "params": ["kb", "eps"],
+            "tie_axes": True,
+            "bounds": {"kb": [0.5, 10.0]},
+            "risk": "cvar_cost",
+            "alpha": 0.5,
+        },
+    )
     tuner = T.Tuner.from_dict(d)
     theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains))
     assert theta.shape == (2,)
     gains = tuner.param.to_gains(theta)
-    np.testing.assert_allclose(gains.kb, [2.0, 2.0, 2.0]) and np.testing.assert_allclose(gains.eps, 3.0)
+    np.testing.assert_allclose(gains.kb, [2.0, 2.0, 2.0])
+    np.testing.assert_allclose(gains.eps, 3.0)
     far = tuner.param.to_gains(jnp.array([50.0, 0.0]))
     assert float(far.kb[0]) <= 10.0  # the sigmoid keeps kb inside its bounds
     idx = np.arange(8, dtype=np.int32)
@@ -133,5 +153,5 @@ def test_bounds_and_risk_options():
     mean_tuner = T.Tuner.from_dict(dict(d, tune=dict(d["tune"], risk="mean")))
     mean, _ = mean_tuner.evaluate(theta, idx)
     assert float(cvar) > float(mean)  # the worst half costs more than the average
-    with pytest.raises(T.ConfigError, match="tune.bounds.kb"):
+    with pytest.raises(ConfigError, match=r"tune\.bounds\.kb"):
         T.Tuner.from_dict(dict(d, tune=dict(d["tune"], bounds={"kb": [3.0, 10.0]})))  # start outside

@@ -7,7 +7,7 @@ import pytest
 from jax.extend import core as jcore
 
 import omnijax as oj
-from omnijax import rollout, vec3
+from omnijax import vec3
 from omnijax.vec3 import Vec3
 
 N = 7
@@ -17,10 +17,18 @@ def test_arithmetic_is_componentwise_with_scalars_and_arrays_on_either_side():
     a, b = np.array([1.0, -2.0, 3.0]), np.array([0.5, 4.0, -1.5])
     va = vec3.of(jnp.asarray(a))
     cases = {
-        "add": (va + b, a + b), "radd": (jnp.asarray(b) + va, a + b), "sub": (va - 2.0, a - 2.0),
-        "rsub": (2.0 - va, 2.0 - a), "mul": (va * vec3.of(b), a * b), "rmul": (b * va, a * b),
-        "div": (va / b, a / b), "rdiv": (1.0 / va, 1.0 / a), "pow": (va**2, a**2), "neg": (-va, -a),
-        "abs": (abs(va), np.abs(a)), "map": (vec3.map(jnp.maximum, va, 0.0), np.maximum(a, 0.0)),
+        "add": (va + b, a + b),
+        "radd": (jnp.asarray(b) + va, a + b),
+        "sub": (va - 2.0, a - 2.0),
+        "rsub": (2.0 - va, 2.0 - a),
+        "mul": (va * vec3.of(b), a * b),
+        "rmul": (b * va, a * b),
+        "div": (va / b, a / b),
+        "rdiv": (1.0 / va, 1.0 / a),
+        "pow": (va**2, a**2),
+        "neg": (-va, -a),
+        "abs": (abs(va), np.abs(a)),
+        "map": (vec3.map(jnp.maximum, va, 0.0), np.maximum(a, 0.0)),
     }
     for name, (got, want) in cases.items():
         assert isinstance(got, Vec3), name
@@ -42,7 +50,7 @@ def test_matvec_split_stack_and_refusals():
     with pytest.raises(ValueError, match="leading dimension of 3"):
         vec3.of(jnp.ones(4))
     with pytest.raises(TypeError, match="no ordering"):
-        vec3.of(jnp.ones(3)) < 0  # a tuple would compare lexicographically
+        _ = vec3.of(jnp.ones(3)) < 0  # a tuple would compare lexicographically
 
 
 def _eqns(jaxpr):
@@ -60,7 +68,7 @@ def _eqns(jaxpr):
 def test_the_vmapped_time_loop_holds_no_batch_of_3_vectors(mode):
     """Inside the scan no value has shape (N, 3): every 3-vector of every sample is three (N,)
     arrays (the layout that made the forward rollout 2.5x faster on the CPU, `omnijax.vec3`)."""
-    base = rollout._as_arrays(oj.Scenario(), jnp.float64)
+    base = oj.as_arrays(oj.Scenario(), jnp.float64)
     s = oj.SimSettings(T=0.1, mode=mode, control_period=0.02 if mode == "sampled" else None)
 
     def run(pose, amp):

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import omnijax as oj
-from omnijax import rollout
 from tests import helpers as H
 
 CROSSING = oj.Scenario(disturbance=oj.Disturbance(bias=(5.0, 0.0, 0.0)))  # the example
@@ -35,7 +34,7 @@ def _numpy_first_exit(dt, n):
 def test_continuous_loop_stays_inside_but_discrete_loop_crosses():
     _, fine = oj.simulate(scenario=CROSSING, settings=oj.SimSettings(T=2.0, dt=0.001))
     assert not bool(fine.violated)
-    traj, s = oj.simulate(scenario=CROSSING, settings=SETTINGS)
+    _, s = oj.simulate(scenario=CROSSING, settings=SETTINGS)
     assert bool(s.violated) and bool(s.family_violated.z2) and not bool(s.failed)
     expected = _numpy_first_exit(0.01, 200)
     assert expected is not None
@@ -47,7 +46,7 @@ def test_continuous_loop_stays_inside_but_discrete_loop_crosses():
 def test_crossing_sample_is_frozen_with_finite_outputs():
     traj, s = oj.simulate(scenario=CROSSING, settings=SETTINGS)
     assert _all_finite(traj) and _all_finite(s)
-    k = int(round(float(s.first_violation_time) / SETTINGS.dt))
+    k = round(float(s.first_violation_time) / SETTINGS.dt)
     for name in ("pose", "twist", "dhat", "z1", "z2", "tau"):
         a = np.asarray(getattr(traj, name))
         np.testing.assert_array_equal(a[k:], np.broadcast_to(a[k], a[k:].shape), err_msg=name)
@@ -61,12 +60,12 @@ def test_gradients_finite_for_crossing_sample_and_its_batch_neighbours(dtype):
     bias = jnp.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [0.0, -8.0, 3.0]])
 
     def per_sample(gains, b):
-        base = rollout._as_arrays(oj.Scenario(), jnp.dtype(dtype))
+        base = oj.as_arrays(oj.Scenario(), jnp.dtype(dtype))
         sc = base._replace(disturbance=base.disturbance._replace(bias=b))
         traj, s = oj.simulate(oj.Controller(gains=gains), sc, settings=settings)
         return jnp.sum(traj.z1**2) * settings.dt + jnp.sum(traj.tau**2) * 1e-3 + s.worst_margin, s
 
-    gains = rollout._as_arrays(oj.Gains(), jnp.dtype(dtype))
+    gains = oj.as_arrays(oj.Gains(), jnp.dtype(dtype))
     (costs, sums) = jax.vmap(per_sample, in_axes=(None, 0))(gains, bias)
     assert list(np.asarray(sums.violated)) == [False, True, True]
     assert np.all(np.isfinite(np.asarray(costs)))
@@ -100,7 +99,7 @@ def test_full_state_families_flag_without_freezing():
     traj, s = oj.simulate(bounds=tight, settings=SETTINGS)
     assert bool(s.family_violated.twist) and not bool(s.family_violated.z1) and not bool(s.family_violated.z2)
     t_first = float(s.family_first_time.twist)
-    k = int(round(t_first / SETTINGS.dt))
+    k = round(t_first / SETTINGS.dt)
     assert abs(float(traj.twist[k, 0])) > 0.5 and np.all(np.abs(np.asarray(traj.twist[:k, 0])) <= 0.5)
     assert np.abs(np.diff(np.asarray(traj.pose[k:]), axis=0)).max() > 0  # still moving
     np.testing.assert_allclose(float(s.min_margin.twist[0]), 1 - np.abs(traj.twist[:, 0]).max() / 0.5)

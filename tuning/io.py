@@ -31,15 +31,16 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import jax
 import jax.tree_util as jtu
 import numpy as np
 
 import omnijax
-from omnijax.schema import ConfigError
+from omnijax.schema import ConfigError, abridged
 
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -253,24 +254,19 @@ def fingerprint(config: Any) -> str:
     return hashlib.sha256(json.dumps(jsonable(config), sort_keys=True).encode()).hexdigest()[:16]
 
 
-def first_difference(old: Any, new: Any, path: str = "") -> tuple[str, Any, Any] | None:
-    """(dotted key, old value, new value) of the first difference between two JSON values, or None."""
+def differences(old: Any, new: Any, path: str = "") -> list[tuple[str, Any, Any]]:
+    """Every (dotted key, old value, new value) where two JSON values differ; a list that differs
+    is one entry (its key), not one per component."""
     if isinstance(old, dict) and isinstance(new, dict):
+        out = []
         for key in sorted(set(old) | set(new)):
             sub = f"{path}.{key}" if path else str(key)
             if key not in old or key not in new:
-                return sub, old.get(key, "(absent)"), new.get(key, "(absent)")
-            found = first_difference(old[key], new[key], sub)
-            if found:
-                return found
-        return None
-    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
-        for i, (a, b) in enumerate(zip(old, new)):
-            found = first_difference(a, b, f"{path}[{i}]")
-            if found:
-                return found
-        return None
-    return None if old == new else (path or "(config)", old, new)
+                out.append((sub, old.get(key, "(absent)"), new.get(key, "(absent)")))
+            else:
+                out += differences(old[key], new[key], sub)
+        return out
+    return [] if old == new else [(path or "(config)", old, new)]
 
 
 def claim(folder, kind: str, config: Any, *, empty: bool = False) -> None:
@@ -287,11 +283,10 @@ def claim(folder, kind: str, config: Any, *, empty: bool = False) -> None:
     if state.exists() and not empty:
         old = read_json(state)
         if old.get("fingerprint") != fp:
-            diff = first_difference(old["config"], config) if "config" in old else None
-            what = (
-                f"{diff[0]} = {diff[1]!r} there, {diff[2]!r} now" if diff
-                else f"fingerprint {old.get('fingerprint')} there, {fp} now"
-            )
+            diff = differences(old["config"], config) if "config" in old else []
+            shown = [f"{k} = {abridged(a)} there, {abridged(b)} now" for k, a, b in diff[:4]]
+            more = f"; and {len(diff) - 4} more" if len(diff) > 4 else ""
+            what = "; ".join(shown) + more if diff else f"fingerprint {old.get('fingerprint')} there, {fp} now"
             raise ConfigError(
                 f"{folder} holds a {kind} run of a different config ({what}): use another --out, "
                 f"or delete {folder} to start afresh"
@@ -355,7 +350,7 @@ def manifest(command: str, config: Any, seed: Any, argv: list | None = None) -> 
     return {
         "command": command,
         "argv": list(sys.argv if argv is None else argv),
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "seed": seed,
         "config": config,
         "versions": machine["versions"],

@@ -1,1 +1,59 @@
-"""`omnijax bench` (see `tuning.bench.run`)."""
+"""`omnijax bench`: what a batch of rollouts, a gradient and a Monte Carlo run cost on this machine,
+against the tools a user would otherwise reach for, in one run.
+
+    omnijax bench [--out runs/bench] [--quick] [--sizes 1 256 4096] [--T 45] [--repeats 3]
+                  [--mc-config FILE] [--tune-config FILE]
+
+Sections of the result (`run.run`; also `bench.json` and `table.md` in --out, with `manifest.json`):
+
+  forward    `jit(vmap(simulate))`, summary only, sample-steps/s = N * n_steps / run time, for every
+             dtype x mode x N, on one JAX device; compilation timed apart (AOT lower + compile);
+             a first run, then the best of `repeats` runs (when a run takes over `LONG_RUN_S`, the
+             first run alone: the N = 65536 rows); the N = baseline_n batch sharded over every
+             JAX device as an extra row.
+  baselines  on the same scenarios (`batch`): the same RK4 loop hand-vectorised in NumPy over the
+             batch (`numpy_loop`, float32 and float64, at N = baseline_n); scipy's `solve_ivp` and
+             python-control's `input_output_response`, one scenario at a time (`ivp`; a few
+             scenarios timed, the per-scenario cost extrapolated to sample-steps/s at the same dt);
+             each with its accuracy: the max abs final-state error against a float64 DOP853
+             solution (rtol 1e-10, atol 1e-12) of the same scenarios. The NumPy loop and the
+             multi-device row are timed in the same rounds as the omnijax row they are compared
+             with (`interleaved`); the goals use those ratios.
+  gradient   on the tuning config (--tune-config, default the built-in study's): one forward
+             evaluation of the tuning cost, one reverse-mode value-and-gradient (`jax.checkpoint`
+             on each step) and one forward-mode one, timed in the same rounds; run and compile
+             time, and peak memory as XLA's compiled memory analysis reports it (arguments +
+             outputs + temporaries of the program).
+  compile    compile time of every entry point, and the recompile check: the compiled rollout is
+             called again with other gains, disturbances and initial states, and the number of
+             XLA compilations (`jax.monitoring`'s backend-compile events) and the size of the jit
+             cache (`_cache_size()`) are counted before and after.
+  scaling    run time against N (the forward rows) and against T (a few horizons at N =
+             scaling_n): the log-log slope, 1 for linear.
+  levers     static settings against their defaults, run in turn in the same rounds: the scan's
+             unroll (forward), XLA fusion boundaries (`SimSettings.fusion_boundaries`, forward
+             and reverse-mode gradient), jax.checkpoint on each step (reverse-mode gradient).
+  mc         `omnijax mc` end to end (`tuning.mc.run`, no plots) on the Monte Carlo config
+             (--mc-config, default the built-in study's) at a few N, and the time 10^6 scenarios
+             would take at the largest N's throughput.
+  goals      each goal of the benchmark issue against the measurement.
+
+Absolute timings on a shared CPU are disturbed by other processes: ratios are measured side by side
+in this one process and the load average is recorded with every section.
+
+Modules:
+
+  settings     `BenchSettings`, `check`, the configs the sections run on (`mc_tables`, `tune_tables`)
+  timing       `best_of`, `interleaved`, `aot`, `peak_bytes`, `CompileCounter`, `load_average`
+  batch        the scenarios every implementation rolls out (`draw_batch`), omnijax's batched rollout
+  numpy_loop   the hand-vectorised NumPy RK4 loop (`ClosedLoop`, `numpy_rollout`)
+  ivp          solve_ivp and python-control, one scenario at a time
+  forward      the forward rows, the multi-device row, scaling
+  baselines    the baselines section: NumPy, solve_ivp and python-control rows with their accuracy
+  gradient     the gradient section and the levers
+  compilation  compile times and the recompile check
+  monte_carlo  the mc section
+  report       the goals and the Markdown tables (`markdown`, also of an older saved bench.json)
+  run          `run`: the sections in order
+  command      `omnijax bench` (`add_parser`, `command`)
+"""

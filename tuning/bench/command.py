@@ -1,6 +1,16 @@
-"""`omnijax bench`: what rollouts, gradients and Monte Carlo cost on this machine, against NumPy and scipy."""
+"""`omnijax bench`: what rollouts, gradients and Monte Carlo cost on this machine, against NumPy and scipy.
+
+    omnijax bench [--out runs/bench] [--quick] [--sizes 1 256 4096] [--T 45] [--repeats 3]
+    omnijax bench --table docs/bench.json      # the tables of a saved result
+
+Writes bench.json (`tuning.bench.run.run`), table.md (`tuning.bench.report.markdown`) and
+manifest.json into --out, and prints the tables.
+"""
 
 from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
 
 
 def add_parser(sub) -> None:
@@ -13,17 +23,79 @@ def add_parser(sub) -> None:
     b.add_argument("--baseline-n", type=int, help="N of the NumPy baseline and the multi-device row (default 4096)")
     b.add_argument("--grad-batch", type=int, help="batch of the gradient measurement (default 256)")
     b.add_argument("--grad-T", type=float, help="horizon [s] of the gradient measurement (default 45)")
-    b.add_argument("--dtypes", nargs="+", choices=["float32", "float64"], help="dtypes of the forward rows and baselines")
+    b.add_argument(
+        "--dtypes", nargs="+", choices=["float32", "float64"], help="dtypes of the forward rows and baselines"
+    )
     b.add_argument("--modes", nargs="+", choices=["continuous", "sampled"], help="controller modes of the forward rows")
-    b.add_argument("--sections", nargs="+", choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc"],
-                   help="what to measure besides the forward rows (default: all)")
+    b.add_argument(
+        "--sections",
+        nargs="+",
+        choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc"],
+        help="what to measure besides the forward rows (default: all)",
+    )
     b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
-    b.add_argument("--table", metavar="BENCH_JSON", help="print the tables of a saved bench.json (e.g. docs/bench.json) and exit")
+    b.add_argument(
+        "--mc-config", metavar="FILE", help="Monte Carlo config of the mc section (default: the built-in study's)"
+    )
+    b.add_argument(
+        "--tune-config",
+        metavar="FILE",
+        help="tuning config of the gradient section and the levers (default: the built-in study's)",
+    )
+    b.add_argument(
+        "--table", metavar="BENCH_JSON", help="print the tables of a saved bench.json (e.g. docs/bench.json) and exit"
+    )
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=command)
 
 
-def command(args) -> int:
-    from tuning.bench import run
+def _tuple(v):
+    return None if v is None else tuple(v)
 
-    return run.main(args)
+
+def settings(args):
+    """The `BenchSettings` of the command line (--quick: `BenchSettings.quick` with the options given)."""
+    from tuning.bench.settings import BenchSettings
+
+    overrides = dict(
+        sizes=_tuple(args.sizes),
+        T=args.T,
+        repeats=args.repeats,
+        baseline_n=args.baseline_n,
+        grad_batch=args.grad_batch,
+        grad_T=args.grad_T,
+        mc_sizes=_tuple(args.mc_sizes),
+        dtypes=_tuple(args.dtypes),
+        modes=_tuple(args.modes),
+        mc_config=args.mc_config,
+        tune_config=args.tune_config,
+        sections=None if args.sections is None else ("forward",) + tuple(args.sections),
+    )
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return BenchSettings.quick(**overrides) if args.quick else BenchSettings(**overrides)
+
+
+def command(args) -> int:
+    """`omnijax bench` (see `tuning.cli`): run, print the tables, write bench.json, table.md and
+    manifest.json into args.out; with --table, print the tables of a saved bench.json."""
+    from tuning import io
+    from tuning.bench.report import markdown
+
+    if args.table:
+        print(markdown(io.read_json(args.table)), end="")
+        return 0
+    from tuning.bench.run import run
+    from tuning.bench.settings import check
+
+    bs = settings(args)
+    check(bs)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    io.write_manifest(out, "bench", dataclasses.asdict(bs), seed=bs.seed)
+    result = run(bs, progress=not args.quiet)
+    table = markdown(result)
+    io.write_json(out / "bench.json", result)
+    io.write_text(out / "table.md", table)
+    print(table)
+    print(f"wrote {out}/bench.json, table.md, manifest.json")
+    return 0

@@ -19,13 +19,23 @@ def add_parser(sub) -> None:
     f.add_argument("--seed", type=int, default=d.seed)
     f.add_argument("--lr", type=float, default=d.learning_rate, help=f"Adam step, unit box (default {d.learning_rate})")
     f.add_argument("--temperature", type=float, default=d.temperature, help=f"soft-min tau (default {d.temperature})")
-    f.add_argument("--d-max", type=float, default=d.d_max,
-                   help="bound of an adversarial piecewise-constant disturbance (default 0: none)")
-    f.add_argument("--pwc-intervals", type=int, default=d.pwc_intervals, help=f"its intervals M (default {d.pwc_intervals})")
+    f.add_argument(
+        "--d-max",
+        type=float,
+        default=d.d_max,
+        help="bound of an adversarial piecewise-constant disturbance (default 0: none)",
+    )
+    f.add_argument(
+        "--pwc-intervals", type=int, default=d.pwc_intervals, help=f"its intervals M (default {d.pwc_intervals})"
+    )
     f.add_argument("--bisect", type=int, default=0, help="bisection steps for the smallest breaking d_max in [0, D]")
     f.add_argument("--grad-cost", type=int, default=d.grad_cost, help=f"rollouts per gradient (default {d.grad_cost})")
-    f.add_argument("--tune-rounds", type=int, default=0,
-                   help="falsify -> tune -> falsify rounds (the config's [tune], [cost]; default 0: no tuning)")
+    f.add_argument(
+        "--tune-rounds",
+        type=int,
+        default=0,
+        help="falsify -> tune -> falsify rounds (the config's [tune], [cost]; default 0: no tuning)",
+    )
     f.add_argument("--no-plots", action="store_true")
     f.add_argument("--quiet", action="store_true", help="no progress bar")
     f.set_defaults(func=command)
@@ -39,9 +49,16 @@ def command(args) -> int:
     from tuning.falsify.search import Falsifier, load, smallest_breaking_d_max
 
     settings = FalsifySettings(
-        starts=args.starts, steps=args.steps, restarts=args.restarts, learning_rate=args.lr,
-        temperature=args.temperature, family=args.family, seed=args.seed, d_max=args.d_max,
-        pwc_intervals=args.pwc_intervals, grad_cost=args.grad_cost,
+        starts=args.starts,
+        steps=args.steps,
+        restarts=args.restarts,
+        learning_rate=args.lr,
+        temperature=args.temperature,
+        family=args.family,
+        seed=args.seed,
+        d_max=args.d_max,
+        pwc_intervals=args.pwc_intervals,
+        grad_cost=args.grad_cost,
     )
     check_settings(settings)
     if args.bisect and settings.d_max == 0:
@@ -49,23 +66,37 @@ def command(args) -> int:
     Integer(lo=0)("--bisect", args.bisect)
     progress = not args.quiet
     if args.tune_rounds:
-        return counterexample.command_rounds(args.config, args.out, args.tune_rounds, settings, progress, "falsify --tune-rounds")
+        return counterexample.command_rounds(
+            args.config, args.out, args.tune_rounds, settings, progress, "falsify --tune-rounds"
+        )
     f = Falsifier(load(args.config), settings)
     result = f.run(progress=progress)
     result["measured_grad_cost"] = f.measured_grad_cost()
     bisection = smallest_breaking_d_max(f, settings.d_max, args.bisect, progress) if args.bisect else None
     js = outputs.write(f, result, args.out, plots=not args.no_plots, bisection=bisection)
-    print(f"budget {js['budget_rollouts']} rollouts each (one gradient = {js['grad_cost']} rollouts; measured "
-          f"{js['measured_grad_cost']:.2f}); smallest margin ({settings.family}) found:")
+    print(
+        f"budget {js['budget_rollouts']} rollouts each (one gradient = {js['grad_cost']} rollouts; measured "
+        f"{js['measured_grad_cost']:.2f}); smallest margin ({settings.family}) found:"
+    )
     print(f"  projected gradient: {js['gradient']['best_margin']:.5g}  ({js['gradient']['wall_s']:.1f} s)")
     print(f"  random search:      {js['random']['best_margin']:.5g}  ({js['random']['wall_s']:.1f} s)")
     w = js["worst"]
-    print(f"worst scenario ({w['method']}): margin {w['resimulated_margin']:.5g} re-simulated, "
-          + ("VIOLATED" if w["violated"] else "constraints hold"))
+    print(
+        f"worst scenario ({w['method']}): margin {w['resimulated_margin']:.5g} re-simulated, "
+        + ("VIOLATED" if w["violated"] else "constraints hold")
+    )
     if bisection is not None:
         b = bisection
-        print("smallest breaking d_max: " + (f"<= {b['upper']:.4g} (none found below {b['lower']:.4g})" if b["broken"]
-              else f"none found up to {b['lower']:.4g}"))
-    print(f"wrote {args.out}/worst.toml (omnijax simulate --config {args.out}/worst.toml), result.json, manifest.json"
-          + ("" if args.no_plots else ", worst_errors.png, worst_margins.png, budget.png"))
+        print(
+            "smallest breaking d_max: "
+            + (
+                f"<= {b['upper']:.4g} (none found below {b['lower']:.4g})"
+                if b["broken"]
+                else f"none found up to {b['lower']:.4g}"
+            )
+        )
+    print(
+        f"wrote {args.out}/worst.toml (omnijax simulate --config {args.out}/worst.toml), result.json, manifest.json"
+        + ("" if args.no_plots else ", worst_errors.png, worst_margins.png, budget.png")
+    )
     return 0

@@ -55,16 +55,23 @@ def counterexample_tuning(tuner: Tuner, settings: FalsifySettings, rounds: int, 
     for k in range(rounds + 1):
         controller = tuner.mc.cfg.controller._replace(gains=gains)
         best = f.gradient_search(progress=progress, controller=controller)["best"]
-        history.append({"round": k, "gains": gain_columns(gains), "worst_margin": best["margin"],
-                        "worst": jsonable_best(f, best)})
+        history.append(
+            {"round": k, "gains": gain_columns(gains), "worst_margin": best["margin"], "worst": jsonable_best(f, best)}
+        )
         if k == rounds:
             break
         found.append((best["x"], best["pwc"], best["noise_seed"]))
-        t = with_counterexamples(dataclasses.replace(tuner, mc=tuner.mc.with_controller(controller)), found, f.pwc_interval)
+        t = with_counterexamples(
+            dataclasses.replace(tuner, mc=tuner.mc.with_controller(controller)), found, f.pwc_interval
+        )
         t.run(out / f"round_{k}", progress=progress, evaluate_test=False)
         gains = type(gains)(**_config.read_toml(out / f"round_{k}" / "gains.toml")["gains"])
-    return {"rounds": history, "worst_margin_before": history[0]["worst_margin"],
-            "worst_margin_after": history[-1]["worst_margin"], "counterexamples": len(found)}
+    return {
+        "rounds": history,
+        "worst_margin_before": history[0]["worst_margin"],
+        "worst_margin_after": history[-1]["worst_margin"],
+        "counterexamples": len(found),
+    }
 
 
 def command_rounds(config, out, rounds: int, settings: FalsifySettings, progress: bool, command: str) -> int:
@@ -79,6 +86,8 @@ def command_rounds(config, out, rounds: int, settings: FalsifySettings, progress
     io.write_manifest(out, command, resolved, seed=settings.seed)
     for h in r["rounds"]:
         print(f"round {h['round']}: worst-case margin found {h['worst_margin']:.5g} with gains {h['gains']}")
-    print(f"worst-case margin {r['worst_margin_before']:.5g} before, {r['worst_margin_after']:.5g} after "
-          f"{rounds} round(s) of tuning with counterexamples; wrote {out}/tune_rounds.json, round_*/")
+    print(
+        f"worst-case margin {r['worst_margin_before']:.5g} before, {r['worst_margin_after']:.5g} after "
+        f"{rounds} round(s) of tuning with counterexamples; wrote {out}/tune_rounds.json, round_*/"
+    )
     return 0

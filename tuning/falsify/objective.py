@@ -116,11 +116,15 @@ class Box:
     pwc_interval: float
 
     @classmethod
-    def of(cls, space: ScenarioSpace, n_pwc: int, pwc_interval: float) -> "Box":
+    def of(cls, space: ScenarioSpace, n_pwc: int, pwc_interval: float) -> Box:
         supports = [s.support() for s in space.sampled]
         return cls(
-            space, tuple(float(a) for a, _ in supports), tuple(float(b) for _, b in supports),
-            tuple(s.kind == "loguniform" for s in space.sampled), n_pwc, pwc_interval,
+            space,
+            tuple(float(a) for a, _ in supports),
+            tuple(float(b) for _, b in supports),
+            tuple(s.kind == "loguniform" for s in space.sampled),
+            n_pwc,
+            pwc_interval,
         )
 
     @property
@@ -166,8 +170,14 @@ class Objective:
         """(soft-min, (exact min, violated, x, pwc)) of one unit point."""
         x, pwc = self.box.decode(s, d_max)
         _, summary = _sample.rollout(
-            problem, self.box.space, self.checkpointed, x, noise_seed,
-            pwc=pwc, pwc_interval=self.box.pwc_interval, running_cost=self.softmin,
+            problem,
+            self.box.space,
+            self.checkpointed,
+            x,
+            noise_seed,
+            pwc=pwc,
+            pwc_interval=self.box.pwc_interval,
+            running_cost=self.softmin,
         )
         mean = summary.cost[0] / (self.softmin.components * self.forward.T)
         return -self.softmin.temperature * jnp.log(mean), (self.exact(summary), summary.violated, x, pwc)

@@ -43,7 +43,9 @@ def write(f: Falsifier, result: dict, out, plots: bool = True, bisection: dict |
         "temperature": s.temperature,
         "d_max": result["d_max"],
         "pwc_intervals": f.n_pwc,
-        "search_space": {n: [float(a), float(b)] for n, a, b in zip(f.mc.space.names, f.objective.box.lo, f.objective.box.hi)},
+        "search_space": {
+            n: [float(a), float(b)] for n, a, b in zip(f.mc.space.names, f.objective.box.lo, f.objective.box.hi)
+        },
         "worst": {
             **jsonable_best(f, worst),
             "method": worst["method"],
@@ -56,8 +58,12 @@ def write(f: Falsifier, result: dict, out, plots: bool = True, bisection: dict |
     for name in ("gradient", "random"):
         if name in result:
             r = result[name]
-            js[name] = {"best_margin": r["best"]["margin"], "rollouts": r["rollouts"], "wall_s": r["wall_s"],
-                        "curve": [[int(a), float(b)] for a, b in r["curve"]]}
+            js[name] = {
+                "best_margin": r["best"]["margin"],
+                "rollouts": r["rollouts"],
+                "wall_s": r["wall_s"],
+                "curve": [[int(a), float(b)] for a, b in r["curve"]],
+            }
             for k in ("all_gradients_finite", "starts_that_violated", "samples_that_violated"):
                 if k in r:
                     js[name][k] = r[k]
@@ -75,7 +81,9 @@ def write(f: Falsifier, result: dict, out, plots: bool = True, bisection: dict |
 
         b = f.mc.cfg.controller.barrier
         title = f"Worst scenario found ({worst['method']}): margin {margin:.4f}"
-        io.save_figure(_plots.fig2_errors(traj, np.asarray(b.k1), np.asarray(b.k2), title=title), out / "worst_errors.png")
+        io.save_figure(
+            _plots.fig2_errors(traj, np.asarray(b.k1), np.asarray(b.k2), title=title), out / "worst_errors.png"
+        )
         io.save_figure(_plots.margins_plot(traj), out / "worst_margins.png")
         io.save_figure(_falsify_plots.budget_curves(js), out / "budget.png")
     return js

@@ -59,7 +59,8 @@ class Falsifier:
     """The searches of one scenario set: the compiled PGD step and forward margins of
     `tuning.falsify.objective`, on batches sharded over the devices."""
 
-    def __init__(self, mc: _mc.MonteCarlo, settings: FalsifySettings = FalsifySettings(), devices=None):
+    def __init__(self, mc: _mc.MonteCarlo, settings: FalsifySettings | None = None, devices=None):
+        settings = FalsifySettings() if settings is None else settings
         check_settings(settings)
         if mc.space.dim == 0 and settings.d_max == 0:
             raise ConfigError(
@@ -76,8 +77,11 @@ class Falsifier:
         self.pwc_interval = cfg.settings.T / settings.pwc_intervals
         box = _objective.Box.of(mc.space, self.n_pwc, self.pwc_interval)
         self.objective = _objective.Objective(
-            box, dataclasses.replace(cfg.settings, checkpoint=True), cfg.settings,
-            _objective.SoftMin(settings.temperature, self.families), settings.learning_rate,
+            box,
+            dataclasses.replace(cfg.settings, checkpoint=True),
+            cfg.settings,
+            _objective.SoftMin(settings.temperature, self.families),
+            settings.learning_rate,
         )
         self.dim = box.dim
         self.starts = self.ev.padded(settings.starts)
@@ -114,7 +118,9 @@ class Falsifier:
         d_max = jnp.asarray(self.settings.d_max if d_max is None else d_max, self.dtype)
         problem = self.problem if problem is None else jax.device_put(problem, self.ev.replicated)
         opt_state = self.objective.optimizer.init(s)
-        _, _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(self.objective, problem, s, opt_state, d_max, seeds)
+        _, _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(
+            self.objective, problem, s, opt_state, d_max, seeds
+        )
         return tuple(np.asarray(a) for a in (soft, exact, violated, g))
 
     def evaluate(self, s, d_max=None, noise_seed=None):
@@ -155,23 +161,36 @@ class Falsifier:
             opt_state = self.objective.optimizer.init(u)
             ever_violated = np.zeros(self.starts, bool)
             for _ in range(s.steps):
-                u_next, opt_state, soft, (exact, violated, x, pwc), finite, _ = _objective.pgd_step(self.objective, problem, u, opt_state, d_max, seeds)
+                u_next, opt_state, _, (exact, violated, x, pwc), finite, _ = _objective.pgd_step(
+                    self.objective, problem, u, opt_state, d_max, seeds
+                )
                 exact = np.asarray(exact)
                 all_finite &= bool(np.all(np.asarray(finite)))
                 ever_violated |= np.asarray(violated)
                 used += self.starts * s.grad_cost
                 i = int(np.argmin(exact))
                 if exact[i] < best["margin"]:
-                    best = {"margin": float(exact[i]), "x": np.asarray(x[i]), "pwc": np.asarray(pwc[i]),
-                            "noise_seed": int(np.asarray(seeds)[i]), "s": np.asarray(u[i])}
+                    best = {
+                        "margin": float(exact[i]),
+                        "x": np.asarray(x[i]),
+                        "pwc": np.asarray(pwc[i]),
+                        "noise_seed": int(np.asarray(seeds)[i]),
+                        "s": np.asarray(u[i]),
+                    }
                 curve.append((used, best["margin"]))
                 u = u_next
                 bar.set_postfix(best=f"{best['margin']:.4f}")
                 bar.update(1)
             violating += int(ever_violated.sum())
         bar.close()
-        return {"best": best, "curve": curve, "rollouts": used, "wall_s": time.perf_counter() - t0,
-                "all_gradients_finite": all_finite, "starts_that_violated": violating}
+        return {
+            "best": best,
+            "curve": curve,
+            "rollouts": used,
+            "wall_s": time.perf_counter() - t0,
+            "all_gradients_finite": all_finite,
+            "starts_that_violated": violating,
+        }
 
     def random_search(self, d_max=None, progress=False) -> dict:
         """Uniform random points of the box, as many rollouts as the gradient search's budget."""
@@ -185,17 +204,29 @@ class Falsifier:
         t0 = time.perf_counter()
         for k in tqdm(range(s.steps * s.restarts), desc="falsify (random)", disable=not progress):
             u, seeds = self.uniform(chunk, 2 * k + 1)
-            exact, violated, x, pwc = _objective.margins(self.objective, self.problem, self._put(u), d_max, self._put(seeds))
+            exact, violated, x, pwc = _objective.margins(
+                self.objective, self.problem, self._put(u), d_max, self._put(seeds)
+            )
             exact = np.asarray(exact)
             violating += int(np.sum(np.asarray(violated)))
             used += chunk
             i = int(np.argmin(exact))
             if exact[i] < best["margin"]:
-                best = {"margin": float(exact[i]), "x": np.asarray(x[i]), "pwc": np.asarray(pwc[i]),
-                        "noise_seed": int(seeds[i]), "s": u[i]}
+                best = {
+                    "margin": float(exact[i]),
+                    "x": np.asarray(x[i]),
+                    "pwc": np.asarray(pwc[i]),
+                    "noise_seed": int(seeds[i]),
+                    "s": u[i],
+                }
             curve.append((used, best["margin"]))
-        return {"best": best, "curve": curve, "rollouts": used, "wall_s": time.perf_counter() - t0,
-                "samples_that_violated": violating}
+        return {
+            "best": best,
+            "curve": curve,
+            "rollouts": used,
+            "wall_s": time.perf_counter() - t0,
+            "samples_that_violated": violating,
+        }
 
     def measured_grad_cost(self, repeats: int = 2) -> float:
         """Wall time of one batched PGD step (value, gradient, Adam) over that of one batched forward
@@ -205,7 +236,10 @@ class Falsifier:
         o, p = self.objective, self.problem
         opt_state = o.optimizer.init(u)
         times = []
-        for f in (lambda: _objective.pgd_step(o, p, u, opt_state, d, seeds), lambda: _objective.margins(o, p, u, d, seeds)):
+        for f in (
+            lambda: _objective.pgd_step(o, p, u, opt_state, d, seeds),
+            lambda: _objective.margins(o, p, u, d, seeds),
+        ):
             jax.block_until_ready(f())  # compiled (already, after a search)
             t0 = time.perf_counter()
             for _ in range(repeats):

@@ -5,7 +5,7 @@ evaluator, chunked runs on disk, and honest statistics.
   scenarios   distribution tables, the canonical draw u_i of sample i, `ScenarioSpace`
   sample      the pure per-sample rollout shared with tuning and falsification (`Problem`, `rollout`)
   evaluator   the jitted, vmapped, sharded batch (`Evaluator`)
-  run         chunks on disk, resume, `summary.json`, `samples.npz`, `sample_config`
+  runner      chunks on disk, resume, `summary.json`, `samples.npz`, `sample_config`
   outcomes    P(hold) by family, distributions of the outcomes, one table row (`outcome`)
   stats       binomial intervals, the certificate and the sample-size planner
   rare        cross-entropy importance sampling of P(violation)
@@ -13,10 +13,11 @@ evaluator, chunked runs on disk, and honest statistics.
   command     `omnijax mc` and `omnijax export-sample`
 """
 
+from tuning.mc import outcomes
 from tuning.mc.config import MonteCarlo, Rare, Sampling, from_dict, load
 from tuning.mc.evaluator import Evaluator, flatten_summary, stack_controllers
-from tuning.mc.outcomes import outcome
-from tuning.mc.run import evaluate, run, sample_config
+from tuning.mc.outcomes import outcome, satisfaction
+from tuning.mc.runner import evaluate, run, sample_config
 
 __all__ = [
     "Evaluator",
@@ -28,7 +29,9 @@ __all__ = [
     "from_dict",
     "load",
     "outcome",
+    "outcomes",
     "run",
     "sample_config",
+    "satisfaction",
     "stack_controllers",
 ]

@@ -70,7 +70,7 @@ class MonteCarlo:
         r["rare"] = dataclasses.asdict(self.rare)
         return r
 
-    def with_controller(self, controller) -> "MonteCarlo":
+    def with_controller(self, controller) -> MonteCarlo:
         """The same config with another controller (e.g. tuned gains)."""
         return dataclasses.replace(self, cfg=dataclasses.replace(self.cfg, controller=controller))
 

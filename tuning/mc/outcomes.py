@@ -32,7 +32,7 @@ def _describe(x: np.ndarray, confidence: float) -> dict:
     if x.size > 1 and np.ptp(x) > 0:
         d["mean_ci"] = [float(v) for v in stats.ttest_1samp(x, 0.0).confidence_interval(confidence)]
     for q in (0.05, 0.5, 0.95):
-        key = f"q{int(round(q * 100)):02d}"
+        key = f"q{round(q * 100):02d}"
         d[key] = float(np.quantile(x, q))
         if x.size > 1 and np.ptp(x) > 0:
             ci = stats.quantile_test(x, q=d[key], p=q).confidence_interval(confidence)

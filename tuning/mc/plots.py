@@ -55,7 +55,13 @@ def estimate_vs_n(samples: dict, confidence: float) -> Figure:
     rows = [_stats.proportion(int(cum[n - 1]), int(n), confidence) for n in ns]
     fig = Figure(figsize=(7, 4), layout="tight")
     ax = fig.subplots()
-    ax.fill_between(ns, [r["clopper_pearson"][0] for r in rows], [r["clopper_pearson"][1] for r in rows], alpha=0.3, label=f"Clopper-Pearson {confidence:.0%}")
+    ax.fill_between(
+        ns,
+        [r["clopper_pearson"][0] for r in rows],
+        [r["clopper_pearson"][1] for r in rows],
+        alpha=0.3,
+        label=f"Clopper-Pearson {confidence:.0%}",
+    )
     ax.plot(ns, [r["p_hat"] for r in rows], lw=1.3, label="estimate")
     ax.set_xscale("log")
     ax.set_xlabel("N samples"), ax.set_ylabel("P(all constraints hold)"), ax.grid(alpha=0.3), ax.legend()

@@ -2,7 +2,7 @@
 
 Plain Monte Carlo needs about 100 / p samples to estimate a probability p to 10 %; for p = 1e-5 that
 is 10^7 rollouts. Every Monte Carlo sample is a function of a standard normal vector u (see
-`tuning.scenarios`), so an importance sampler can draw u from a shifted Gaussian q = N(mu, diag s^2)
+`tuning.mc.scenarios`), so an importance sampler can draw u from a shifted Gaussian q = N(mu, diag s^2)
 instead, and reweight by w(u) = phi(u) / q(u):
 
     p = E_phi[1{violated}] = E_q[1{violated} w(u)].
@@ -58,27 +58,51 @@ def cross_entropy(
     sigma_min: float = 0.3,
     evaluator: Evaluator | None = None,
 ) -> dict:
-    """Estimate P(any constraint violated) for the scenario distribution of `mc`.
+    """Estimate P(any constraint violated) for the scenario distribution of `mc` (`estimate` on the
+    config's sharded evaluator); the result also names the random components."""
+    if mc.space.dim == 0:
+        raise ValueError("cross-entropy needs at least one random component in the config")
+    ev = evaluator or Evaluator(mc)
+    out = estimate(
+        ev.summaries_at, mc.space.dim, n_per_level, rho, max_levels, n_final, seed, confidence, adapt_sigma, sigma_min
+    )
+    out["names"] = mc.space.names
+    return out
+
+
+def estimate(
+    evaluate,
+    dim: int,
+    n_per_level: int = 1000,
+    rho: float = 0.1,
+    max_levels: int = 12,
+    n_final: int = 2000,
+    seed: int = 1,
+    confidence: float = 0.95,
+    adapt_sigma: bool = False,
+    sigma_min: float = 0.3,
+) -> dict:
+    """Cross-entropy importance sampling of P(violated) under u ~ N(0, I_dim).
+
+    evaluate(u (n, dim), noise_seed (n,)) returns a batched summary with the fields violated,
+    failed, worst_margin (n,) and rms_error (n, k) (a `Summary`, or anything shaped like one).
 
     Returns a JSON-ready dict: p_violation, std_error, relative_error, interval (normal
     approximation at `confidence`, clipped at 0), n_rollouts, levels (each level's threshold and
     violating count), the proposal's mu and sigma, and `converged` (a level reached the failure
     region; if not, the estimate is an upper-level guess and says so).
     """
-    if mc.space.dim == 0:
-        raise ValueError("cross-entropy needs at least one random component in the config")
     if not 0 < rho < 1:
         raise ValueError(f"rho = {rho} must lie in (0, 1)")
-    ev = evaluator or Evaluator(mc)
     rng = np.random.default_rng(seed)
-    d = mc.space.dim
+    d = dim
     mu, sigma = np.zeros(d), np.ones(d)
     levels, n_rollouts, converged = [], 0, False
 
     def draw(n):
         u = mu + sigma * rng.standard_normal((n, d))
         noise_seed = rng.integers(0, 2**31 - 1, size=n)
-        score, tie, violated = _scores(ev.summaries_at(u, noise_seed))
+        score, tie, violated = _scores(evaluate(u, noise_seed))
         return u, score, tie, violated
 
     n_elite = max(2, math.ceil(rho * n_per_level))
@@ -116,5 +140,4 @@ def cross_entropy(
         "levels": levels,
         "proposal_mu": mu.tolist(),
         "proposal_sigma": sigma.tolist(),
-        "names": mc.space.names,
     }

@@ -46,7 +46,7 @@ class Problem(NamedTuple):
     bounds: StateBounds
 
     @classmethod
-    def of(cls, cfg: SimConfig, controller: Controller | None = None) -> "Problem":
+    def of(cls, cfg: SimConfig, controller: Controller | None = None) -> Problem:
         """The problem of a config (its controller, or `controller`), as arrays of its dtype."""
         dtype = jnp.dtype(cfg.settings.dtype)
         c = cfg.controller if controller is None else controller

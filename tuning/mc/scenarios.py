@@ -36,6 +36,7 @@ from omnijax import disturbance as _disturbance
 from omnijax import reference as _reference
 from omnijax.scenario import Scenario
 from omnijax.schema import ConfigError, number
+
 U_MAX = 8.5
 KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4}
 SAMPLED_SECTIONS = ("initial", "disturbance", "plant")
@@ -127,7 +128,9 @@ def split(d: dict) -> tuple[dict, tuple[Sampled, ...]]:
                 continue
             path = f"{section}.{key}"
             if section not in SAMPLED_SECTIONS or (section, key) in _NOT_SAMPLEABLE:
-                raise ConfigError(f"{path} cannot be a distribution (only numbers of [{'], ['.join(SAMPLED_SECTIONS)}] can)")
+                raise ConfigError(
+                    f"{path} cannot be a distribution (only numbers of [{'], ['.join(SAMPLED_SECTIONS)}] can)"
+                )
             out = []
             for i, v in enumerate(entries):
                 idx = i if isinstance(value, list) else None
@@ -171,7 +174,10 @@ def check_initial_support(cfg: _config.SimConfig, sampled: tuple[Sampled, ...]) 
     exact when the pose is not sampled; otherwise the bound |alpha1_xy| <= max ||w_xy|| over the box
     of w = x1d'(0) - K_a z1(0) (conservative: a box it refuses may still be feasible).
     """
-    lo = {"pose": np.asarray(cfg.scenario.initial.pose, float).copy(), "twist": np.asarray(cfg.scenario.initial.twist, float).copy()}
+    lo = {
+        "pose": np.asarray(cfg.scenario.initial.pose, float).copy(),
+        "twist": np.asarray(cfg.scenario.initial.twist, float).copy(),
+    }
     hi = {k: v.copy() for k, v in lo.items()}
     for s in sampled:
         if s.section == "initial" and s.key in lo:
@@ -276,8 +282,15 @@ def values(space: ScenarioSpace, u):
 def scenario_of(space: ScenarioSpace, base: Scenario, x, noise_seed) -> Scenario:
     """The `Scenario` of one sample: `base` (the nominal scenario, arrays of the run's dtype) with
     the random components set to x (dim,) and, with noise, the realisation of `noise_seed`."""
-    tables = {"initial": base.initial._asdict(), "disturbance": base.disturbance._asdict(), "plant": base.plant._asdict()}
-    noise = {"noise_std": jnp.asarray(space.noise_std, x.dtype), "noise_cutoff": jnp.asarray(space.noise_cutoff, x.dtype)}
+    tables = {
+        "initial": base.initial._asdict(),
+        "disturbance": base.disturbance._asdict(),
+        "plant": base.plant._asdict(),
+    }
+    noise = {
+        "noise_std": jnp.asarray(space.noise_std, x.dtype),
+        "noise_cutoff": jnp.asarray(space.noise_cutoff, x.dtype),
+    }
     for j, s in enumerate(space.sampled):
         if s.key in noise:
             target, field = noise, s.key

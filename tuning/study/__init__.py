@@ -1,14 +1,14 @@
 """`omnijax study`: the paper reproduced, its open questions answered, one report.
 
-  config    the built-in study (`DEFAULT`), `[study]`, the configs of its parts
-  parts     the six parts: paper, mc, tune, sweeps, baselines, saturation
-  run       the resumable run, the report's files, the README block
-  report    the Markdown of the headline and the report, from the parts' results only
-  plots     sweep heatmaps, baselines, saturation
-  command   `omnijax study`
+config    the built-in study (`DEFAULT`), `[study]`, the configs of its parts
+parts     the six parts: paper, mc, tune, sweeps, baselines, saturation
+runner    the resumable run, the report's files, the README block
+report    the Markdown of the headline and the report, from the parts' results only
+plots     sweep heatmaps, baselines, saturation
+command   `omnijax study`
 """
 
 from tuning.study.config import DEFAULT, PARTS, Study, StudySettings, from_dict, load
-from tuning.study.run import run, update_readme
+from tuning.study.runner import run, update_readme
 
 __all__ = ["DEFAULT", "PARTS", "Study", "StudySettings", "from_dict", "load", "run", "update_readme"]

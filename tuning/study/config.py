@@ -22,7 +22,17 @@ from tuning import io
 from tuning import mc as _mc
 from tuning.tune.tuner import Tuner
 
-__all__ = ["DEFAULT", "LAW_LABELS", "PARTS", "Study", "StudySettings", "export_configs", "from_dict", "load", "part_configs"]
+__all__ = [
+    "DEFAULT",
+    "LAW_LABELS",
+    "PARTS",
+    "Study",
+    "StudySettings",
+    "export_configs",
+    "from_dict",
+    "load",
+    "part_configs",
+]
 
 PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation")
 LAW_LABELS = {
@@ -52,12 +62,26 @@ DEFAULT = {
         "k": {"uniform": [0.8, 1.2]},
     },
     "sim": {"T": 45.0, "dt": 0.01, "dtype": "float32", "mode": "sampled", "control_period": 0.02, "torque_max": 4.0},
-    "sampling": {"seed": 0, "chunk_size": 4096, "trajectories": 64, "confidence": 0.95, "certify_eps": 0.01, "certify_beta": 0.001},
+    "sampling": {
+        "seed": 0,
+        "chunk_size": 4096,
+        "trajectories": 64,
+        "confidence": 0.95,
+        "certify_eps": 0.01,
+        "certify_beta": 0.001,
+    },
     "cost": {"tracking": 1.0, "barrier": 0.01, "effort": 0.001, "delta": 0.05},
     # k_a <= 1.7: z2(0) = -J^T (x_d'(0) - k_a z1(0)) stays inside the barrier k2 for every initial pose of
     # the distribution (beyond, some starts are infeasible: the k_a x k_b sweep shows it).
-    "tune": {"params": ["ka", "kb", "eps", "gamma_d"], "bounds": {"ka": [0.3, 1.7]}, "steps": 30, "batch": 32,
-             "n_val": 128, "val_every": 5, "learning_rate": 0.05},
+    "tune": {
+        "params": ["ka", "kb", "eps", "gamma_d"],
+        "bounds": {"ka": [0.3, 1.7]},
+        "steps": 30,
+        "batch": 32,
+        "n_val": 128,
+        "val_every": 5,
+        "learning_rate": 0.05,
+    },
     "study": {
         "n_mc": 10000,
         "n_test": 4000,
@@ -73,7 +97,6 @@ DEFAULT = {
         "disturbance_scale": [1.0, 3.0, 6.0],
     },
 }
-
 
 
 def _grid(positive_inf: bool = False) -> schema.ListOf:
@@ -106,7 +129,7 @@ class StudySettings:
     disturbance_scale: tuple = field((1.0, 3.0, 6.0), _grid())
 
     def scaled(self, name: str, scale: float) -> int:
-        return max(1, int(round(getattr(self, name) * scale)))
+        return max(1, round(getattr(self, name) * scale))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +167,6 @@ class Study:
                 if key in dist:
                     dist[key] = _scale_ranges(dist[key], f)
         return d
-
 
     def fingerprint_config(self) -> dict:
         """What a study folder's results depend on (`tuning.io.claim`)."""
@@ -191,7 +213,7 @@ PART_HEADERS = {
     "mc": "Part 2 of the study: Monte Carlo of the paper's gains. Run: omnijax mc --config FILE [--n N]",
     "tune": "Part 3 of the study: tuning and test-set certification. Run: omnijax tune --config FILE",
     "law": "Part 5 of the study: {label}, disturbance ranges x the factor in the\n"
-           "file name. Run: omnijax mc --config FILE [--n N]",
+    "file name. Run: omnijax mc --config FILE [--n N]",
 }
 
 
@@ -221,4 +243,3 @@ def export_configs(study: Study, folder) -> None:
     io.write_toml(folder / "study.toml", study.raw, HEADER)
     for name, (tables, header) in _part_configs(study).items():
         io.write_toml(folder / name, tables, header)
-

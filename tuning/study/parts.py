@@ -1,12 +1,12 @@
 """The six parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
 
-  paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
-  mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
-  tune         gradient tuning from the paper's gains, certified on fresh samples (`tuning.tune`)
-  sweeps       Theorem 1's knobs: eps x gamma_d and k_a x k_b grids, each one vmapped batch
-  baselines    the quadratic-Lyapunov backstepping and the BLF law without adaptation (`sim.law`),
-               on the distribution and with its disturbances scaled up
-  saturation   P(satisfy) and tracking against the per-wheel torque limit
+paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
+mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
+tune         gradient tuning from the paper's gains, certified on fresh samples (`tuning.tune`)
+sweeps       Theorem 1's knobs: eps x gamma_d and k_a x k_b grids, each one vmapped batch
+baselines    the quadratic-Lyapunov backstepping and the BLF law without adaptation (`sim.law`),
+             on the distribution and with its disturbances scaled up
+saturation   P(satisfy) and tracking against the per-wheel torque limit
 """
 
 from __future__ import annotations
@@ -84,7 +84,9 @@ def part_mc(study: Study, out: Path, progress: bool) -> dict:
     mc = _mc.from_dict(study.mc_tables)
     result = _mc.run(mc, out, progress=progress, plots=True)
     samples = io.read_npz(out / "samples.npz")
-    result["outcome"] = _mc.outcome(samples, mc.sampling.confidence, (mc.sampling.certify_eps, mc.sampling.certify_beta))
+    result["outcome"] = _mc.outcome(
+        samples, mc.sampling.confidence, (mc.sampling.certify_eps, mc.sampling.certify_beta)
+    )
     return result
 
 
@@ -107,12 +109,21 @@ def part_sweeps(study: Study, out: Path, progress: bool) -> dict:
     result = {"n_per_point": n}
 
     grids = {
-        "eps_gamma": (("eps", s.eps), ("gamma_d", s.gamma_d),
-                      lambda a, b: c0._replace(gains=c0.gains._replace(eps=a, gamma_d=b))),
-        "ka_kb": (("ka_scale", s.gain_scale), ("kb_scale", s.gain_scale),
-                  lambda a, b: c0._replace(gains=c0.gains._replace(
-                      ka=tuple(a * float(x) for x in np.broadcast_to(c0.gains.ka, 3)),
-                      kb=tuple(b * float(x) for x in np.broadcast_to(c0.gains.kb, 3))))),
+        "eps_gamma": (
+            ("eps", s.eps),
+            ("gamma_d", s.gamma_d),
+            lambda a, b: c0._replace(gains=c0.gains._replace(eps=a, gamma_d=b)),
+        ),
+        "ka_kb": (
+            ("ka_scale", s.gain_scale),
+            ("kb_scale", s.gain_scale),
+            lambda a, b: c0._replace(
+                gains=c0.gains._replace(
+                    ka=tuple(a * float(x) for x in np.broadcast_to(c0.gains.ka, 3)),
+                    kb=tuple(b * float(x) for x in np.broadcast_to(c0.gains.kb, 3)),
+                )
+            ),
+        ),
     }
     for name, ((rname, rows), (cname, cols), make) in grids.items():
         controllers = [make(a, b) for a in rows for b in cols]
@@ -121,7 +132,11 @@ def part_sweeps(study: Study, out: Path, progress: bool) -> dict:
         for k, (a, b) in enumerate((a, b) for a in rows for b in cols):
             one = {key: v[k] for key, v in samples.items()}
             cells.append({rname: a, cname: b, **_mc.outcome(one, conf)})
-        table = {"rows": {"name": rname, "values": list(rows)}, "cols": {"name": cname, "values": list(cols)}, "cells": cells}
+        table = {
+            "rows": {"name": rname, "values": list(rows)},
+            "cols": {"name": cname, "values": list(cols)},
+            "cells": cells,
+        }
         # Theorem 1's claim, measured: does the settled error fall with eps and rise with gamma_d?
         x_r = np.array([c[rname] for c in cells])
         x_c = np.array([c[cname] for c in cells])
@@ -151,7 +166,13 @@ def part_baselines(study: Study, out: Path, progress: bool) -> dict:
             mc = _mc.from_dict(study.law_tables(law, f))
             ev = _mc.Evaluator(mc)
             samples = _sweep(ev, _mc.stack_controllers([mc.cfg.controller]), mc.sampling.n)
-            rows.append({"law": law, "disturbance_scale": f, **_mc.outcome({k: v[0] for k, v in samples.items()}, mc.sampling.confidence)})
+            rows.append(
+                {
+                    "law": law,
+                    "disturbance_scale": f,
+                    **_mc.outcome({k: v[0] for k, v in samples.items()}, mc.sampling.confidence),
+                }
+            )
     io.save_figure(plots.baselines(rows, LAW_LABELS), out / "baselines.png")
     return {"rows": rows}
 
@@ -165,7 +186,10 @@ def part_saturation(study: Study, out: Path, progress: bool) -> dict:
     levels = study.settings.torque_max
     n = study.settings.scaled("n_saturation", study.scale)
     samples = _sweep(ev, _mc.stack_controllers([c0._replace(torque_max=(t, t, t)) for t in levels]), n)
-    rows = [{"torque_max": t, **_mc.outcome({k: v[i] for k, v in samples.items()}, mc.sampling.confidence)} for i, t in enumerate(levels)]
+    rows = [
+        {"torque_max": t, **_mc.outcome({k: v[i] for k, v in samples.items()}, mc.sampling.confidence)}
+        for i, t in enumerate(levels)
+    ]
     io.save_figure(plots.saturation(rows), out / "saturation.png")
     return {"n_per_level": n, "levels": rows}
 
@@ -178,4 +202,3 @@ PART_FUNCTIONS = {
     "baselines": part_baselines,
     "saturation": part_saturation,
 }
-

@@ -8,7 +8,12 @@ import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
-_NAMES = {"eps": r"$\varepsilon$", "gamma_d": r"$\gamma_d$", "ka_scale": r"$k_a$ / paper's", "kb_scale": r"$k_b$ / paper's"}
+_NAMES = {
+    "eps": r"$\varepsilon$",
+    "gamma_d": r"$\gamma_d$",
+    "ka_scale": r"$k_a$ / paper's",
+    "kb_scale": r"$k_b$ / paper's",
+}
 
 
 def _p_and_errorbars(rows):
@@ -29,7 +34,12 @@ def heatmaps(table: dict) -> Figure:
     fig = Figure(figsize=(11, 4.5), layout="tight")
     axes = fig.subplots(1, 2)
     panels = (
-        (err, "mean final position error |z1(T)| [m]", "viridis", dict(norm=LogNorm(vmin=max(err.min(), 1e-6), vmax=max(err.max(), 2e-6)))),
+        (
+            err,
+            "mean final position error |z1(T)| [m]",
+            "viridis",
+            dict(norm=LogNorm(vmin=max(err.min(), 1e-6), vmax=max(err.max(), 2e-6))),
+        ),
         (p, "P(all constraints hold)", "RdYlGn", dict(vmin=0.0, vmax=1.0)),
     )
     for ax, (z, title, cmap, kw) in zip(axes, panels):
@@ -41,10 +51,13 @@ def heatmaps(table: dict) -> Figure:
         ax.set_title(title, fontsize=10)
         for i in range(shape[0]):
             for j in range(shape[1]):
-                ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7, color="white" if z is err else "black")
+                ax.text(
+                    j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7, color="white" if z is err else "black"
+                )
         fig.colorbar(im, ax=ax, shrink=0.85)
     n = cells[0]["n"]
-    fig.suptitle(f"Sweep over {_NAMES.get(rn, rn)} x {_NAMES.get(cn, cn)}: {len(cells)} gain sets x {n} scenarios, one vmapped batch")
+    what = f"{_NAMES.get(rn, rn)} x {_NAMES.get(cn, cn)}"
+    fig.suptitle(f"Sweep over {what}: {len(cells)} gain sets x {n} scenarios, one vmapped batch")
     return fig
 
 

@@ -17,9 +17,11 @@ def _p(sat: dict) -> str:
 
 def _cert(c: dict) -> str:
     verdict = "certified" if c["certified"] else "not certified"
-    return (f"P(violation) <= {c['eps']:g} at confidence {1 - c['beta']:g}: **{verdict}** "
-            f"({c['failures']} violations in {c['n']}; one-sided upper bound {c['violation_upper_bound']:.3g}; "
-            f"{c['n_needed_with_zero_failures']} samples needed with zero violations)")
+    return (
+        f"P(violation) <= {c['eps']:g} at confidence {1 - c['beta']:g}: **{verdict}** "
+        f"({c['failures']} violations in {c['n']}; one-sided upper bound {c['violation_upper_bound']:.3g}; "
+        f"{c['n_needed_with_zero_failures']} samples needed with zero violations)"
+    )
 
 
 def _tmax(t) -> str:
@@ -38,25 +40,35 @@ def headline(results: dict) -> str:
     ]
     if "mc" in results:
         o = results["mc"]["outcome"]
-        lines.append(f"| BLF, paper's gains | the distribution | {_p(o['satisfaction'])} | {o['rms_position_error_mean']:.4f} | {o['peak_torque_mean']:.3f} |")
+        lines.append(
+            f"| BLF, paper's gains | the distribution | {_p(o['satisfaction'])} | {o['rms_position_error_mean']:.4f} | {o['peak_torque_mean']:.3f} |"
+        )
     if "tune" in results and "test" in results["tune"]:
         test = results["tune"]["test"]
         for label, name in (("initial", "BLF, paper's gains"), ("tuned", "BLF, tuned gains")):
             r = test[label]
-            lines.append(f"| {name} | fresh test samples | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |")
+            lines.append(
+                f"| {name} | fresh test samples | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |"
+            )
     if "baselines" in results:
         rows = results["baselines"]["rows"]
         scales = sorted({r["disturbance_scale"] for r in rows})
         for r in rows:
             if r["disturbance_scale"] in (scales[0], scales[-1]):
-                where = "the distribution" if r["disturbance_scale"] == 1 else f"disturbances x {r['disturbance_scale']:g}"
-                lines.append(f"| {_baseline_label(r['law'])} | {where} | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |")
+                where = (
+                    "the distribution" if r["disturbance_scale"] == 1 else f"disturbances x {r['disturbance_scale']:g}"
+                )
+                lines.append(
+                    f"| {_baseline_label(r['law'])} | {where} | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |"
+                )
     return "\n".join(lines)
 
 
 def _outcome_table(rows, first_header: str, first) -> list:
     lines = [
-        f"| {first_header} | n " + _P_HEAD + " violations z1 / z2 / pose / twist | of them at t = 0 | mean RMS position error [m] | mean final position error [m] | mean peak torque [N m] | smallest margin |",
+        f"| {first_header} | n "
+        + _P_HEAD
+        + " violations z1 / z2 / pose / twist | of them at t = 0 | mean RMS position error [m] | mean final position error [m] | mean peak torque [N m] | smallest margin |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -140,11 +152,29 @@ def report(study, results: dict, machine: dict) -> str:
         ]
         for fam, p in r["satisfaction"].items():
             cp, wi = p["clopper_pearson"], p["wilson"]
-            out.append(f"| {fam} | {p['successes']} | {p['n']} | {p['p_hat']:.4f} | [{cp[0]:.4f}, {cp[1]:.4f}] | [{wi[0]:.4f}, {wi[1]:.4f}] |")
-        out += ["", _cert(o["certificate"]), "", "| outcome | mean | 5 % | median | 95 % | max |", "|---|---|---|---|---|---|"]
+            out.append(
+                f"| {fam} | {p['successes']} | {p['n']} | {p['p_hat']:.4f} | [{cp[0]:.4f}, {cp[1]:.4f}] | [{wi[0]:.4f}, {wi[1]:.4f}] |"
+            )
+        out += [
+            "",
+            _cert(o["certificate"]),
+            "",
+            "| outcome | mean | 5 % | median | 95 % | max |",
+            "|---|---|---|---|---|---|",
+        ]
         for key, d in r["distributions"].items():
-            out.append(f"| {key} | {d['mean']:.4g} | {d['q05']:.4g} | {d['q50']:.4g} | {d['q95']:.4g} | {d['max']:.4g} |")
-        out += ["", "![envelopes](mc/envelopes.png)", "", "![margins](mc/margins_hist.png)", "", "![estimate](mc/estimate_vs_n.png)", ""]
+            out.append(
+                f"| {key} | {d['mean']:.4g} | {d['q05']:.4g} | {d['q50']:.4g} | {d['q95']:.4g} | {d['max']:.4g} |"
+            )
+        out += [
+            "",
+            "![envelopes](mc/envelopes.png)",
+            "",
+            "![margins](mc/margins_hist.png)",
+            "",
+            "![estimate](mc/estimate_vs_n.png)",
+            "",
+        ]
     if "tune" in results:
         r = results["tune"]
         out += [
@@ -162,7 +192,13 @@ def report(study, results: dict, machine: dict) -> str:
             out += ["| gain | paper | tuned |", "|---|---|---|"]
             for k in test["initial"]["gains"]:
                 out.append(f"| {k} | {test['initial']['gains'][k]:.4g} | {test['tuned']['gains'][k]:.4g} |")
-            out += ["", "Tuned gains: " + _cert(test["tuned"]["certificate"]), "", "Paper's gains, same samples: " + _cert(test["initial"]["certificate"]), ""]
+            out += [
+                "",
+                "Tuned gains: " + _cert(test["tuned"]["certificate"]),
+                "",
+                "Paper's gains, same samples: " + _cert(test["initial"]["certificate"]),
+                "",
+            ]
     if "sweeps" in results:
         r = results["sweeps"]
         out += [
@@ -197,8 +233,8 @@ def report(study, results: dict, machine: dict) -> str:
         out += [
             "## 5. Baselines and ablations",
             "",
-            "The same backstepping with a quadratic Lyapunov function (`sim.law = \"quadratic\"`), and the BLF law "
-            "without its adaptive law (`\"no_adaptation\"`, d_hat = 0), on the same scenarios as the paper's law; the "
+            'The same backstepping with a quadratic Lyapunov function (`sim.law = "quadratic"`), and the BLF law '
+            'without its adaptive law (`"no_adaptation"`, d_hat = 0), on the same scenarios as the paper\'s law; the '
             "disturbance bias and amplitude ranges multiplied by each factor.",
             "",
             *_outcome_table(rows, "law, disturbance x", lambda r: f"{r['law']}, x {r['disturbance_scale']:g}"),

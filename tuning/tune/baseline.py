@@ -27,7 +27,9 @@ def random_search(tuner: Tuner, budget: int, population: int = 4, sigma: float =
     batch = len(tuner.train_indices(0))
     while used + (population + 1) * batch <= budget:
         idx = tuner.train_indices(it)
-        cands = [theta] + [theta + sigma * jnp.asarray(rng.standard_normal(theta.shape), tuner.dtype) for _ in range(population)]
+        cands = [theta] + [
+            theta + sigma * jnp.asarray(rng.standard_normal(theta.shape), tuner.dtype) for _ in range(population)
+        ]
         losses = [float(tuner.evaluate(c, idx)[0]) for c in cands]
         theta = cands[int(np.argmin(losses))]
         used += (population + 1) * batch

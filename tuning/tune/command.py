@@ -10,7 +10,10 @@ def add_parser(sub) -> None:
     t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument(
-        "--counterexample-rounds", type=int, default=0, metavar="R",
+        "--counterexample-rounds",
+        type=int,
+        default=0,
+        metavar="R",
         help="R rounds of falsify -> tune: each adds the worst scenario found to the training set",
     )
     t.add_argument("--falsify-starts", type=int, default=32, help="random starts of each round's search (default 32)")

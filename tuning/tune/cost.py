@@ -61,6 +61,7 @@ class CostWeights:
         barrier: the controller's `Barrier`; bounds: the `StateBounds`. The squared margins
         1 - (z/k)^2 are smooth where the normalised 1 - |z|/k is not (at z = 0).
         """
+
         def b(x, k):
             return vec3.map(lambda q: relaxed_log_barrier(q, self.delta), 1.0 - (x / k) ** 2).sum()
 
@@ -99,5 +100,5 @@ def cvar(x: jnp.ndarray, alpha: float) -> jnp.ndarray:
     the gradient flows to the samples in the tail).
     """
     n = x.shape[0]
-    k = max(1, int(round((1.0 - alpha) * n)))
+    k = max(1, round((1.0 - alpha) * n))
     return jnp.mean(jnp.sort(x)[n - k :])

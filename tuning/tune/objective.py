@@ -61,8 +61,15 @@ class Objective:
     def _one(self, problem, gains, x, noise_seed, pwc=None, pwc_interval=None):
         controller = problem.controller._replace(gains=gains)
         _, summary = _sample.rollout(
-            problem, self.space, self.settings, x, noise_seed,
-            controller=controller, pwc=pwc, pwc_interval=pwc_interval, running_cost=self.weights,
+            problem,
+            self.space,
+            self.settings,
+            x,
+            noise_seed,
+            controller=controller,
+            pwc=pwc,
+            pwc_interval=pwc_interval,
+            running_cost=self.weights,
         )
         return summary.cost, summary.violated, summary.worst_margin
 

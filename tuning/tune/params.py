@@ -55,7 +55,7 @@ class Parameterisation:
     bounds: tuple
 
     @classmethod
-    def of(cls, gains: Gains, params: tuple, tie_axes: bool, bounds: tuple) -> "Parameterisation":
+    def of(cls, gains: Gains, params: tuple, tie_axes: bool, bounds: tuple) -> Parameterisation:
         """The parameterisation around `gains` (the untuned gains keep these values)."""
         base = (tuple(map(float, gains.ka)), tuple(map(float, gains.kb)), float(gains.eps), float(gains.gamma_d))
         return cls(base, params, tie_axes, bounds)
@@ -102,7 +102,9 @@ class Parameterisation:
                 out.append(np.log(v))
             else:
                 if np.any(v <= b[0]) or np.any(v >= b[1]):
-                    raise ConfigError(f"gains.{name} = {v.tolist()} must lie inside tune.bounds.{name} = {[b[0], b[1]]}")
+                    raise ConfigError(
+                        f"gains.{name} = {v.tolist()} must lie inside tune.bounds.{name} = {[b[0], b[1]]}"
+                    )
                 p = (v - b[0]) / (b[1] - b[0])
                 out.append(np.log(p / (1 - p)))
         return np.concatenate(out)

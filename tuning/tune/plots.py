@@ -22,7 +22,13 @@ def learning_curves(history: list, val_history: list) -> Figure:
         vals = np.array([r[t] for r in history])
         if np.any(vals > 0):
             ax.plot(steps, vals, lw=1.1, label=t)
-    ax.set_xlabel("step"), ax.set_ylabel("mean term (unweighted)"), ax.set_yscale("log"), ax.legend(), ax.grid(alpha=0.3)
+    (
+        ax.set_xlabel("step"),
+        ax.set_ylabel("mean term (unweighted)"),
+        ax.set_yscale("log"),
+        ax.legend(),
+        ax.grid(alpha=0.3),
+    )
     ax = axes[2]
     gain_keys = [k for k in history[0] if k[:2] in ("ka", "kb") or k in ("eps", "gamma_d")]
     for k in gain_keys:

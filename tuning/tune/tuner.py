@@ -31,7 +31,7 @@ from omnijax import schema
 from omnijax.schema import field
 from tuning import io
 from tuning import mc as _mc
-from tuning.mc.run import chunk_config
+from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
 from tuning.tune import cost as _cost
 from tuning.tune import objective as _objective
@@ -92,12 +92,10 @@ class Tuner:
 
     def __post_init__(self):
         if self.fixed is not None and self.settings.risk != "mean":
-            raise schema.ConfigError(
-                f"tune.risk = {self.settings.risk!r}: counterexample rounds need risk = 'mean'"
-            )
+            raise schema.ConfigError(f"tune.risk = {self.settings.risk!r}: counterexample rounds need risk = 'mean'")
 
     @classmethod
-    def from_dict(cls, d: dict, optimizer=None, **overrides) -> "Tuner":
+    def from_dict(cls, d: dict, optimizer=None, **overrides) -> Tuner:
         """A tuner from a Monte Carlo config with `[tune]` and `[cost]` tables; overrides (None:
         not given) replace keys of `[tune]`."""
         d = copy.deepcopy(dict(d))
@@ -108,7 +106,7 @@ class Tuner:
         return tuner
 
     @classmethod
-    def load(cls, path, **overrides) -> "Tuner":
+    def load(cls, path, **overrides) -> Tuner:
         return cls.from_dict(_config.read_toml(path), **overrides)
 
     # -- the objective ------------------------------------------------------------------------------
@@ -198,7 +196,9 @@ class Tuner:
         """The validation cost at state.theta, and the state with the best-so-far bookkeeping."""
         val, _ = self.evaluate(state.theta, self.val_indices())
         if float(val) < float(state.best_val):
-            return state._replace(best_theta=state.theta, best_val=jnp.asarray(val, self.dtype), bad=jnp.zeros_like(state.bad)), float(val)
+            return state._replace(
+                best_theta=state.theta, best_val=jnp.asarray(val, self.dtype), bad=jnp.zeros_like(state.bad)
+            ), float(val)
         return state._replace(bad=state.bad + 1), float(val)
 
     def choose_gradient_mode(self, theta, indices) -> tuple[str, dict]:

@@ -44,7 +44,7 @@ def run(study: Study, out, only=None, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     out = Path(out)
-    only = tuple(PARTS if not only else only)
+    only = tuple(only if only else PARTS)
     for p in only:
         if p not in PARTS:
             raise ConfigError(f"--only {p!r} must be one of {PARTS}")
@@ -55,7 +55,9 @@ def run(study: Study, out, only=None, progress: bool = True) -> dict:
             bar.set_postfix_str(name)
             _run_part(study, out, name, progress)
     # The report covers every finished part, also those of earlier calls, in the order of PARTS.
-    results = {name: io.read_json(out / name / "result.json") for name in PARTS if (out / name / "result.json").exists()}
+    results = {
+        name: io.read_json(out / name / "result.json") for name in PARTS if (out / name / "result.json").exists()
+    }
     timing = {name: r.get("wall_s") for name, r in results.items()}
     machine = io.machine_info()
     io.write_json(out / "study.json", {"scale": study.scale, "machine": machine, "parts": results, "wall_s": timing})

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from omnijax.schema import ConfigError
 from tuning import io
 from tuning.mc import outcomes as _outcomes
 from tuning.mc import scenarios as _scenarios
 from tuning.mc.config import MonteCarlo, from_dict
 from tuning.mc.evaluator import Evaluator
-from omnijax.schema import ConfigError
 
 __all__ = ["evaluate", "run", "sample_config"]
 

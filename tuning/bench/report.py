@@ -1,0 +1,279 @@
+"""The goals of `omnijax bench` against the measurement, and the result as Markdown tables
+(`table.md`, what README's Performance section shows). `markdown` reads a result of any version:
+the machine info of `tuning.io.machine_info` or the older bench's own keys (cpu_model, jax,
+jax_devices)."""
+
+from __future__ import annotations
+
+# --------------------------------------------------------------------------------------------------
+# goals
+# --------------------------------------------------------------------------------------------------
+
+
+def _goal(goal: str, value, target: str, met, note: str = "") -> dict:
+    return dict(goal=goal, value=value, target=target, met=bool(met), note=note)
+
+
+def _forward_goals(result: dict) -> list:
+    """omnijax float32 at N = baseline_n against the NumPy loop and each solve_ivp row."""
+    fwd, base = result["forward"], result["baselines"] or []
+    n = result["settings"]["baseline_n"]
+    jx = next(
+        (r for r in fwd if r["dtype"] == "float32" and r["mode"] == "continuous" and r["n"] == n and r["devices"] == 1),
+        None,
+    )
+    npy = next(
+        (r for r in base if r.get("implementation", "").startswith("numpy") and r.get("dtype") == "float32"), None
+    )
+    if not (jx and npy):
+        return []
+    ratio = npy["omnijax_speedup_same_rounds"]
+    out = [
+        _goal(
+            f"forward float32 N={n} vs hand-vectorised NumPy",
+            ratio,
+            ">= 20",
+            ratio >= 20,
+            f"timed in the same {npy['rounds']} rounds, best of each",
+        )
+    ]
+    for r in (r for r in base if r.get("implementation", "").startswith("solve_ivp RK45")):
+        # omnijax at its time in the NumPy rounds (the latest load)
+        ratio = (n * npy["n_steps"] / npy["omnijax_run_s_same_rounds"]) / r["sample_steps_per_s"]
+        out.append(
+            _goal(
+                f"forward float32 N={n} vs per-scenario solve_ivp RK45 rtol {r['rtol']:g}",
+                ratio,
+                ">= 1000",
+                ratio >= 1000,
+                "solve_ivp per-scenario cost extrapolated from a few scenarios",
+            )
+        )
+    return out
+
+
+def _gradient_goals(grad: dict | None) -> list:
+    """The best gradient mode against one forward evaluation, and the reverse mode's peak memory."""
+    if not grad:
+        return []
+    g = grad["results"]
+    best = min(g["reverse_value_and_grad"]["ratio_to_forward"], g["forward_mode_value_and_grad"]["ratio_to_forward"])
+    out = [_goal("one value-and-gradient / one forward (best mode)", best, "<= 3", best <= 3)]
+    mem = g["reverse_value_and_grad"]["peak_bytes"]
+    if mem is not None:
+        out.append(
+            _goal(
+                f"peak memory of a {grad['batch']} x {grad['T']:g} s reverse-mode gradient [bytes]",
+                mem,
+                "< 1e9",
+                mem < 1e9,
+            )
+        )
+    return out
+
+
+def goals(result: dict) -> list:
+    """Each goal of the benchmark issue: the measured value, the target, met or not (goals whose
+    section was not run are left out)."""
+    out = _forward_goals(result) + _gradient_goals(result["gradient"])
+    if result["mc"]:
+        last = result["mc"][-1]
+        ex = last["extrapolated_1e6_s"]
+        out.append(
+            _goal(
+                f"10^6 scenarios with omnijax mc [s], extrapolated from N={last['n']}",
+                ex,
+                "< 300",
+                ex < 300,
+                "wall time per scenario of the largest N times 10^6",
+            )
+        )
+    worst = max(result["compile_s"].values())
+    out.append(_goal("compile time of any entry point [s]", worst, "< 10", worst < 10))
+    if result["recompiles"]:
+        rc = result["recompiles"]["total_recompiles"]
+        out.append(_goal("recompiles when only gains, disturbances, initial states change", rc, "0", rc == 0))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Markdown
+# --------------------------------------------------------------------------------------------------
+
+
+def _fmt(x, digits=3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _mib(b) -> str:
+    return "-" if b is None else f"{b / 2**20:.1f}"
+
+
+def machine_line(m: dict, load_start) -> str:
+    """The caption: CPU, cores, JAX version and devices (`tuning.io.machine_info`'s keys, or the
+    older bench.json's cpu_model, jax, jax_devices)."""
+    cpu = m.get("cpu", m.get("cpu_model"))
+    jax_version = m.get("versions", {}).get("jax", m.get("jax"))
+    devices = m.get("devices", m.get("jax_devices", []))
+    return (
+        f"Machine: {cpu}, {m['cpu_count']} cores, JAX {jax_version} ({', '.join(devices)}); "
+        f"load average at start {load_start}."
+    )
+
+
+def _rows_table(result: dict) -> list:
+    """Every forward and baseline row: throughput, compile and run time, accuracy."""
+    lines = [
+        "| implementation | dtype | mode | N | devices | sample-steps/s | compile [s] | run [s] | final-state error vs DOP853 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    base = result["baselines"] or []
+    for r in result["forward"] + [r for r in base if not r.get("skipped")]:
+        run = r.get("run_s", r.get("seconds_per_scenario"))
+        name = r["implementation"] + (f" (rtol {r['rtol']:g})" if "rtol" in r else "")
+        n = f"{r['n']}" + (" (per scenario, extrapolated)" if r.get("extrapolated") else "")
+        lines.append(
+            f"| {name} | {r['dtype']} | {r['mode']} | {n} | {r['devices']} | {r['sample_steps_per_s']:.3g} "
+            f"| {_fmt(r.get('compile_s'))} | {_fmt(run)} | {_fmt(r.get('final_state_error'), 2)} |"
+        )
+    lines += [f"| {r['implementation']} | skipped: {r['note']} | | | | | | | |" for r in base if r.get("skipped")]
+    return lines + [""]
+
+
+def _side_by_side(result: dict) -> list:
+    """The ratios measured in the same rounds: omnijax vs NumPy, all devices vs one."""
+    lines = []
+    for r in result["baselines"] or []:
+        if "omnijax_run_s_same_rounds" in r:
+            lines.append(
+                f"- Side by side, {r['rounds']} rounds, {r['dtype']}, N = {r['n']}: omnijax "
+                f"{r['omnijax_run_s_same_rounds']:.3g} s, NumPy {r['run_s']:.3g} s: omnijax "
+                f"{r['omnijax_speedup_same_rounds']:.2f}x NumPy."
+            )
+    for r in result["forward"]:
+        if "speedup_vs_one_device_same_rounds" in r:
+            lines.append(
+                f"- Side by side, float32, N = {r['n']}: {r['devices']} devices {r['run_same_rounds_s']:.3g} s, "
+                f"one device {r['one_device_run_same_rounds_s']:.3g} s: "
+                f"{r['speedup_vs_one_device_same_rounds']:.2f}x."
+            )
+    return lines
+
+
+def _gradient_table(g: dict | None) -> list:
+    if not g or not g["results"]:
+        return []
+    lines = [
+        "",
+        f"Tuning cost, batch {g['batch']} x {g['T']:g} s, {g['dtype']}, {g['parameters']} parameters, one device "
+        "(peak memory: XLA's compiled memory analysis):",
+        "",
+        "| | run [s] | vs forward | compile [s] | peak memory [MiB] |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in g["results"].items():
+        lines.append(
+            f"| {name} | {r['run_s']:.3g} | {r['ratio_to_forward']:.2f}x | {r['compile_s']:.3g} | {_mib(r['peak_bytes'])} |"
+        )
+    return lines
+
+
+def _mc_table(mc: list | None) -> list:
+    if not mc:
+        return []
+    lines = [
+        "",
+        "`omnijax mc` end to end (mc config, every JAX device; the first N includes compilation):",
+        "",
+        "| N | T [s] | dtype | mode | wall [s] | rollouts [s] | sample-steps/s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in mc:
+        lines.append(
+            f"| {r['n']} | {r['T']:g} | {r['dtype']} | {r['mode']} | {r['wall_s']:.3g} | {r['evaluate_s']:.3g} "
+            f"| {r['sample_steps_per_s']:.3g} |"
+        )
+    return lines
+
+
+def _forward_lever_lines(lv: dict) -> list:
+    lines = [
+        f"| scan unroll (forward float32, N={r['n']}) | {r['unroll']} | {r['run_s']:.3g} | {r['compile_s']:.3g} "
+        f"| {r['speedup']:.2f}x vs unroll 1 | - |"
+        for r in lv["unroll"]
+    ]
+    lines += [
+        f"| fusion boundaries (forward float32, N={r['n']}) | {r['fusion_boundaries']} | {r['run_s']:.3g} "
+        f"| {r['compile_s']:.3g} | {r['speedup']:.2f}x vs on | - |"
+        for r in lv.get("fusion_boundaries_forward", [])
+    ]
+    return lines
+
+
+def _reverse_lever_lines(rows: list, key: str, label: str, base_name: str) -> list:
+    """One line per value of a reverse-mode lever, its effect against the row where `key` is on."""
+    if not rows:
+        return []
+    base = next(x for x in rows if x[key])
+    return [
+        f"| {label} (reverse gradient, batch {r['batch']} x {r['T']:g} s) | {r[key]} | {r['run_s']:.3g} "
+        f"| {r['compile_s']:.3g} | {base['run_s'] / r['run_s']:.2f}x vs {base_name} | {_mib(r['peak_bytes'])} |"
+        for r in rows
+    ]
+
+
+def _levers_table(lv: dict | None) -> list:
+    if not lv:
+        return []
+    lines = [
+        "",
+        "Levers, each against its default in the same rounds:",
+        "",
+        "| lever | value | run [s] | compile [s] | effect | peak memory [MiB] |",
+        "|---|---|---|---|---|---|",
+    ]
+    lines += _forward_lever_lines(lv)
+    lines += _reverse_lever_lines(
+        lv.get("fusion_boundaries_reverse", []), "fusion_boundaries", "fusion boundaries", "on"
+    )
+    lines += _reverse_lever_lines(lv["checkpoint"], "checkpoint", "jax.checkpoint per step", "checkpoint")
+    return lines
+
+
+def _scaling_lines(s: dict | None, rc: dict | None) -> list:
+    lines = [""]
+    if s:
+        lines.append(
+            f"Scaling (float32, continuous): log-log slope of run time vs N {_fmt(s['vs_n']['slope'])} "
+            f"(N = {s['vs_n']['fitted_n']}), vs T {_fmt(s['vs_T']['slope'])} (N = {s['vs_T']['n']}, "
+            f"T = {s['vs_T']['T']}); 1 = linear."
+        )
+    if rc:
+        lines.append(
+            f"Recompiles after changing gains, disturbances, initial states: {rc['total_recompiles']} ({rc['method']})."
+        )
+    return lines + [""]
+
+
+def _goals_table(goal_rows: list) -> list:
+    lines = ["| goal | measured | target | met |", "|---|---|---|---|"]
+    return lines + [
+        f"| {r['goal']} | {_fmt(r['value'])} | {r['target']} | {'yes' if r['met'] else 'no'} |" for r in goal_rows
+    ]
+
+
+def markdown(result: dict) -> str:
+    """The result as Markdown tables (what README's Performance section shows)."""
+    lines = [machine_line(result["machine"], result["load_start"]), ""]
+    lines += _rows_table(result)
+    lines += _side_by_side(result)
+    lines += _gradient_table(result["gradient"])
+    lines += _mc_table(result["mc"])
+    lines += _levers_table(result.get("levers"))
+    lines += _scaling_lines(result["scaling"], result["recompiles"])
+    lines += _goals_table(result["goals"])
+    return "\n".join(lines) + "\n"

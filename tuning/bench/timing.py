@@ -1,0 +1,103 @@
+"""How the bench times and counts: best-of runs, side-by-side rounds, ahead-of-time compilation,
+XLA's peak memory, the XLA compilation counter and the load average."""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import resource
+import time
+from typing import ClassVar
+
+import jax
+
+LONG_RUN_S = 20.0  # a timed run longer than this is not repeated (the 65536 x 45 s rows)
+
+
+def load_average() -> list:
+    """The 1, 5 and 15 minute load averages, rounded (recorded with every section)."""
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
+    """Time fn() up to `repeats` times (once more only while the runs so far took < long_s each),
+    with the garbage collector off. Returns dict(result, best_s, times_s, cpu_per_wall): the last
+    result, the best wall time, every wall time, and CPU seconds / wall seconds of the best run
+    (how many cores the process kept busy)."""
+    times, load, out = [], 0.0, None
+    gc.collect()
+    gc.disable()
+    try:
+        while len(times) < repeats and (not times or max(times) < long_s):
+            r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+            out = fn()
+            wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_SELF)
+            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            if not times or wall < min(times):
+                load = cpu / wall
+            times.append(wall)
+    finally:
+        gc.enable()
+    return dict(result=out, best_s=min(times), times_s=times, cpu_per_wall=load)
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Best wall time of each fn() over `repeats` rounds, the fns run in turn within each round, so
+    that a change of the machine's load hits every variant alike."""
+    best = dict.fromkeys(fns, math.inf)
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            for k, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                best[k] = min(best[k], time.perf_counter() - t0)
+    finally:
+        gc.enable()
+    return best
+
+
+def aot(fn, *args, **kwargs):
+    """(compiled, seconds): the jitted `fn` traced, lowered and compiled ahead of time for `args`
+    and `kwargs` (static arguments included); call the result with the non-static arguments."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args, **kwargs).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def peak_bytes(compiled) -> int | None:
+    """Arguments + outputs + temporaries of a compiled program (XLA's memory analysis)."""
+    mem = compiled.memory_analysis()
+    if mem is None:
+        return None
+    return int(mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes)
+
+
+class CompileCounter:
+    """Counts XLA backend compilations, from `jax.monitoring`'s duration events.
+
+    jax has no public way to remove a listener, so one listener is registered per process and
+    every counter reads its running total.
+    """
+
+    EVENT = "/jax/core/compile/backend_compile_duration"
+    _total: ClassVar[list[int]] = [0]
+    _registered: ClassVar[list[bool]] = [False]
+
+    def __init__(self):
+        if not self._registered[0]:
+            total = self._total
+
+            def listener(event, duration, **kwargs):
+                if event == self.EVENT:
+                    total[0] += 1
+
+            jax.monitoring.register_event_duration_secs_listener(listener)
+            self._registered[0] = True
+
+    @property
+    def count(self) -> int:
+        return self._total[0]
