@@ -1,12 +1,18 @@
-"""Suite-wide JAX flags: float64, strict rank promotion, and two CPU devices so that every sharded
-path runs on more than one device (tests on float32 or on one device say so explicitly)."""
+"""Suite-wide JAX flags: float64, strict rank and dtype promotion, and two CPU devices so that every
+sharded path runs on more than one device (tests on float32 or on one device say so explicitly).
+
+Strict dtype promotion makes an implicit mix of dtypes (a float32 array meeting a float64 one, an
+int array meeting a float one) an error instead of a silent upcast: the float32 runs must stay
+float32 all the way through.
+"""
 
 import os
 
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
-import jax
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+jax.config.update("jax_numpy_dtype_promotion", "strict")

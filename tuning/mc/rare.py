@@ -41,6 +41,18 @@ def _scores(summary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return score, -np.asarray(summary.rms_error, float).sum(axis=1), violated
 
 
+def _refit(elite, mu, sigma, sigma_min):
+    """The proposal's new mean (and, sigma_min given, its std, floored there) fitted to the elites
+    weighted by phi / q."""
+    lw = _log_weight(elite, mu, sigma)
+    w = np.exp(lw - lw.max())
+    w = w / w.sum()
+    mu = w @ elite
+    if sigma_min is not None:
+        sigma = np.maximum(np.sqrt(w @ (elite - mu) ** 2), sigma_min)
+    return mu, sigma
+
+
 def _log_weight(u, mu, sigma):
     """log phi(u) - log q(u), summed over the dimensions."""
     return np.sum(-0.5 * u**2 + 0.5 * ((u - mu) / sigma) ** 2 + np.log(sigma), axis=1)
@@ -95,36 +107,43 @@ def estimate(
     if not 0 < rho < 1:
         raise ValueError(f"rho = {rho} must lie in (0, 1)")
     rng = np.random.default_rng(seed)
-    d = dim
-    mu, sigma = np.zeros(d), np.ones(d)
-    levels, n_rollouts, converged = [], 0, False
+    mu, sigma = np.zeros(dim), np.ones(dim)
 
     def draw(n):
-        u = mu + sigma * rng.standard_normal((n, d))
+        u = mu + sigma * rng.standard_normal((n, dim))
         noise_seed = rng.integers(0, 2**31 - 1, size=n)
         score, tie, violated = _scores(evaluate(u, noise_seed))
         return u, score, tie, violated
 
     n_elite = max(2, math.ceil(rho * n_per_level))
+    levels: list[dict] = []
+    converged = False
     for _ in range(max_levels):
         u, score, tie, violated = draw(n_per_level)
-        n_rollouts += n_per_level
         converged = int(violated.sum()) >= n_elite
         elite = np.nonzero(violated)[0] if converged else np.lexsort((tie, score))[:n_elite]
         levels.append({"threshold": float(score[elite].max()), "violating": int(violated.sum()), "elites": len(elite)})
-        lw = _log_weight(u[elite], mu, sigma)
-        w = np.exp(lw - lw.max())
-        w = w / w.sum()
-        mu = w @ u[elite]
-        if adapt_sigma:
-            sigma = np.maximum(np.sqrt(w @ (u[elite] - mu) ** 2), sigma_min)
+        mu, sigma = _refit(u[elite], mu, sigma, sigma_min if adapt_sigma else None)
         if converged:
             break
     u, _, _, violated = draw(n_final)
-    n_rollouts += n_final
-    terms = violated * np.exp(_log_weight(u, mu, sigma))
+    out = _weighted_estimate(violated, _log_weight(u, mu, sigma), confidence)
+    return {
+        **out,
+        "n_rollouts": len(levels) * n_per_level + n_final,
+        "n_final": n_final,
+        "converged": converged,
+        "levels": levels,
+        "proposal_mu": mu.tolist(),
+        "proposal_sigma": sigma.tolist(),
+    }
+
+
+def _weighted_estimate(violated, log_weight, confidence: float) -> dict:
+    """p = mean of 1{violated} w, its standard error and normal-approximation interval."""
+    terms = violated * np.exp(log_weight)
     p = float(terms.mean())
-    se = float(terms.std(ddof=1) / math.sqrt(n_final))
+    se = float(terms.std(ddof=1) / math.sqrt(len(terms)))
     z = stats.norm.ppf(0.5 + confidence / 2)
     return {
         "method": "cross-entropy importance sampling",
@@ -133,11 +152,5 @@ def estimate(
         "relative_error": se / p if p > 0 else None,
         "interval": [max(0.0, p - z * se), p + z * se],
         "confidence": confidence,
-        "n_rollouts": n_rollouts,
-        "n_final": n_final,
         "violating_in_final": int(violated.sum()),
-        "converged": converged,
-        "levels": levels,
-        "proposal_mu": mu.tolist(),
-        "proposal_sigma": sigma.tolist(),
     }

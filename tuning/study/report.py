@@ -100,7 +100,8 @@ def _spearman_line(table: dict) -> str:
     return "Spearman rank correlation of the mean final position error with " + "; ".join(parts) + "."
 
 
-def report(study, results: dict, machine: dict) -> str:
+def _header(study, results: dict, machine: dict) -> list:
+    """The title, the machine and the wall time of each part."""
     out = [
         "# omnijax study",
         "",
@@ -117,141 +118,186 @@ def report(study, results: dict, machine: dict) -> str:
         load = r.get("load_average_at_start")
         out.append(f"| {name} | {r['wall_s']:.1f} | {'' if load is None else f'{load:.1f}'} |")
     out.append(f"| all | {sum(r['wall_s'] for r in results.values()):.1f} | |")
-    out += ["", "## Headline", "", headline(results), ""]
+    return out + ["", "## Headline", "", headline(results), ""]
 
-    if "paper" in results:
-        c = results["paper"]["claims"]
-        ok = lambda b: "**holds**" if b else "**fails**"  # noqa: E731
-        settled = c["settled_error"]
+
+def _paper(results: dict) -> list:
+    """Part 1: the paper's figures and its statements in numbers."""
+    out: list = []
+    c = results["paper"]["claims"]
+    ok = lambda b: "**holds**" if b else "**fails**"  # noqa: E731
+    settled = c["settled_error"]
+    out += [
+        "## 1. The paper reproduced (Sect. 4 scenario, continuous-time controller, float64)",
+        "",
+        "![Fig. 2](paper/fig2_errors.png)",
+        "",
+        "![Fig. 3](paper/fig3_tracking.png)",
+        "",
+        "| statement | measured | verdict |",
+        "|---|---|---|",
+        f"| every state stays inside its constraint (Theorem 1) | smallest margins z1 {c['min_margin']['z1']:.3f}, z2 {c['min_margin']['z2']:.3f}, pose {c['min_margin']['pose']:.3f}, twist {c['min_margin']['twist']:.3f} (>= 0: inside) | {ok(c['all_constraints_held'])} |",
+        f"| the tracking error settles into a small set (Fig. 2) | max \\|z1\\| after {c['settled_after_s']:g} s: {settled[0]:.2e} m, {settled[1]:.2e} m, {settled[2]:.2e} rad = "
+        f"{100 * max(c['settled_error_over_barrier']):.2f} % of the barrier | {ok(max(c['settled_error_over_barrier']) < 0.05)} (< 5 % of the barrier) |",
+        "",
+        f"Peak torques {', '.join(f'{v:.2f}' for v in c['peak_torque_Nm'])} N m.",
+        "",
+    ]
+    return out
+
+
+def _mc(results: dict) -> list:
+    """Part 2: P(hold) by family, the certificate, the outcome distributions."""
+    out: list = []
+    r = results["mc"]
+    o = r["outcome"]
+    out += [
+        "## 2. Monte Carlo of the paper's gains",
+        "",
+        f"{r['n']} scenarios of the study's distribution (see `configs/study_mc.toml`); numerical failures: {r['numerical_failures']}.",
+        "",
+        "| family | holds | n | p_hat | 95 % Clopper-Pearson | 95 % Wilson |",
+        "|---|---|---|---|---|---|",
+    ]
+    for fam, p in r["satisfaction"].items():
+        cp, wi = p["clopper_pearson"], p["wilson"]
+        out.append(
+            f"| {fam} | {p['successes']} | {p['n']} | {p['p_hat']:.4f} | [{cp[0]:.4f}, {cp[1]:.4f}] | [{wi[0]:.4f}, {wi[1]:.4f}] |"
+        )
+    out += [
+        "",
+        _cert(o["certificate"]),
+        "",
+        "| outcome | mean | 5 % | median | 95 % | max |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, d in r["distributions"].items():
+        out.append(f"| {key} | {d['mean']:.4g} | {d['q05']:.4g} | {d['q50']:.4g} | {d['q95']:.4g} | {d['max']:.4g} |")
+    out += [
+        "",
+        "![envelopes](mc/envelopes.png)",
+        "",
+        "![margins](mc/margins_hist.png)",
+        "",
+        "![estimate](mc/estimate_vs_n.png)",
+        "",
+    ]
+    return out
+
+
+def _tune(results: dict) -> list:
+    """Part 3: the tuner's validation cost, and both gain sets on the fresh test samples."""
+    out: list = []
+    r = results["tune"]
+    out += [
+        "## 3. Tuning from the paper's gains, certified on fresh samples",
+        "",
+        f"{r['steps']} Adam steps ({r['gradient_mode']}-mode gradients through the simulator; see `configs/study_tune.toml`); "
+        f"validation cost {r['initial_validation_cost']:.5g} -> {r['best_validation_cost']:.5g}.",
+        "",
+        "![learning curves](tune/learning_curves.png)",
+        "",
+    ]
+    if "test" in r:
+        test = r["test"]
+        out += [comparison_table(test), ""]
+        out += ["| gain | paper | tuned |", "|---|---|---|"]
+        for k in test["initial"]["gains"]:
+            out.append(f"| {k} | {test['initial']['gains'][k]:.4g} | {test['tuned']['gains'][k]:.4g} |")
         out += [
-            "## 1. The paper reproduced (Sect. 4 scenario, continuous-time controller, float64)",
             "",
-            "![Fig. 2](paper/fig2_errors.png)",
+            "Tuned gains: " + _cert(test["tuned"]["certificate"]),
             "",
-            "![Fig. 3](paper/fig3_tracking.png)",
-            "",
-            "| statement | measured | verdict |",
-            "|---|---|---|",
-            f"| every state stays inside its constraint (Theorem 1) | smallest margins z1 {c['min_margin']['z1']:.3f}, z2 {c['min_margin']['z2']:.3f}, pose {c['min_margin']['pose']:.3f}, twist {c['min_margin']['twist']:.3f} (>= 0: inside) | {ok(c['all_constraints_held'])} |",
-            f"| the tracking error settles into a small set (Fig. 2) | max \\|z1\\| after {c['settled_after_s']:g} s: {settled[0]:.2e} m, {settled[1]:.2e} m, {settled[2]:.2e} rad = "
-            f"{100 * max(c['settled_error_over_barrier']):.2f} % of the barrier | {ok(max(c['settled_error_over_barrier']) < 0.05)} (< 5 % of the barrier) |",
-            "",
-            f"Peak torques {', '.join(f'{v:.2f}' for v in c['peak_torque_Nm'])} N m.",
+            "Paper's gains, same samples: " + _cert(test["initial"]["certificate"]),
             "",
         ]
-    if "mc" in results:
-        r = results["mc"]
-        o = r["outcome"]
-        out += [
-            "## 2. Monte Carlo of the paper's gains",
-            "",
-            f"{r['n']} scenarios of the study's distribution (see `configs/study_mc.toml`); numerical failures: {r['numerical_failures']}.",
-            "",
-            "| family | holds | n | p_hat | 95 % Clopper-Pearson | 95 % Wilson |",
-            "|---|---|---|---|---|---|",
-        ]
-        for fam, p in r["satisfaction"].items():
-            cp, wi = p["clopper_pearson"], p["wilson"]
-            out.append(
-                f"| {fam} | {p['successes']} | {p['n']} | {p['p_hat']:.4f} | [{cp[0]:.4f}, {cp[1]:.4f}] | [{wi[0]:.4f}, {wi[1]:.4f}] |"
-            )
-        out += [
-            "",
-            _cert(o["certificate"]),
-            "",
-            "| outcome | mean | 5 % | median | 95 % | max |",
-            "|---|---|---|---|---|---|",
-        ]
-        for key, d in r["distributions"].items():
-            out.append(
-                f"| {key} | {d['mean']:.4g} | {d['q05']:.4g} | {d['q50']:.4g} | {d['q95']:.4g} | {d['max']:.4g} |"
-            )
-        out += [
-            "",
-            "![envelopes](mc/envelopes.png)",
-            "",
-            "![margins](mc/margins_hist.png)",
-            "",
-            "![estimate](mc/estimate_vs_n.png)",
-            "",
-        ]
-    if "tune" in results:
-        r = results["tune"]
-        out += [
-            "## 3. Tuning from the paper's gains, certified on fresh samples",
-            "",
-            f"{r['steps']} Adam steps ({r['gradient_mode']}-mode gradients through the simulator; see `configs/study_tune.toml`); "
-            f"validation cost {r['initial_validation_cost']:.5g} -> {r['best_validation_cost']:.5g}.",
-            "",
-            "![learning curves](tune/learning_curves.png)",
-            "",
-        ]
-        if "test" in r:
-            test = r["test"]
-            out += [comparison_table(test), ""]
-            out += ["| gain | paper | tuned |", "|---|---|---|"]
-            for k in test["initial"]["gains"]:
-                out.append(f"| {k} | {test['initial']['gains'][k]:.4g} | {test['tuned']['gains'][k]:.4g} |")
-            out += [
-                "",
-                "Tuned gains: " + _cert(test["tuned"]["certificate"]),
-                "",
-                "Paper's gains, same samples: " + _cert(test["initial"]["certificate"]),
-                "",
-            ]
-    if "sweeps" in results:
-        r = results["sweeps"]
-        out += [
-            "## 4. Theorem 1's knobs",
-            "",
-            f"Each grid is one vmapped batch over gains ({r['n_per_point']} scenarios per point, the same scenarios at every point). "
-            "The paper claims that a large eps and a small gamma_d shrink the set the tracking error converges to.",
-            "",
-            "![eps x gamma_d](sweeps/sweep_eps_gamma.png)",
-            "",
-            "Mean final position error [m]:",
-            "",
-            *_grid_table(r["eps_gamma"], "final_position_error_mean", lambda v: f"{v:.4f}"),
-            "",
-            _spearman_line(r["eps_gamma"]),
-            "",
-            "![ka x kb](sweeps/sweep_ka_kb.png)",
-            "",
-            "P(all constraints hold) when k_a and k_b are scaled from the paper's values:",
-            "",
-            *_grid_table(r["ka_kb"], "satisfaction", lambda v: f"{v['p_hat']:.3f}"),
-            "",
-            "Violations that happen at t = 0 (a start outside a barrier: z2(0) = -J^T (x_d'(0) - k_a z1(0)) grows with k_a):",
-            "",
-            *_grid_table(r["ka_kb"], "violations_at_start", lambda v: f"{v}"),
-            "",
-            _spearman_line(r["ka_kb"]),
-            "",
-        ]
-    if "baselines" in results:
-        rows = results["baselines"]["rows"]
-        out += [
-            "## 5. Baselines and ablations",
-            "",
-            'The same backstepping with a quadratic Lyapunov function (`sim.law = "quadratic"`), and the BLF law '
-            'without its adaptive law (`"no_adaptation"`, d_hat = 0), on the same scenarios as the paper\'s law; the '
-            "disturbance bias and amplitude ranges multiplied by each factor.",
-            "",
-            *_outcome_table(rows, "law, disturbance x", lambda r: f"{r['law']}, x {r['disturbance_scale']:g}"),
-            "",
-            "![baselines](baselines/baselines.png)",
-            "",
-        ]
-    if "saturation" in results:
-        r = results["saturation"]
-        out += [
-            "## 6. Input saturation",
-            "",
-            f"Per-wheel limits |tau_i| <= tau_max, {r['n_per_level']} scenarios per limit, all limits in one vmapped batch.",
-            "",
-            *_outcome_table(r["levels"], "tau_max", lambda r: _tmax(r["torque_max"])),
-            "",
-            "![saturation](saturation/saturation.png)",
-            "",
-        ]
+    return out
+
+
+def _sweeps(results: dict) -> list:
+    """Part 4: the eps x gamma_d and k_a x k_b grids, with rank correlations."""
+    out: list = []
+    r = results["sweeps"]
+    out += [
+        "## 4. Theorem 1's knobs",
+        "",
+        f"Each grid is one vmapped batch over gains ({r['n_per_point']} scenarios per point, the same scenarios at every point). "
+        "The paper claims that a large eps and a small gamma_d shrink the set the tracking error converges to.",
+        "",
+        "![eps x gamma_d](sweeps/sweep_eps_gamma.png)",
+        "",
+        "Mean final position error [m]:",
+        "",
+        *_grid_table(r["eps_gamma"], "final_position_error_mean", lambda v: f"{v:.4f}"),
+        "",
+        _spearman_line(r["eps_gamma"]),
+        "",
+        "![ka x kb](sweeps/sweep_ka_kb.png)",
+        "",
+        "P(all constraints hold) when k_a and k_b are scaled from the paper's values:",
+        "",
+        *_grid_table(r["ka_kb"], "satisfaction", lambda v: f"{v['p_hat']:.3f}"),
+        "",
+        "Violations that happen at t = 0 (a start outside a barrier: z2(0) = -J^T (x_d'(0) - k_a z1(0)) grows with k_a):",
+        "",
+        *_grid_table(r["ka_kb"], "violations_at_start", lambda v: f"{v}"),
+        "",
+        _spearman_line(r["ka_kb"]),
+        "",
+    ]
+    return out
+
+
+def _baselines(results: dict) -> list:
+    """Part 5: the three laws at each disturbance factor."""
+    out: list = []
+    rows = results["baselines"]["rows"]
+    out += [
+        "## 5. Baselines and ablations",
+        "",
+        'The same backstepping with a quadratic Lyapunov function (`sim.law = "quadratic"`), and the BLF law '
+        'without its adaptive law (`"no_adaptation"`, d_hat = 0), on the same scenarios as the paper\'s law; the '
+        "disturbance bias and amplitude ranges multiplied by each factor.",
+        "",
+        *_outcome_table(rows, "law, disturbance x", lambda r: f"{r['law']}, x {r['disturbance_scale']:g}"),
+        "",
+        "![baselines](baselines/baselines.png)",
+        "",
+    ]
+    return out
+
+
+def _saturation(results: dict) -> list:
+    """Part 6: the outcomes against the torque limit."""
+    out: list = []
+    r = results["saturation"]
+    out += [
+        "## 6. Input saturation",
+        "",
+        f"Per-wheel limits |tau_i| <= tau_max, {r['n_per_level']} scenarios per limit, all limits in one vmapped batch.",
+        "",
+        *_outcome_table(r["levels"], "tau_max", lambda r: _tmax(r["torque_max"])),
+        "",
+        "![saturation](saturation/saturation.png)",
+        "",
+    ]
+    return out
+
+
+_SECTIONS = {
+    "paper": _paper,
+    "mc": _mc,
+    "tune": _tune,
+    "sweeps": _sweeps,
+    "baselines": _baselines,
+    "saturation": _saturation,
+}
+
+
+def report(study, results: dict, machine: dict) -> str:
+    """The Markdown of report.md: the header, then one section per finished part."""
+    out = _header(study, results, machine)
+    for name, section in _SECTIONS.items():
+        if name in results:
+            out += section(results)
     return "\n".join(out) + "\n"

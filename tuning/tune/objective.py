@@ -27,9 +27,13 @@ from tuning.mc.scenarios import ScenarioSpace
 from tuning.tune import cost as _cost
 from tuning.tune.params import Parameterisation
 
-__all__ = ["Fixed", "Objective", "loss", "value_and_grad", "value_and_grad_forward"]
+__all__ = ["TEST_OFFSET", "VAL_OFFSET", "Fixed", "Objective", "loss", "value_and_grad", "value_and_grad_forward"]
 
 RISKS = ("mean", "cvar_cost", "cvar_margin")
+# Sample indices of the three sets, disjoint by construction: training < VAL_OFFSET <= validation
+# < TEST_OFFSET <= test.
+VAL_OFFSET = 1 << 29
+TEST_OFFSET = 1 << 30
 
 
 class Fixed(NamedTuple):

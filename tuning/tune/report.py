@@ -6,6 +6,7 @@ import numpy as np
 
 from omnijax.controller import Gains
 from tuning import mc as _mc
+from tuning.tune.objective import TEST_OFFSET
 from tuning.tune.params import gain_columns
 
 __all__ = ["compare_on_test_set", "comparison_table"]
@@ -14,8 +15,6 @@ __all__ = ["compare_on_test_set", "comparison_table"]
 def compare_on_test_set(tuner, tuned: Gains) -> dict:
     """The config's (start) gains and `tuned` on the same n_test samples from TEST_OFFSET on, as one
     compiled, sharded batch: each row `tuning.mc.outcome` with a certificate, and the gains."""
-    from tuning.tune.tuner import TEST_OFFSET
-
     mc = tuner.mc
     labelled = (("initial", mc.cfg.controller.gains), ("tuned", tuned))
     controllers = [mc.cfg.controller._replace(gains=Gains(*(np.asarray(x, float) for x in g))) for _, g in labelled]

@@ -35,12 +35,10 @@ from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
 from tuning.tune import cost as _cost
 from tuning.tune import objective as _objective
+from tuning.tune.objective import TEST_OFFSET, VAL_OFFSET
 from tuning.tune.params import GAIN_NAMES, Parameterisation, gain_columns, parse_bounds, parse_params
 
 __all__ = ["TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "TuneState", "Tuner"]
-
-VAL_OFFSET = 1 << 29
-TEST_OFFSET = 1 << 30
 
 
 @dataclasses.dataclass(frozen=True)
