@@ -4,7 +4,7 @@
                                              [--steps 40] [--json docs/gradient_vs_random.json]
 
 Both start from the config's (the paper's) gains and see the same minibatches and validation set;
-random search (`tuning.baseline`) gets the same budget of training rollouts that the gradient
+random search (`tuning.tune.baseline`) gets the same budget of training rollouts that the gradient
 tuner's `steps` x `batch` uses. A value-and-gradient costs more than one forward rollout, so wall
 times are reported too.
 """
@@ -12,7 +12,6 @@ times are reported too.
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -22,7 +21,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from omnijax import config as _config  # noqa: E402
-from tuning import baseline, tune  # noqa: E402
+from tuning import io  # noqa: E402
+from tuning.tune import baseline  # noqa: E402
+from tuning.tune.tuner import Tuner  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -36,7 +37,7 @@ def main(argv=None) -> dict:
     d = _config.read_toml(args.config)
     d["tune"]["val_every"] = 1
     d["tune"]["patience"] = 10**6
-    tuner = tune.Tuner.from_dict(d, steps=args.steps)
+    tuner = Tuner.from_dict(d, steps=args.steps)
     t0 = time.perf_counter()
     g = tuner.run(tempfile.mkdtemp(prefix="gvr_"), progress=False, evaluate_test=False)
     g_wall = time.perf_counter() - t0
@@ -70,7 +71,7 @@ def main(argv=None) -> dict:
         f"reached the gradient's best: {'after ' + str(reached) + ' rollouts' if reached else 'no'}"
     )
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        io.write_json(args.json, result)
     return result
 
 

@@ -18,7 +18,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
-from jax.typing import ArrayLike
+
+from omnijax.vec3 import Vec3Like
 
 # Normalised margin 1 - |z|/k below which barrier terms are evaluated at the clipped error. 1e-6 is
 # far below any margin a sane closed loop gets near, and still resolved in float32 (eps ~ 1.2e-7).
@@ -28,8 +29,8 @@ MARGIN_FLOOR = 1e-6
 class Barrier(NamedTuple):
     """Barrier widths of (7) and (9), shape=(3,) each; the paper's consistent set by default."""
 
-    k1: ArrayLike = (0.6, 0.3, 0.8)  # bounds on |z1| [m, m, rad]
-    k2: ArrayLike = (1.2, 1.2, 1.2)  # bounds on |z2| [m/s, m/s, rad/s]
+    k1: Vec3Like = (0.6, 0.3, 0.8)  # bounds on |z1| [m, m, rad]
+    k2: Vec3Like = (1.2, 1.2, 1.2)  # bounds on |z2| [m/s, m/s, rad/s]
 
 
 def clip_to_barrier(z: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:

@@ -110,7 +110,7 @@ SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
 
 _SIM_KEYS = ("T", "dt", "integrator", "dtype", "mode", "law")  # the `SimSettings` fields of [sim]
 
-REFERENCES = {
+REFERENCES: dict[str, tuple[type, dict[str, schema.Parser]]] = {
     "paper": (_reference.FigureEight, {}),
     "figure_eight": (
         _reference.FigureEight,
@@ -154,7 +154,7 @@ def _parse_reference(table) -> dict:
     kind = schema.Choice(tuple(REFERENCES))("reference.kind", table.get("kind", "paper"))
     cls, spec = REFERENCES[kind]
     check_keys(f"reference (kind = {kind!r})", table, ["kind", *spec])
-    out = {"kind": kind}
+    out: dict[str, Any] = {"kind": kind}
     for key, default in cls()._asdict().items():
         if key in spec:
             out[key] = (

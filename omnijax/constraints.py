@@ -13,10 +13,9 @@ from __future__ import annotations
 
 from typing import Generic, NamedTuple, TypeVar
 
-from jax.typing import ArrayLike
-
 from omnijax import barrier as _barrier
 from omnijax import vec3
+from omnijax.vec3 import Vec3Like
 
 T = TypeVar("T")
 
@@ -37,8 +36,8 @@ class StateBounds(NamedTuple):
     """The full-state constraints |x1| < k_c1 = pose_max, |x2| < k_v1 = twist_max, shape=(3,) each
     [m, m, rad] and [m/s, m/s, rad/s]; inf disables a component."""
 
-    pose_max: ArrayLike = _INF3
-    twist_max: ArrayLike = _INF3
+    pose_max: Vec3Like = _INF3
+    twist_max: Vec3Like = _INF3
 
 
 def margins(z1, z2, x1, x2, k1, k2, bounds: StateBounds) -> Families:

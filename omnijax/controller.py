@@ -32,7 +32,7 @@ from omnijax import robot as _robot
 from omnijax import vec3
 from omnijax.barrier import Barrier
 from omnijax.reference import RefPoint
-from omnijax.vec3 import Vec3
+from omnijax.vec3 import Vec3, Vec3Like
 
 _INF3 = (float("inf"),) * 3
 LAWS = ("blf", "quadratic", "no_adaptation")
@@ -41,8 +41,8 @@ LAWS = ("blf", "quadratic", "no_adaptation")
 class Gains(NamedTuple):
     """Controller gains (Sect. 4 defaults). ka, kb shape=(3,); eps, gamma_d shape=()."""
 
-    ka: ArrayLike = (1.5, 1.5, 1.5)  # K_a of alpha1 [1/s]
-    kb: ArrayLike = (2.0, 2.0, 2.0)  # K_b of (10) [1/s]
+    ka: Vec3Like = (1.5, 1.5, 1.5)  # K_a of alpha1 [1/s]
+    kb: Vec3Like = (2.0, 2.0, 2.0)  # K_b of (10) [1/s]
     eps: ArrayLike = 3.0  # slope of tanh(eps z2) in (10) and (12) [s/m]
     gamma_d: ArrayLike = 4.0  # leakage of the adaptive law (12) [1/s]
 
@@ -54,7 +54,7 @@ class Controller(NamedTuple):
     model: _robot.RobotParams = _robot.RobotParams()
     gains: Gains = Gains()
     barrier: Barrier = Barrier()
-    torque_max: ArrayLike = _INF3
+    torque_max: ArrayLike | Vec3Like = _INF3  # a scalar applies to every wheel
 
 
 class Errors(NamedTuple):

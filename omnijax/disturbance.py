@@ -29,7 +29,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from omnijax import trig as _trig
-from omnijax.vec3 import Vec3
+from omnijax.vec3 import Vec3, Vec3Like
 
 _ZERO3 = (0.0, 0.0, 0.0)
 
@@ -39,16 +39,16 @@ class Disturbance(NamedTuple):
     noise_amp, noise_freq, noise_phase (3, K) with K >= 0 terms; pwc (3, M) with M >= 0 intervals of
     pwc_interval () [s] each."""
 
-    bias: ArrayLike = _ZERO3  # [m/s^2, m/s^2, rad/s^2]
-    amp: ArrayLike = (0.05, 0.05, 0.05)  # same units as bias
-    freq: ArrayLike = (0.02, 0.02, 0.02)  # [rad/s]; the paper's cos(t/50)
-    phase: ArrayLike = _ZERO3  # [rad]
+    bias: Vec3Like = _ZERO3  # [m/s^2, m/s^2, rad/s^2]
+    amp: Vec3Like = (0.05, 0.05, 0.05)  # same units as bias
+    freq: Vec3Like = (0.02, 0.02, 0.02)  # [rad/s]; the paper's cos(t/50)
+    phase: Vec3Like = _ZERO3  # [rad]
     step_time: ArrayLike = 0.0  # [s]
-    step_size: ArrayLike = _ZERO3  # same units as bias
-    noise_amp: ArrayLike = ((), (), ())
-    noise_freq: ArrayLike = ((), (), ())  # [rad/s]
-    noise_phase: ArrayLike = ((), (), ())  # [rad]
-    pwc: ArrayLike = ((), (), ())  # same units as bias
+    step_size: Vec3Like = _ZERO3  # same units as bias
+    noise_amp: Vec3Like = ((), (), ())
+    noise_freq: Vec3Like = ((), (), ())  # [rad/s]
+    noise_phase: Vec3Like = ((), (), ())  # [rad]
+    pwc: Vec3Like = ((), (), ())  # same units as bias
     pwc_interval: ArrayLike = 1.0  # [s]
 
     def __call__(self, t: jnp.ndarray) -> jnp.ndarray:
@@ -86,7 +86,7 @@ class NoiseSpec(NamedTuple):
     noise_seed: int = 0
 
 
-def band_limited_noise(key, std: ArrayLike, cutoff: float, n_terms: int, dtype=None):
+def band_limited_noise(key, std: ArrayLike, cutoff: ArrayLike, n_terms: int, dtype=None):
     """Fourier coefficients of a stationary band-limited random disturbance.
 
     Each channel i is sum_j a_i cos(w_ij t + phi_ij) with w_ij ~ U(0, cutoff), phi_ij ~ U(0, 2 pi)

@@ -11,6 +11,7 @@ result is refused the same way (`accept`) and counted as a numerical failure. Th
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -105,7 +106,7 @@ class Grid(NamedTuple):
     bounds: StateBounds  # of Vec3s
     T: jnp.ndarray
     dt: jnp.ndarray
-    running_cost: object  # None, or (record, Barrier, StateBounds) -> (K,)
+    running_cost: Callable[[Record, Barrier, StateBounds], jnp.ndarray] | None  # -> (K,)
 
     def cost_at(self, rec) -> jnp.ndarray:
         """The running cost's integrand at one recorded point."""
@@ -212,9 +213,9 @@ def summarise(acc: Accumulator, n_points: int) -> Summary:
         family_first_time=acc.first_time,
         min_margin=acc.min_margin,
         worst_margin=worst,
-        rms_error=vec3.map(safe_sqrt, acc.sq_error / n_points),
-        final_error=acc.last_error,
-        peak_torque=acc.peak_torque,
+        rms_error=vec3.map(safe_sqrt, acc.sq_error / n_points).array(),
+        final_error=acc.last_error.array(),
+        peak_torque=acc.peak_torque.array(),
         cost=acc.cost,
     )
     return vec3.stack(summary)

@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from jax.typing import ArrayLike
 
+from omnijax.vec3 import Vec3Like
+
 
 class RefPoint(NamedTuple):
     """The reference at one time: pos = x1d, vel = x1d', acc = x1d''; each shape=(3,)."""
@@ -76,7 +78,7 @@ class Circle(NamedTuple):
 class SetPoint(NamedTuple):
     """A constant pose x1d = target, shape=(3,) [m, m, rad]."""
 
-    target: ArrayLike = (0.0, 0.0, 0.0)
+    target: Vec3Like = (0.0, 0.0, 0.0)
 
     def pose(self, t):
         return jnp.asarray(self.target) + jnp.zeros_like(t)
@@ -128,7 +130,7 @@ def evaluate(reference, t: jnp.ndarray) -> RefPoint:
     return RefPoint(pos, vel, acc)
 
 
-def on_grid(reference, ts: jnp.ndarray) -> RefPoint:
+def on_grid(reference, ts: ArrayLike) -> RefPoint:
     """`evaluate` at every time of `ts`, shape=(n,); each field of the result shape=(n, 3)."""
     reference = as_reference(reference)
     return jax.vmap(lambda t: evaluate(reference, t))(jnp.asarray(ts))

@@ -44,7 +44,8 @@ class RobotParams(NamedTuple):
 class Coefficients(NamedTuple):
     """The coefficients of eq. (3), with B's inverse precomputed.
 
-    a1, a2, a3, b1, b2: shape=(); A: shape=(3,) (the diagonal of A); B, B_inv: shape=(3, 3).
+    a1, a2, a3, b1, b2: shape=(); A: shape=(3,) (the diagonal of A); B, B_inv: shape=(3, 3). In the
+    rollout's time loop A is a `Vec3` and B, B_inv `Vec3`s of rows (`as_components`).
     """
 
     a1: jnp.ndarray
@@ -52,9 +53,9 @@ class Coefficients(NamedTuple):
     a3: jnp.ndarray
     b1: jnp.ndarray
     b2: jnp.ndarray
-    A: jnp.ndarray
-    B: jnp.ndarray
-    B_inv: jnp.ndarray
+    A: jnp.ndarray | Vec3
+    B: jnp.ndarray | Vec3
+    B_inv: jnp.ndarray | Vec3
 
 
 def coefficients(params: RobotParams, input_matrix: str = "printed") -> Coefficients:
@@ -64,7 +65,7 @@ def coefficients(params: RobotParams, input_matrix: str = "printed") -> Coeffici
       params: physical parameters, every leaf shape=().
       input_matrix: "printed" takes B's first row as the paper prints it, (-b1, -b1, 2 b2);
         "symmetric" takes (-b1, -b1, 2 b1), what a symmetric three-wheel layout gives (see
-        `../shared/docs/paper-notes.md`). In a nominal loop the choice cancels; under model
+        docs/decisions.md). In a nominal loop the choice cancels; under model
         mismatch it does not. Static.
 
     Returns:

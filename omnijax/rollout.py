@@ -254,7 +254,7 @@ def simulate(
         the `Trajectory` fields pose, twist, dhat, z1, z2, alpha1, tau at one time point, each a
         `omnijax.vec3.Vec3` (dhat shape ()); barrier and bounds hold `Vec3`s too. Write it with
         `Vec3` arithmetic and `vec3.map` (or `v.array()` for a (3,) array, which costs the fast
-        layout). See `tuning.cost.CostWeights`.
+        layout). See `tuning.tune.cost.CostWeights`.
 
     Returns:
       (trajectory, summary): a `Trajectory` (None if not saved) and a `Summary`.

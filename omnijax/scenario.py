@@ -8,13 +8,14 @@ from jax.typing import ArrayLike
 
 from omnijax import robot as _robot
 from omnijax.disturbance import Disturbance
+from omnijax.vec3 import Vec3Like
 
 
 class InitialState(NamedTuple):
     """Initial condition (Sect. 4): pose (3,) [m, m, rad], twist (3,) [m/s, m/s, rad/s], d_hat ()."""
 
-    pose: ArrayLike = (-0.5, 0.2, 0.1)
-    twist: ArrayLike = (0.0, 0.0, 0.0)
+    pose: Vec3Like = (-0.5, 0.2, 0.1)
+    twist: Vec3Like = (0.0, 0.0, 0.0)
     d_hat: ArrayLike = 0.2
 
 

@@ -16,9 +16,10 @@ either form and return `Vec3`s; `jnp.asarray(v)` or `v.array()` gives the (3,) a
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, TypeAlias
 
+import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
@@ -35,21 +36,27 @@ def _parts(v) -> tuple:
     return (v[0], v[1], v[2])
 
 
-def _binary(op, swap=False):
-    def method(self, other):
+def _binary(op: Callable[[Any, Any], Any], swap: bool = False) -> Callable[[Vec3, Any], Vec3]:
+    def method(self: Vec3, other: Any) -> Vec3:
         o = _parts(other)
         return Vec3(*(op(b, a) if swap else op(a, b) for a, b in zip(self, o)))
 
     return method
 
 
-class Vec3(NamedTuple):
-    """A 3-vector as its components, each any array (shape=() per sample in the rollout)."""
+class _Components(NamedTuple):
+    """The fields of `Vec3`. A NamedTuple's body may declare only fields and methods (type checkers
+    refuse other class attributes, such as `__array_ufunc__`), so the operators live in the subclass."""
 
     x: Any
     y: Any
     z: Any
 
+
+class Vec3(_Components):
+    """A 3-vector as its components, each any array (shape=() per sample in the rollout)."""
+
+    __slots__ = ()
     __array_ufunc__ = None  # NumPy defers its operators to ours instead of stacking the tuple
 
     __add__ = _binary(lambda a, b: a + b)
@@ -88,6 +95,11 @@ class Vec3(NamedTuple):
     def array(self, axis: int = -1):
         """The components stacked along `axis` (shape (3,) for scalar components)."""
         return jnp.stack(self, axis=axis)
+
+
+Vec3Like: TypeAlias = Vec3 | jax.Array | np.ndarray | Sequence[Any]
+"""A 3-vector in any form `of` accepts: a `Vec3`, an array of leading dimension 3 ((3,), (3, K)), or
+a sequence of three numbers or rows, such as the tuple defaults of the parameter NamedTuples."""
 
 
 def of(v) -> Vec3:

@@ -5,7 +5,7 @@ import omnijax as oj
 
 
 def test_paper_coefficients():
-    # The values of ../shared/docs/paper-notes.md, from the Sect. 4 parameters.
+    # The coefficients of the Sect. 4 parameters, computed by hand (docs/decisions.md lists them).
     c = oj.coefficients(oj.RobotParams())
     np.testing.assert_allclose(
         [c.a1, c.a2, c.a3, c.b1, c.b2], [-2.4085e-4, 0.151422, -6.4946e-5, 0.328750, 0.498030], rtol=1e-4

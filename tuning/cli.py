@@ -6,7 +6,7 @@
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
     omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
     omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
-    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--T SECONDS] [--repeats K]
+    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--mc-config F] [--tune-config F] [--table BENCH_JSON]
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 The command modules import JAX's heavy parts only when they run, after `_init_jax` has chosen the

@@ -33,7 +33,7 @@ import tempfile
 import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple, cast
 
 import jax
 import jax.tree_util as jtu
@@ -54,7 +54,8 @@ def _atomic(path: Path, mode: str) -> Iterator[Any]:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
+        text: dict[str, Any] = {} if "b" in mode else {"encoding": "utf-8", "newline": ""}
+        with os.fdopen(fd, mode, **text) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
@@ -94,7 +95,7 @@ def jsonable(obj: Any) -> Any:
     """Plain JSON values: NamedTuples and dataclasses as dicts, tuples as lists, NumPy and JAX
     scalars and arrays as Python numbers and lists, non-finite floats as "nan", "inf", "-inf"."""
     if isinstance(obj, tuple) and hasattr(obj, "_fields"):
-        return {k: jsonable(v) for k, v in obj._asdict().items()}
+        return {k: jsonable(v) for k, v in cast(NamedTuple, obj)._asdict().items()}
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, dict):
@@ -152,7 +153,7 @@ def write_npz(path, arrays: dict) -> None:
 def read_npz(path) -> dict[str, np.ndarray]:
     """Every array of an .npz file, or a ConfigError naming the file if it is missing or damaged."""
     try:
-        with np.load(path) as z:
+        with open(path, "rb") as f, np.load(f) as z:  # our own handle: closed when numpy's parse fails
             return {k: z[k] for k in z.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise ConfigError(f"{path}: cannot read it as .npz ({e})") from None

@@ -63,6 +63,9 @@ def margins_plot(traj, title: str = "") -> Figure:
     for name, m in traj.margins._asdict().items():
         ax.plot(t, np.asarray(m).min(axis=1), lw=1.2, label=name)
     ax.axhline(0.0, color="tab:red", ls="--", lw=1)
-    ax.set_xlabel("t [s]"), ax.set_ylabel("min normalised margin"), ax.legend(), ax.grid(alpha=0.3)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("min normalised margin")
+    ax.legend()
+    ax.grid(alpha=0.3)
     ax.set_title(title or "Constraint margins (below the red line: violated)")
     return fig

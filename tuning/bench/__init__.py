@@ -2,6 +2,7 @@
 against the tools a user would otherwise reach for, in one run.
 
     omnijax bench [--out runs/bench] [--quick] [--sizes 1 256 4096] [--T 45] [--repeats 3]
+                  [--mc-sizes N ...] [--mc-config FILE] [--tune-config FILE] [--table BENCH_JSON]
                   [--mc-config FILE] [--tune-config FILE]
 
 Sections of the result (`run.run`; also `bench.json` and `table.md` in --out, with `manifest.json`):

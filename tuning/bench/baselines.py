@@ -4,6 +4,8 @@ scenario at a time, and each row's accuracy against a float64 DOP853 reference."
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from tuning.bench import forward as _forward
@@ -13,8 +15,9 @@ from tuning.bench.numpy_loop import numpy_rollout
 from tuning.bench.settings import BenchSettings
 from tuning.bench.timing import interleaved, load_average
 
-REFERENCE = dict(method="DOP853", rtol=1e-10, atol=1e-12)  # the accuracy reference
-IVP_SETTINGS = (  # solve_ivp rows: scipy's default tolerances, and tolerances near RK4's accuracy
+REFERENCE: dict[str, Any] = dict(method="DOP853", rtol=1e-10, atol=1e-12)  # the accuracy reference
+# solve_ivp rows: scipy's default tolerances, and tolerances near RK4's accuracy
+IVP_SETTINGS: tuple[dict[str, Any], ...] = (
     dict(method="RK45", rtol=1e-3, atol=1e-6),
     dict(method="RK45", rtol=1e-6, atol=1e-9),
 )
@@ -104,6 +107,7 @@ def _numpy_rows(bs: BenchSettings, batch: dict, forward: list, err, progress) ->
     first = sub_batch(batch, slice(0, bs.ivp_scenarios))
     for dtype in bs.dtypes:
         row = _forward.find(forward, dtype, size(batch))
+        assert row is not None  # `forward.rows` measures every dtype at N = baseline_n, this batch's N
         row["final_state_error"] = err(_forward.final_states(bs, first, dtype))
         npy = numpy_row(bs, batch, dtype, row)
         npy["final_state_error"] = err(npy.pop("final_state"))

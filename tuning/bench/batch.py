@@ -55,10 +55,12 @@ def _arrays(tree, dtype):
     return np.asarray(tree, dtype=dtype)
 
 
+# The ignores: an in_axes prefix tree has the scenario's structure with an axis or None for its
+# leaves, which the fields' annotations (parameter values) cannot express.
 SCENARIO_AXES = omnijax.Scenario(
-    plant=None,
-    disturbance=omnijax.Disturbance(0, 0, 0, 0, None, None, None, None, None, None, None),
-    initial=omnijax.InitialState(pose=0, twist=None, d_hat=None),
+    plant=None,  # type: ignore[arg-type]
+    disturbance=omnijax.Disturbance(0, 0, 0, 0, None, None, None, None, None, None, None),  # type: ignore[arg-type]
+    initial=omnijax.InitialState(pose=0, twist=None, d_hat=None),  # type: ignore[arg-type]
 )  # vmap in_axes of `jax_inputs`' scenario: only the drawn leaves are batched
 
 

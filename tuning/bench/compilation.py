@@ -5,6 +5,7 @@ compilations and jit cache entries counted before and after)."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -57,7 +58,7 @@ def _public(bs: BenchSettings, counter: CompileCounter) -> dict:
     """The public entry point, one scenario, Python numbers changed as a user would change them."""
     s = dataclasses.replace(sim_settings(bs, "float32", "continuous"), T=min(bs.T, 1.0))
     jax.block_until_ready(omnijax.simulate(settings=s, save_trajectory=False))
-    variants = [
+    variants: list[dict[str, Any]] = [
         {
             "controller": omnijax.Controller(
                 gains=omnijax.Gains(ka=(1.7, 1.6, 1.5), kb=(2.5, 2.0, 2.2), eps=2.0, gamma_d=3.0)
@@ -82,7 +83,7 @@ def recompiles(bs: BenchSettings, batch: dict) -> dict:
     """Call the batched rollout and the public `simulate` again with changed gains, disturbances and
     initial states; count XLA compilations (jax.monitoring) and jit cache entries around the calls."""
     counter = CompileCounter()
-    out = dict(batched=_batched(bs, batch, counter), simulate=_public(bs, counter))
+    out: dict[str, Any] = dict(batched=_batched(bs, batch, counter), simulate=_public(bs, counter))
     out["changed"] = ["gains (ka, kb, eps, gamma_d)", "disturbance (amp, freq)", "initial state (pose, twist, d_hat)"]
     out["method"] = f"jax.monitoring event {CompileCounter.EVENT} counted, and jit _cache_size()"
     out["total_recompiles"] = out["batched"]["compilations"] + out["simulate"]["compilations"]

@@ -77,7 +77,7 @@ class ClosedLoop:
         self.bias, self.amp, self.freq, self.phase = (
             np.ascontiguousarray(batch[k].T, dtype=dtype) for k in ("bias", "amp", "freq", "phase")
         )
-        self.step_time = float(dist0.step_time)
+        self.step_time = float(np.asarray(dist0.step_time))
         self.step_size = _col(dist0.step_size, dtype)
         self.has_step = bool(np.any(self.step_size != 0))
         assert np.size(dist0.noise_amp) == 0, "the NumPy baseline has no band-limited noise terms"

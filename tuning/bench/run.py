@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import resource
 import time
+from typing import Any
 
 from tuning import io
 from tuning.bench import forward as _forward
@@ -49,7 +50,7 @@ def run(bs: BenchSettings, progress: bool = True) -> dict:
     batch = draw_batch(max(max(bs.sizes), bs.baseline_n, bs.scaling_n), bs.seed)
     n_rows = len(bs.dtypes) * len(bs.modes) * len(bs.sizes)
     bar = tqdm(total=n_rows + 1 + len(set(bs.sections) - {"forward"}), desc="bench", unit="step", disable=not progress)
-    result = dict(settings=dataclasses.asdict(bs), machine=io.machine_info(), load_start=load_average())
+    result: dict[str, Any] = dict(settings=dataclasses.asdict(bs), machine=io.machine_info(), load_start=load_average())
     t_start = time.perf_counter()
     forward = _forward.rows(bs, batch, bar)
     sections = _sections(bs, batch, forward, bar)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import omnijax
 
@@ -42,8 +43,8 @@ class BenchSettings:
 
     @classmethod
     def quick(cls, **overrides) -> BenchSettings:
-        """Tiny sizes and a short horizon: every section runs, in about a minute."""
-        q = dict(
+        """Tiny sizes and a short horizon: every section runs, in a few minutes on 2 cores."""
+        q: dict[str, Any] = dict(
             sizes=(8, 64),
             T=0.5,
             repeats=2,

@@ -25,7 +25,8 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     with the garbage collector off. Returns dict(result, best_s, times_s, cpu_per_wall): the last
     result, the best wall time, every wall time, and CPU seconds / wall seconds of the best run
     (how many cores the process kept busy)."""
-    times, load, out = [], 0.0, None
+    times: list[float] = []
+    load, out = 0.0, None
     gc.collect()
     gc.disable()
     try:
@@ -91,7 +92,7 @@ class CompileCounter:
         if not self._registered[0]:
             total = self._total
 
-            def listener(event, duration, **kwargs):
+            def listener(event: str, duration_secs: float, **kwargs: str | int) -> None:
                 if event == self.EVENT:
                     total[0] += 1
 

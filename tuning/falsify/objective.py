@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import operator
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,10 +38,23 @@ from omnijax import constraints as _constraints
 from omnijax import schema
 from omnijax.constraints import FAMILIES
 from omnijax.settings import SimSettings
+from tuning import optim
 from tuning.mc import sample as _sample
 from tuning.mc.scenarios import ScenarioSpace
 
-__all__ = ["FAMILY_CHOICES", "M_FLOOR", "Box", "FalsifySettings", "Objective", "SoftMin", "check_settings"]
+__all__ = [
+    "FAMILY_CHOICES",
+    "M_FLOOR",
+    "Box",
+    "FalsifySettings",
+    "Objective",
+    "SearchState",
+    "SoftMin",
+    "check_settings",
+    "init_search",
+    "margins",
+    "pgd_step",
+]
 
 M_FLOOR = -1.0
 FAMILY_CHOICES = ("all",) + FAMILIES
@@ -68,7 +83,7 @@ class FalsifySettings:
     grad_cost: int = 5
 
 
-_SPEC = {
+_SPEC: dict[str, schema.Parser] = {
     **{name: schema.Integer(lo=1) for name in ("starts", "steps", "restarts", "pwc_intervals", "grad_cost")},
     "seed": schema.Integer(lo=0),
     "learning_rate": schema.POSITIVE,
@@ -96,7 +111,7 @@ class SoftMin:
     def __call__(self, rec, barrier, bounds) -> jnp.ndarray:
         m = _constraints.margins(rec.z1, rec.z2, rec.pose, rec.twist, barrier.k1, barrier.k2, bounds)
         terms = [jnp.exp(-jnp.maximum(c, M_FLOOR) / self.temperature) for f in self.families for c in getattr(m, f)]
-        return sum(terms)[None]
+        return functools.reduce(operator.add, terms)[None]
 
     @property
     def components(self) -> int:
@@ -195,17 +210,30 @@ class Objective:
         return optax.adam(self.learning_rate)
 
 
+class SearchState(NamedTuple):
+    """One round of projected gradient descent (a pytree, optax style)."""
+
+    s: Any  # shape=(n, P): the unit points now
+    opt_state: Any  # Adam's state
+    noise_seed: Any  # shape=(n,), int32: each point's noise realisation (not searched)
+
+
+def init_search(objective: Objective, s, noise_seed) -> SearchState:
+    """The state of a round starting at the unit points s (n, P)."""
+    return SearchState(s, objective.optimizer.init(s), noise_seed)
+
+
 @functools.partial(jax.jit, static_argnames="objective")
-def pgd_step(objective: Objective, problem, s, opt_state, d_max, noise_seed):
-    """One projected Adam step of a batch of unit points s (n, P): (s next, opt_state, soft (n,),
-    (exact, violated, x, pwc), every gradient finite (n,), gradient (n, P))."""
+def pgd_step(objective: Objective, problem, state: SearchState, d_max):
+    """One projected Adam step of the batch: (next state, soft (n,), (exact, violated, x, pwc) at
+    the current points, every gradient finite (n,), gradient (n, P))."""
     vg = jax.value_and_grad(objective.soft, argnums=1, has_aux=True)
-    (soft, aux), g = jax.vmap(vg, in_axes=(None, 0, None, 0))(problem, s, d_max, noise_seed)
+    (soft, aux), g = jax.vmap(vg, in_axes=(None, 0, None, 0))(problem, state.s, d_max, state.noise_seed)
     finite = jnp.all(jnp.isfinite(g), axis=1)
     safe = jnp.where(jnp.isfinite(g), g, 0.0)  # never a NaN step (none expected: see the tests)
-    updates, opt_state = objective.optimizer.update(safe, opt_state, s)
-    s_next = jnp.clip(optax.apply_updates(s, updates), 0.0, 1.0)
-    return s_next, opt_state, soft, aux, finite, g
+    updates, opt_state = optim.update(objective.optimizer, safe, state.opt_state, state.s)
+    s_next = jnp.clip(optax.apply_updates(state.s, updates), 0.0, 1.0)
+    return state._replace(s=s_next, opt_state=opt_state), soft, aux, finite, g
 
 
 @functools.partial(jax.jit, static_argnames="objective")

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -117,10 +118,8 @@ class Falsifier:
         seeds = self._put(np.zeros(len(s), np.int32) if noise_seed is None else np.asarray(noise_seed, np.int32))
         d_max = jnp.asarray(self.settings.d_max if d_max is None else d_max, self.dtype)
         problem = self.problem if problem is None else jax.device_put(problem, self.ev.replicated)
-        opt_state = self.objective.optimizer.init(s)
-        _, _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(
-            self.objective, problem, s, opt_state, d_max, seeds
-        )
+        state = _objective.init_search(self.objective, s, seeds)
+        _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(self.objective, problem, state, d_max)
         return tuple(np.asarray(a) for a in (soft, exact, violated, g))
 
     def evaluate(self, s, d_max=None, noise_seed=None):
@@ -151,19 +150,17 @@ class Falsifier:
         s = self.settings
         problem = self.problem if controller is None else self.with_controller(controller)
         d_max = jnp.asarray(s.d_max if d_max is None else d_max, self.dtype)
-        best = {"margin": math.inf}
+        best: dict[str, Any] = {"margin": math.inf}
         curve, all_finite, violating, used = [], True, 0, 0
         bar = tqdm(total=s.steps * s.restarts, desc="falsify (gradient)", disable=not progress)
         t0 = time.perf_counter()
         for r in range(s.restarts):
             u, seeds = self.uniform(self.starts, 2 * r)
-            u, seeds = self._put(u), self._put(seeds)
-            opt_state = self.objective.optimizer.init(u)
+            state = _objective.init_search(self.objective, self._put(u), self._put(seeds))
             ever_violated = np.zeros(self.starts, bool)
             for _ in range(s.steps):
-                u_next, opt_state, _, (exact, violated, x, pwc), finite, _ = _objective.pgd_step(
-                    self.objective, problem, u, opt_state, d_max, seeds
-                )
+                at = state
+                state, _, (exact, violated, x, pwc), finite, _ = _objective.pgd_step(self.objective, problem, at, d_max)
                 exact = np.asarray(exact)
                 all_finite &= bool(np.all(np.asarray(finite)))
                 ever_violated |= np.asarray(violated)
@@ -174,11 +171,10 @@ class Falsifier:
                         "margin": float(exact[i]),
                         "x": np.asarray(x[i]),
                         "pwc": np.asarray(pwc[i]),
-                        "noise_seed": int(np.asarray(seeds)[i]),
-                        "s": np.asarray(u[i]),
+                        "noise_seed": int(seeds[i]),
+                        "s": np.asarray(at.s[i]),
                     }
                 curve.append((used, best["margin"]))
-                u = u_next
                 bar.set_postfix(best=f"{best['margin']:.4f}")
                 bar.update(1)
             violating += int(ever_violated.sum())
@@ -199,7 +195,7 @@ class Falsifier:
         s = self.settings
         d_max = jnp.asarray(s.d_max if d_max is None else d_max, self.dtype)
         chunk = self.starts * s.grad_cost
-        best = {"margin": math.inf}
+        best: dict[str, Any] = {"margin": math.inf}
         curve, used, violating = [], 0, 0
         t0 = time.perf_counter()
         for k in tqdm(range(s.steps * s.restarts), desc="falsify (random)", disable=not progress):
@@ -234,10 +230,10 @@ class Falsifier:
         u, seeds = self.uniform(self.starts, 1 << 20)
         u, seeds, d = self._put(u), self._put(seeds), jnp.asarray(self.settings.d_max, self.dtype)
         o, p = self.objective, self.problem
-        opt_state = o.optimizer.init(u)
+        state = _objective.init_search(o, u, seeds)
         times = []
         for f in (
-            lambda: _objective.pgd_step(o, p, u, opt_state, d, seeds),
+            lambda: _objective.pgd_step(o, p, state, d),
             lambda: _objective.margins(o, p, u, d, seeds),
         ):
             jax.block_until_ready(f())  # compiled (already, after a search)

@@ -10,6 +10,7 @@ Evaluator of the same config shares one compiled program. `Evaluator` lays a bat
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -70,7 +71,7 @@ def flatten_summary(summary) -> dict[str, np.ndarray]:
     out = {}
     for name, value in summary._asdict().items():
         if isinstance(value, tuple) and hasattr(value, "_fields"):
-            for fam, v in value._asdict().items():
+            for fam, v in cast(NamedTuple, value)._asdict().items():
                 out[f"{name}_{fam}"] = np.asarray(v)
         else:
             out[name] = np.asarray(value)

@@ -3,6 +3,8 @@ distributions of tracking error, torque and margins, and the one-row outcome eve
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy import stats
 
@@ -28,7 +30,7 @@ def satisfaction(samples: dict, confidence: float) -> dict:
 
 def _describe(x: np.ndarray, confidence: float) -> dict:
     x = np.asarray(x, float)
-    d = {"mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if x.size > 1 else 0.0}
+    d: dict[str, Any] = {"mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if x.size > 1 else 0.0}
     if x.size > 1 and np.ptp(x) > 0:
         d["mean_ci"] = [float(v) for v in stats.ttest_1samp(x, 0.0).confidence_interval(confidence)]
     for q in (0.05, 0.5, 0.95):

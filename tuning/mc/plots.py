@@ -64,5 +64,8 @@ def estimate_vs_n(samples: dict, confidence: float) -> Figure:
     )
     ax.plot(ns, [r["p_hat"] for r in rows], lw=1.3, label="estimate")
     ax.set_xscale("log")
-    ax.set_xlabel("N samples"), ax.set_ylabel("P(all constraints hold)"), ax.grid(alpha=0.3), ax.legend()
+    ax.set_xlabel("N samples")
+    ax.set_ylabel("P(all constraints hold)")
+    ax.grid(alpha=0.3)
+    ax.legend()
     return fig

@@ -195,9 +195,9 @@ def check_initial_support(cfg: _config.SimConfig, sampled: tuple[Sampled, ...]) 
             "a sampled initial error must stay inside the barrier (Theorem 1's precondition)"
         )
     if np.all(lo["pose"] == hi["pose"]):
-        c, s = math.cos(lo["pose"][2]), math.sin(lo["pose"][2])
+        cos0, sin0 = math.cos(lo["pose"][2]), math.sin(lo["pose"][2])
         w = vel - ka * z1_lo
-        alpha_lo = alpha_hi = np.array([c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]])
+        alpha_lo = alpha_hi = np.array([cos0 * w[0] + sin0 * w[1], -sin0 * w[0] + cos0 * w[1], w[2]])
     else:
         w_corner = [vel - ka * np.where(np.array(bits), z1_hi, z1_lo) for bits in np.ndindex(2, 2, 2)]
         r = max(math.hypot(w[0], w[1]) for w in w_corner)

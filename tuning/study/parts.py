@@ -12,6 +12,7 @@ saturation   P(satisfy) and tracking against the per-wheel torque limit
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import jax.tree_util as jtu
 import numpy as np
@@ -106,7 +107,7 @@ def part_sweeps(study: Study, out: Path, progress: bool) -> dict:
     c0 = mc.cfg.controller
     n = s.scaled("n_sweep", study.scale)
     conf = mc.sampling.confidence
-    result = {"n_per_point": n}
+    result: dict[str, Any] = {"n_per_point": n}
 
     grids = {
         "eps_gamma": (

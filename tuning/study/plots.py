@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from matplotlib.colors import LogNorm
@@ -33,7 +34,7 @@ def heatmaps(table: dict) -> Figure:
     p = np.array([c["satisfaction"]["p_hat"] for c in cells]).reshape(shape)
     fig = Figure(figsize=(11, 4.5), layout="tight")
     axes = fig.subplots(1, 2)
-    panels = (
+    panels: tuple[tuple[np.ndarray, str, str, dict[str, Any]], ...] = (
         (
             err,
             "mean final position error |z1(T)| [m]",

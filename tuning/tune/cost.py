@@ -90,7 +90,7 @@ class CostTerms(NamedTuple):
 def combine(integrals: jnp.ndarray, weights: CostWeights) -> CostTerms:
     """Per-scenario terms (..., 4) -> `CostTerms` with the weighted total."""
     total = integrals @ jnp.asarray(weights.vector, integrals.dtype)
-    return CostTerms(*(integrals[..., i] for i in range(4)), total)
+    return CostTerms(integrals[..., 0], integrals[..., 1], integrals[..., 2], integrals[..., 3], total)
 
 
 def cvar(x: jnp.ndarray, alpha: float) -> jnp.ndarray:

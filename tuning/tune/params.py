@@ -57,7 +57,12 @@ class Parameterisation:
     @classmethod
     def of(cls, gains: Gains, params: tuple, tie_axes: bool, bounds: tuple) -> Parameterisation:
         """The parameterisation around `gains` (the untuned gains keep these values)."""
-        base = (tuple(map(float, gains.ka)), tuple(map(float, gains.kb)), float(gains.eps), float(gains.gamma_d))
+        base = (
+            tuple(map(float, gains.ka)),
+            tuple(map(float, gains.kb)),
+            float(np.asarray(gains.eps)),
+            float(np.asarray(gains.gamma_d)),
+        )
         return cls(base, params, tie_axes, bounds)
 
     @property

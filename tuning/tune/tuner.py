@@ -29,7 +29,7 @@ import optax
 from omnijax import config as _config
 from omnijax import schema
 from omnijax.schema import field
-from tuning import io
+from tuning import io, optim
 from tuning import mc as _mc
 from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
@@ -179,7 +179,7 @@ class Tuner:
         step = int(state.step)
         value, aux, grad = self.value_and_grad(state.theta, self.train_indices(step), mode)
         grad = jnp.where(jnp.isfinite(grad), grad, 0.0)  # never a NaN step (none expected)
-        updates, opt_state = self.make_optimizer().update(grad, state.opt_state, state.theta)
+        updates, opt_state = optim.update(self.make_optimizer(), grad, state.opt_state, state.theta)
         theta = optax.apply_updates(state.theta, updates)
         row = {
             "step": step + 1,
@@ -203,13 +203,13 @@ class Tuner:
         """'reverse' or 'forward' as configured; 'auto' times both on this batch and takes the faster."""
         if self.settings.gradient != "auto":
             return self.settings.gradient, {}
-        times = {}
+        times: dict[str, float] = {}
         for mode in _objective.GRADIENTS:
             jax.block_until_ready(self.value_and_grad(theta, indices, mode))  # compile
             t0 = time.perf_counter()
             jax.block_until_ready(self.value_and_grad(theta, indices, mode))
             times[mode] = time.perf_counter() - t0
-        return min(times, key=times.get), times
+        return min(times, key=times.__getitem__), times
 
     def resolved(self) -> dict:
         r = self.mc.resolved()
