@@ -138,3 +138,40 @@ def rk4_numpy(f, y0, dt, n):
     for i in range(n):
         ys.append(rk4_step(f, i * dt, ys[-1], dt))
     return np.array(ys)
+
+
+# Figure sizes [in] of the figure functions (`tuning.plots`, `tuning.*.plots`) and the dpi of
+# `tuning.io.save_figure`: a PNG written by a command must have figsize x dpi pixels.
+DPI = 110
+FIGSIZE = {
+    "fig2_errors": (12, 5.5),
+    "fig3_tracking": (11, 8),
+    "margins_plot": (9, 4),
+    "envelopes": (12, 5.5),
+    "margin_histograms": (13, 3.4),
+    "estimate_vs_n": (7, 4),
+    "learning_curves": (14, 4),
+    "budget_curves": (7, 4),
+    "heatmaps": (11, 4.5),
+    "baselines": (11, 4.2),
+    "saturation": (11, 4.2),
+}
+
+
+def assert_png(path, figure: str, dpi: int = DPI):
+    """`path` is a PNG that matplotlib reads, of the pixel size of `figure`'s figsize at `dpi`, with
+    something drawn on it (not a blank canvas); returns the image."""
+    import matplotlib.image
+
+    img = matplotlib.image.imread(path)
+    w, h = FIGSIZE[figure]
+    assert img.shape[:2] == (round(h * dpi), round(w * dpi)), (path, img.shape)
+    assert (img[..., :3] < 0.5).mean() > 0.002, path  # lines, labels, text: not a blank canvas
+    return img
+
+
+def load_npz(path) -> dict:
+    """Every array of an .npz file, the file closed again (a bare np.load leaves it open until the
+    garbage collector runs, and its ResourceWarning is an error under filterwarnings = error)."""
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}

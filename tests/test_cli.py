@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 
+from tests import helpers as H
 from tuning import cli
 
 
@@ -14,7 +15,7 @@ def test_simulate_writes_trajectory_summary_and_manifest(tmp_path):
     cfg.write_text("[sim]\nT = 2.0\ndt = 0.01\n[gains]\nkb = [2.5, 2.0, 2.0]\n")
     out = tmp_path / "run"
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(out)]) == 0
-    z = np.load(out / "trajectory.npz")
+    z = H.load_npz(out / "trajectory.npz")
     for name in ("t", "pose", "twist", "dhat", "z1", "z2", "alpha1", "tau"):
         assert z[name].shape[0] == 201, name
     assert z["t"][0] == 0.0 and z["t"][-1] == 2.0 and z["pose"].shape == (201, 3)
@@ -27,7 +28,14 @@ def test_simulate_writes_trajectory_summary_and_manifest(tmp_path):
     assert manifest["config"]["gains"]["kb"] == [2.5, 2.0, 2.0]
     assert manifest["config"]["sim"]["T"] == 2.0
     assert {"jax", "numpy", "omnijax"} <= set(manifest["versions"]) and manifest["devices"]
-    assert (out / "errors.png").stat().st_size > 10_000
+    for name, figure in (("errors", "fig2_errors"), ("tracking", "fig3_tracking"), ("margins", "margins_plot")):
+        H.assert_png(out / f"{name}.png", figure)
+    # The trajectory holds a margin per family, and the summary's worst margin is their minimum.
+    assert list(summary["min_margin"]) == ["z1", "z2", "pose", "twist"]
+    for fam, m in summary["min_margin"].items():
+        assert z[f"margin_{fam}"].shape == (201, 3)
+        np.testing.assert_array_equal(m, z[f"margin_{fam}"].min(axis=0), err_msg=fam)
+    assert summary["worst_margin"] == min(min(m) for m in summary["min_margin"].values())
 
 
 def test_bad_config_exits_nonzero_without_traceback(tmp_path):

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from omnijax import config as C
+from tests import helpers as H
 from tuning import cli, io
 from tuning import falsify as F
 from tuning import mc as M
@@ -30,6 +31,7 @@ def plane():
     return F.Falsifier(M.from_dict(_PLANE), F.FalsifySettings(starts=4, steps=5, learning_rate=0.1, family="z1"))
 
 
+@pytest.mark.slow
 def test_search_finds_the_worst_scenario_of_a_dense_grid(plane):
     g = np.linspace(0.0, 1.0, 21)
     exact, violated, x, _ = plane.evaluate(np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2))
@@ -42,6 +44,26 @@ def test_search_finds_the_worst_scenario_of_a_dense_grid(plane):
     assert r["best"]["margin"] <= exact[i] + 1e-9
     np.testing.assert_allclose(r["best"]["x"], x[i], atol=1e-6)
     assert r["all_gradients_finite"]
+    # Random search at the same budget: no uniform point beats the grid's worst corner.
+    q = plane.random_search()
+    assert q["best"]["margin"] >= exact[i] - 1e-9
+    for res in (r, q):
+        _check_curve(res, per_step=4 * 5, points=5)  # 4 starts (or 20 points) x grad_cost 5 per step
+        assert res["rollouts"] == plane.budget == 100
+    # Each method's best margin is the exact margin of its best point, re-evaluated alone.
+    best = [r["best"], q["best"]]
+    margin, _, xs, _ = plane.evaluate(np.stack([b["s"] for b in best]), noise_seed=[b["noise_seed"] for b in best])
+    np.testing.assert_allclose(margin, [b["margin"] for b in best], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(xs, np.stack([b["x"] for b in best]), rtol=0, atol=1e-12)
+
+
+def _check_curve(r, per_step, points):
+    """A best-so-far curve: one point per step (and round), at the rollouts spent so far, ending at
+    the run's rollouts and its best margin."""
+    c = np.asarray(r["curve"], float)
+    assert c.shape == (points, 2)
+    np.testing.assert_array_equal(c[:, 0], per_step * np.arange(1, points + 1))
+    assert c[-1, 0] == r["rollouts"] and c[-1, 1] == r["best"]["margin"]
 
 
 def test_gradients_are_finite_for_every_start_including_those_that_cross_the_barrier(plane):
@@ -67,6 +89,7 @@ def _paper_set(tmp_path, T=3.0):
     return path
 
 
+@pytest.mark.slow
 def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reproduces(tmp_path, capsys):
     cfg = _paper_set(tmp_path)
     out = tmp_path / "fal"
@@ -77,12 +100,28 @@ def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reprod
     print(capsys.readouterr().out)
     assert r["budget_rollouts"] == 8 * 6 * 5 == r["gradient"]["rollouts"] == r["random"]["rollouts"]
     assert r["gradient"]["best_margin"] <= r["random"]["best_margin"]
-    for name in ("gradient", "random"):  # best-so-far curves: non-increasing, ending at the budget
-        c = np.asarray(r[name]["curve"])
-        assert c[-1, 0] == r["budget_rollouts"] and np.all(np.diff(c[:, 1]) <= 0) and c[-1, 1] == r[name]["best_margin"]
+    assert (r["starts"], r["steps"], r["restarts"], r["grad_cost"]) == (8, 6, 1, 5)
+    for name in ("gradient", "random"):  # best-so-far curves: one point per step, ending at the budget
+        c = np.asarray(r[name]["curve"], float)
+        assert c.shape == (6, 2)
+        np.testing.assert_array_equal(c[:, 0], 8 * 5 * np.arange(1, 7))
+        assert c[-1, 0] == r["budget_rollouts"] and c[-1, 1] == r[name]["best_margin"]
+    # The worst case is the better of the two methods' bests, and lies inside the searched box.
+    assert r["worst"]["margin"] == min(r["gradient"]["best_margin"], r["random"]["best_margin"])
+    assert r["worst"]["margin"] == r[r["worst"]["method"]]["best_margin"]
+    assert r["worst"]["x"].keys() == r["search_space"].keys()
+    for name, (lo, hi) in r["search_space"].items():  # the run is float32: so are the box's ends
+        assert np.float32(lo) <= np.float32(r["worst"]["x"][name]) <= np.float32(hi), name
     assert r["gradient"]["all_gradients_finite"]
-    for name in ("worst_errors.png", "worst_margins.png", "budget.png", "manifest.json"):
-        assert (out / name).stat().st_size > 1000
+    for name, figure in (
+        ("worst_errors", "fig2_errors"),
+        ("worst_margins", "margins_plot"),
+        ("budget", "budget_curves"),
+    ):
+        H.assert_png(out / f"{name}.png", figure)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["command"] == "falsify" and manifest["config"]["sim"]["T"] == 3.0
+    assert manifest["config"]["falsify"]["starts"] == 8 and manifest["config"]["falsify"]["steps"] == 6
     # The exported worst case, re-simulated by `omnijax simulate`, gives the reported margin.
     sim = tmp_path / "sim"
     assert cli.main(["simulate", "--config", str(out / "worst.toml"), "--out", str(sim), "--no-plots"]) == 0

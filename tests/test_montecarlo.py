@@ -13,6 +13,7 @@ import pytest
 
 import omnijax as oj
 from omnijax import config as C
+from tests import helpers as H
 from tuning import mc as M
 from tuning.mc import scenarios as SC
 from tuning.mc import stats as S
@@ -113,16 +114,26 @@ def test_run_writes_summary_samples_figures_and_manifest(tmp_path):
         assert set(r) >= {"successes", "n", "p_hat", "clopper_pearson", "wilson", "confidence"}
     p = summary["satisfaction"]["all"]["p_hat"]
     assert 0.3 < p < 0.9  # this config violates often: the estimate must show it
-    samples = np.load(tmp_path / "samples.npz")
+    samples = H.load_npz(tmp_path / "samples.npz")
     assert samples["violated"].shape == (200,) and samples["x"].shape == (200, 4)
     assert list(samples["x_names"]) == mc.space.names
     assert np.sum(~samples["violated"]) == summary["satisfaction"]["all"]["successes"]
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["seed"] == 0 and len(manifest["devices"]) == 2
     assert manifest["config"]["disturbance"]["bias"][0] == {"uniform": [0.0, 8.0]}
-    assert summary["timing"]["wall_s"] > 0
-    for name in ("envelopes.png", "margins_hist.png", "estimate_vs_n.png"):
-        assert (tmp_path / name).stat().st_size > 10_000
+    # The throughput is what was simulated (n samples x T / dt steps) over the time it took, and each
+    # phase's time lies inside the run's.
+    timing = summary["timing"]
+    assert mc.cfg.settings.n_steps == 200
+    assert timing["sample_steps_per_s"] == pytest.approx(200 * 200 / timing["evaluate_s"], rel=1e-12)
+    assert timing["evaluate_s"] > 0 and timing["statistics_s"] > 0
+    assert timing["evaluate_s"] + timing["statistics_s"] <= timing["wall_s"]
+    for name, figure in (
+        ("envelopes", "envelopes"),
+        ("margins_hist", "margin_histograms"),
+        ("estimate_vs_n", "estimate_vs_n"),
+    ):
+        H.assert_png(tmp_path / f"{name}.png", figure)
     assert result["satisfaction"] == summary["satisfaction"]
 
 
@@ -139,7 +150,7 @@ def test_failed_samples_count_as_violations_in_every_family():
 def test_each_sample_re_simulates_alone_and_the_estimate_matches_single_rollouts(tmp_path):
     mc = M.from_dict(CROSSING)
     M.run(mc, tmp_path, progress=False, plots=False)
-    samples = np.load(tmp_path / "samples.npz")
+    samples = H.load_npz(tmp_path / "samples.npz")
     for i in (0, 5, 17, 42, 199):
         cfg = C.from_dict(M.sample_config(tmp_path, i))
         _, s = cfg.simulate(save_trajectory=False)
@@ -196,8 +207,9 @@ trajectories = 0
     assert 2 <= done < 12, done  # killed part-way
     assert not (killed / "summary.json").exists()
     subprocess.run(cmd + ["--out", str(killed)], check=True, env=env, capture_output=True)
-    a, b = np.load(full / "samples.npz"), np.load(killed / "samples.npz")
-    for k in a.files:
+    a, b = H.load_npz(full / "samples.npz"), H.load_npz(killed / "samples.npz")
+    assert a.keys() == b.keys()
+    for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     sa = json.loads((full / "summary.json").read_text())["satisfaction"]
     assert sa == json.loads((killed / "summary.json").read_text())["satisfaction"]
@@ -228,7 +240,7 @@ def test_cli_mc_and_export_sample(tmp_path):
         cli.main(["simulate", "--config", str(tmp_path / "s3.toml"), "--out", str(tmp_path / "sim"), "--no-plots"]) == 0
     )
     got = json.loads((tmp_path / "sim" / "summary.json").read_text())["worst_margin"]
-    np.testing.assert_allclose(got, np.load(tmp_path / "run" / "samples.npz")["worst_margin"][3], rtol=1e-12)
+    np.testing.assert_allclose(got, H.load_npz(tmp_path / "run" / "samples.npz")["worst_margin"][3], rtol=1e-12)
     bad = tmp_path / "bad.toml"
     bad.write_text("[plant]\nm = {normal = [9.4, 5.0]}\n")
     assert cli.main(["mc", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2

@@ -6,15 +6,33 @@ import math
 import re
 from pathlib import Path
 
+import matplotlib.image as mpimg
+import numpy as np
 import pytest
 
 from omnijax import config as C
+from tests import helpers as H
 from tuning import cli, io
 from tuning.study import config as study
+from tuning.study import plots
+from tuning.study import report as study_report
 from tuning.study import runner as study_run
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
+# Every figure of the report, and the figure function that draws it.
+FIGURES = {
+    "paper/fig2_errors.png": "fig2_errors",
+    "paper/fig3_tracking.png": "fig3_tracking",
+    "mc/envelopes.png": "envelopes",
+    "mc/margins_hist.png": "margin_histograms",
+    "mc/estimate_vs_n.png": "estimate_vs_n",
+    "tune/learning_curves.png": "learning_curves",
+    "sweeps/sweep_eps_gamma.png": "heatmaps",
+    "sweeps/sweep_ka_kb.png": "heatmaps",
+    "baselines/baselines.png": "baselines",
+    "saturation/saturation.png": "saturation",
+}
 
 
 def _tiny() -> dict:
@@ -72,6 +90,7 @@ def _proportions(obj):
             yield from _proportions(v)
 
 
+@pytest.mark.slow
 def test_report_and_every_figure_it_shows_exist(tiny_run):
     _, out = tiny_run
     report = (out / "report.md").read_text()
@@ -85,17 +104,51 @@ def test_report_and_every_figure_it_shows_exist(tiny_run):
     ):
         assert section in report, section
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
-    assert len(images) >= 10
-    for name in images:
-        data = (out / name).read_bytes()
-        assert data[:8] == PNG and len(data) > 10_000, name
+    assert sorted(images) == sorted(FIGURES)
+    for name, figure in FIGURES.items():
+        assert (out / name).read_bytes()[:8] == PNG, name
+        H.assert_png(out / name, figure)
     assert (out / "headline.md").read_text() in report
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["command"] == "study" and manifest["config"]["scale"] == 0.5 and manifest["devices"]
-    for name in study.part_configs(study.from_dict(_tiny(), 0.5)):  # each part runnable alone
-        assert (out / "configs" / name).exists(), name
+    # Each part runnable alone: its config parses back to what the study builds, and the study's own.
+    parts = study.part_configs(study.from_dict(_tiny(), 0.5))
+    assert sorted(p.name for p in (out / "configs").glob("*.toml")) == sorted([*parts, "study.toml"])
+    for name, tables in parts.items():
+        assert C.read_toml(out / "configs" / name) == json.loads(json.dumps(tables)), name
+    assert C.read_toml(out / "configs" / "study.toml") == _tiny()
 
 
+@pytest.mark.slow
+def test_the_study_figures_show_the_saved_results(tiny_run, tmp_path):
+    # The sweep, baseline and saturation figures, drawn again from the numbers in result.json, are
+    # the PNGs the study wrote, pixel for pixel.
+    _, out = tiny_run
+    results = {name: io.read_json(out / name / "result.json") for name in ("sweeps", "baselines", "saturation")}
+    figures = {
+        "sweeps/sweep_eps_gamma.png": plots.heatmaps(results["sweeps"]["eps_gamma"]),
+        "sweeps/sweep_ka_kb.png": plots.heatmaps(results["sweeps"]["ka_kb"]),
+        "baselines/baselines.png": plots.baselines(results["baselines"]["rows"], study.LAW_LABELS),
+        "saturation/saturation.png": plots.saturation(results["saturation"]["levels"]),
+    }
+    for name, fig in figures.items():
+        again = io.save_figure(fig, tmp_path / "again.png")
+        np.testing.assert_array_equal(mpimg.imread(again), mpimg.imread(out / name), err_msg=name)
+
+
+@pytest.mark.slow
+def test_report_and_headline_are_rendered_from_study_json(tiny_run):
+    # study.json holds everything report.md says: rendering it again gives the same Markdown.
+    _, out = tiny_run
+    saved = io.read_json(out / "study.json")
+    assert saved["scale"] == 0.5 and list(saved["parts"]) == list(study.PARTS)
+    assert saved["wall_s"] == {name: r["wall_s"] for name, r in saved["parts"].items()}
+    again = study_report.report(study.from_dict(_tiny(), saved["scale"]), saved["parts"], saved["machine"])
+    assert again == (out / "report.md").read_text()
+    assert study_report.headline(saved["parts"]) + "\n" == (out / "headline.md").read_text()
+
+
+@pytest.mark.slow
 def test_key_numbers_are_finite_and_probabilities_lie_in_their_intervals(tiny_run):
     _, out = tiny_run
     data = json.loads((out / "study.json").read_text())
@@ -124,6 +177,7 @@ def test_key_numbers_are_finite_and_probabilities_lie_in_their_intervals(tiny_ru
     assert claims["all_constraints_held"] and min(claims["min_margin"].values()) > 0
 
 
+@pytest.mark.slow
 def test_a_rerun_resumes_without_recomputing(tiny_run):
     cfg, out = tiny_run
     before = {p: (out / p / "result.json").stat().st_mtime_ns for p in study.PARTS}
@@ -179,3 +233,42 @@ def test_readme_shows_the_study_that_the_command_wrote():
     assert json.loads((docs / "manifest.json").read_text())["config"]["scale"] == 1.0
     for _, name in study_run.README_FIGURES:
         assert (docs / name).read_bytes()[:8] == PNG, name
+
+
+def _shipped_study():
+    """docs/study's study.json, with the study config it was run with (the built-in one)."""
+    saved = io.read_json(ROOT / "docs" / "study" / "study.json")
+    assert set(saved) == {"scale", "machine", "parts", "wall_s"} and list(saved["parts"]) == list(study.PARTS)
+    assert json.loads((ROOT / "docs" / "study" / "manifest.json").read_text())["config"]["scale"] == saved["scale"]
+    for name, result in saved["parts"].items():  # study.json gathers the parts' own result.json
+        assert io.read_json(ROOT / "docs" / "study" / name / "result.json") == result, name
+    return saved, study.from_dict(study.DEFAULT, saved["scale"])
+
+
+def test_the_shipped_headline_is_rendered_from_the_shipped_study_json():
+    saved, _ = _shipped_study()
+    assert study_report.headline(saved["parts"]) + "\n" == (ROOT / "docs" / "study" / "headline.md").read_text()
+    assert saved["wall_s"] == {name: r["wall_s"] for name, r in saved["parts"].items()}
+
+
+@pytest.mark.xfail(
+    raises=KeyError,
+    strict=True,
+    reason="docs/study/study.json was written before tuning.io.machine_info() grew its 'versions' table "
+    "(it has machine['jax']); the renderer reads machine['versions']['jax']: rerun omnijax study for docs/study",
+)
+def test_the_shipped_report_is_rendered_from_the_shipped_study_json():
+    saved, built_in = _shipped_study()
+    again = study_report.report(built_in, saved["parts"], saved["machine"])
+    assert again == (ROOT / "docs" / "study" / "report.md").read_text()
+
+
+def test_the_shipped_report_is_rendered_from_the_shipped_study_json_in_the_current_machine_schema():
+    # The same, with the shipped machine record moved to today's schema: every other line of report.md
+    # (all numbers of every part) comes from study.json.
+    saved, built_in = _shipped_study()
+    machine = dict(saved["machine"])
+    if "versions" not in machine:
+        machine["versions"] = {"jax": machine.pop("jax")}
+    again = study_report.report(built_in, saved["parts"], machine)
+    assert again == (ROOT / "docs" / "study" / "report.md").read_text()

@@ -1,15 +1,24 @@
 """Gain tuning: gradients of the full cost, a known optimum, resume, held-out improvement."""
 
+import csv
+import itertools
 import json
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from omnijax import config as OC
+from omnijax.controller import Gains
 from omnijax.schema import ConfigError
+from tests import helpers as H
+from tuning import io
 from tuning.tune import cost as C
 from tuning.tune import tuner as T
+from tuning.tune.params import gain_columns
+from tuning.tune.report import comparison_table
 
 CROSSING = {
     "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0]},
@@ -100,6 +109,60 @@ def test_interrupted_run_resumes_to_the_same_gains(tmp_path):
     assert resumed["finished"] and resumed["best_gains"] == full["best_gains"]
     assert resumed["validation"] == full["validation"]
     assert (tmp_path / "cut" / "gains.toml").read_text() == (tmp_path / "full" / "gains.toml").read_text()
+    _check_run_folder(a, tmp_path / "full", full, steps=6, val_every=2)
+    _check_run_folder(c, tmp_path / "cut", resumed, steps=6, val_every=2)
+    assert _log(tmp_path / "cut") == _log(tmp_path / "full")  # the resumed log is the uninterrupted one
+
+
+GAIN_COLUMNS = ["ka1", "ka2", "ka3", "kb1", "kb2", "kb3", "eps", "gamma_d"]
+
+
+def _log(folder):
+    with open(folder / "log.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _gains_of(row):
+    return Gains(
+        ka=[float(row[f"ka{i}"]) for i in (1, 2, 3)],
+        kb=[float(row[f"kb{i}"]) for i in (1, 2, 3)],
+        eps=float(row["eps"]),
+        gamma_d=float(row["gamma_d"]),
+    )
+
+
+def _check_run_folder(tuner, folder, result, steps, val_every):
+    """What a finished run leaves on disk: summary.json is the result, log.csv one row per step with
+    the logged columns, gains.toml the best validated gains."""
+    assert io.read_json(folder / "summary.json") == json.loads(json.dumps(result))
+    rows = _log(folder)
+    assert [int(r["step"]) for r in rows] == list(range(1, steps + 1))
+    names = list(rows[0])
+    assert names[:2] == ["step", "loss"] and names[-9:] == ["grad_norm", *GAIN_COLUMNS]
+    assert {"tracking", "barrier", "effort", "violating", "worst_margin"} <= set(names)
+    # Validation every val_every steps; the best gains are the logged gains of the best validated
+    # step (or the start's, if no step beat it).
+    val = result["validation"]
+    assert [s for s, _ in val] == list(range(0, steps + 1, val_every))
+    best_step, best_val = min(val, key=lambda v: v[1])
+    assert result["best_validation_cost"] == best_val
+    start = tuner.param.to_gains(tuner.theta0())
+    best = gain_columns(_gains_of(rows[best_step - 1]) if best_step else start)
+    assert result["best_gains"] == best
+    toml = OC.read_toml(folder / "gains.toml")
+    assert toml == {
+        "gains": {
+            "ka": [best["ka1"], best["ka2"], best["ka3"]],
+            "kb": [best["kb1"], best["kb2"], best["kb3"]],
+            "eps": best["eps"],
+            "gamma_d": best["gamma_d"],
+        }
+    }
+    # The logged loss of a step is the training cost at the gains before it, on that step's batch.
+    theta = [tuner.theta0()] + [jnp.asarray(tuner.param.from_gains(_gains_of(r))) for r in rows[:-1]]
+    for k in (0, steps - 1):
+        value, _ = tuner.evaluate(theta[k], tuner.train_indices(k))
+        np.testing.assert_allclose(float(rows[k]["loss"]), float(value), rtol=1e-9)
 
 
 @pytest.mark.slow
@@ -122,11 +185,14 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
     for label in ("initial", "tuned"):
         s = result["test"][label]["satisfaction"]
         assert s["n"] == 64 and s["clopper_pearson"][0] <= s["p_hat"] <= s["clopper_pearson"][1]
-    assert "| tuned |" in (tmp_path / "comparison.md").read_text()
+    comparison = (tmp_path / "comparison.md").read_text()
+    assert "| tuned |" in comparison and comparison == comparison_table(result["test"]) + "\n"
     assert "[gains]" in (tmp_path / "gains.toml").read_text()
-    assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
+    H.assert_png(tmp_path / "learning_curves.png", "learning_curves")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["gradient_mode"] == "reverse"
+    assert result["test"]["tuned"]["gains"] == result["best_gains"]
+    _check_run_folder(tuner, tmp_path, result, steps=8, val_every=2)
 
 
 def test_bounds_and_risk_options():
@@ -155,3 +221,78 @@ def test_bounds_and_risk_options():
     assert float(cvar) > float(mean)  # the worst half costs more than the average
     with pytest.raises(ConfigError, match=r"tune\.bounds\.kb"):
         T.Tuner.from_dict(dict(d, tune=dict(d["tune"], bounds={"kb": [3.0, 10.0]})))  # start outside
+
+
+class _QuadraticTuner:
+    """A stand-in `Tuner` for `tuning.tune.baseline.random_search` (duck-typed): theta is the start
+    gains themselves, the loss ||theta - star||^2 on any indices; every call of `evaluate` is recorded."""
+
+    dtype = jnp.float64
+
+    def __init__(self, start, star, batch=3, n_train=10):
+        self.star, self.batch, self.n_train = np.asarray(star, float), batch, n_train
+        self.param = types.SimpleNamespace(from_gains=lambda g: np.asarray(g, float))
+        self.mc = types.SimpleNamespace(cfg=types.SimpleNamespace(controller=types.SimpleNamespace(gains=start)))
+        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def val_indices(self):
+        return np.arange(1000, 1008, dtype=np.int32)
+
+    def train_indices(self, step):
+        rng = np.random.default_rng(step)
+        return rng.choice(self.n_train, size=self.batch, replace=False).astype(np.int32)
+
+    def cost(self, theta):
+        return float(np.sum((np.asarray(theta) - self.star) ** 2))
+
+    def evaluate(self, theta, indices):
+        assert isinstance(theta, jax.Array) and theta.dtype == self.dtype
+        self.calls.append((np.asarray(theta), np.asarray(indices)))
+        return jnp.sum((theta - jnp.asarray(self.star)) ** 2), {}
+
+    def split_calls(self):
+        val = self.val_indices()
+        training = [(t, i) for t, i in self.calls if not np.array_equal(i, val)]
+        validation = [(t, i) for t, i in self.calls if np.array_equal(i, val)]
+        return training, validation
+
+
+@pytest.mark.parametrize("budget", [600, 615, 14])
+def test_random_search_spends_at_most_its_budget_and_reports_the_rollouts_it_evaluated(budget):
+    from tuning.tune.baseline import random_search
+
+    tuner = _QuadraticTuner(start=[0.0, 0.0], star=[1.0, -0.5])
+    r = random_search(tuner, budget, population=4, sigma=0.2, seed=3)
+    per_iteration = (4 + 1) * 3  # the incumbent and 4 candidates, on a batch of 3
+    training, validation = tuner.split_calls()
+    assert len(training) + len(validation) == len(tuner.calls)
+    used = sum(len(i) for _, i in training)
+    it = r["iterations"]
+    assert it == budget // per_iteration and used == it * per_iteration
+    assert used <= budget < used + per_iteration  # never over, and no affordable iteration left out
+    assert [x for x, _ in r["curve"]] == [k * per_iteration for k in range(it + 1)]  # rollouts: training only
+    # Iteration k scores the incumbent first, then its candidates, all on the step's minibatch k.
+    for k in range(it):
+        calls = training[k * 5 : (k + 1) * 5]
+        assert all(np.array_equal(i, tuner.train_indices(k)) for _, i in calls)
+        np.testing.assert_array_equal(calls[0][0], validation[k][0])
+    # One validation per curve point, at the incumbent, and the incumbent's cost never rises.
+    assert len(validation) == it + 1
+    costs = [y for _, y in r["curve"]]
+    np.testing.assert_allclose(costs, [tuner.cost(t) for t, _ in validation], rtol=1e-14)
+    assert all(b <= a for a, b in itertools.pairwise(costs))
+    assert r["curve"][0][1] == tuner.cost([0.0, 0.0])
+    np.testing.assert_array_equal(r["theta"], validation[-1][0])
+
+
+def test_random_search_moves_toward_the_known_minimiser_and_is_reproducible():
+    from tuning.tune.baseline import random_search
+
+    start, star = np.array([0.0, 0.0]), np.array([1.0, -0.5])
+    a = random_search(_QuadraticTuner(start, star), 600, population=4, sigma=0.2, seed=3)
+    distance = np.linalg.norm(np.asarray(a["theta"]) - star)
+    assert a["iterations"] == 40 and distance < 0.1  # from 1.12 away, by steps of sigma = 0.2 (0.018 here)
+    assert a["curve"][-1][1] < 0.01 * a["curve"][0][1]
+    b = random_search(_QuadraticTuner(start, star), 600, population=4, sigma=0.2, seed=3)
+    c = random_search(_QuadraticTuner(start, star), 600, population=4, sigma=0.2, seed=4)
+    assert a["theta"] == b["theta"] and a["curve"] == b["curve"] and a["theta"] != c["theta"]
