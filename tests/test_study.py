@@ -251,24 +251,7 @@ def test_the_shipped_headline_is_rendered_from_the_shipped_study_json():
     assert saved["wall_s"] == {name: r["wall_s"] for name, r in saved["parts"].items()}
 
 
-@pytest.mark.xfail(
-    raises=KeyError,
-    strict=True,
-    reason="docs/study/study.json was written before tuning.io.machine_info() grew its 'versions' table "
-    "(it has machine['jax']); the renderer reads machine['versions']['jax']: rerun omnijax study for docs/study",
-)
 def test_the_shipped_report_is_rendered_from_the_shipped_study_json():
     saved, built_in = _shipped_study()
     again = study_report.report(built_in, saved["parts"], saved["machine"])
-    assert again == (ROOT / "docs" / "study" / "report.md").read_text()
-
-
-def test_the_shipped_report_is_rendered_from_the_shipped_study_json_in_the_current_machine_schema():
-    # The same, with the shipped machine record moved to today's schema: every other line of report.md
-    # (all numbers of every part) comes from study.json.
-    saved, built_in = _shipped_study()
-    machine = dict(saved["machine"])
-    if "versions" not in machine:
-        machine["versions"] = {"jax": machine.pop("jax")}
-    again = study_report.report(built_in, saved["parts"], machine)
     assert again == (ROOT / "docs" / "study" / "report.md").read_text()
