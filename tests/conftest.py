@@ -8,6 +8,8 @@ float32 all the way through.
 
 import os
 
+import pytest
+
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
@@ -16,3 +18,13 @@ import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop every compiled program after each test module. Each XLA:CPU executable holds memory
+    mappings; the suite compiles hundreds of programs, and kept alive by the jit caches they
+    exceeded the kernel's limit on mappings per process (vm.max_map_count, 65530) and crashed the
+    run in XLA's compiler (a segmentation fault) two thirds of the way through."""
+    yield
+    jax.clear_caches()

@@ -15,6 +15,8 @@ import pytest
 from tuning import cli
 from tuning.bench import forward, timing
 
+pytestmark = pytest.mark.slow  # one quick bench run (about 35 s) shared by every test here
+
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):

@@ -5,11 +5,13 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from tests import helpers as H
 from tuning import cli
 
 
+@pytest.mark.slow
 def test_simulate_writes_trajectory_summary_and_manifest(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[sim]\nT = 2.0\ndt = 0.01\n[gains]\nkb = [2.5, 2.0, 2.0]\n")
@@ -38,11 +40,12 @@ def test_simulate_writes_trajectory_summary_and_manifest(tmp_path):
     assert summary["worst_margin"] == min(min(m) for m in summary["min_margin"].values())
 
 
+@pytest.mark.slow
 def test_bad_config_exits_nonzero_without_traceback(tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[barrier]\nk1 = [0.2, 0.5, 3.14159]\n")
     p = subprocess.run(
-        [sys.executable, "-m", "tuning.cli", "simulate", "--config", str(cfg), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "tuning", "simulate", "--config", str(cfg), "--out", str(tmp_path / "o")],
         capture_output=True,
         text=True,
     )

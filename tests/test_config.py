@@ -29,6 +29,7 @@ def test_plant_defaults_to_robot_and_overrides_per_key():
     assert cfg.scenario.plant.Iv == 12.0 and cfg.controller.model.Iv == 11.25
 
 
+@pytest.mark.slow
 def test_toml_file_round_trip(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text(

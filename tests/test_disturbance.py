@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import omnijax as oj
 
@@ -29,6 +30,7 @@ def test_noise_is_reproducible_from_its_key_and_differs_across_keys():
     assert np.abs(a - c).max() > 1e-2
 
 
+@pytest.mark.slow
 def test_noise_variance_matches_std_on_average_over_keys():
     # Random phases make each channel stationary with variance std^2: average over 400 keys at t = 7.
     vals = np.stack([np.asarray(_noise(s)(jnp.asarray(7.0))) for s in range(400)])
@@ -54,6 +56,7 @@ def test_empty_piecewise_constant_term_changes_nothing():
         np.testing.assert_array_equal(a(jnp.asarray(t)), b(jnp.asarray(t)))
 
 
+@pytest.mark.slow
 def test_piecewise_constant_term_in_config_reaches_the_rollout():
     from omnijax import config as C
 

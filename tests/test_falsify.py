@@ -66,6 +66,7 @@ def _check_curve(r, per_step, points):
     assert c[-1, 0] == r["rollouts"] and c[-1, 1] == r["best"]["margin"]
 
 
+@pytest.mark.slow
 def test_gradients_are_finite_for_every_start_including_those_that_cross_the_barrier(plane):
     # The same compiled objective with the torque limited to 1 N m per wheel (the limit is an array
     # argument): the strong biases at the box's corners then drive z2 across its barrier.
@@ -130,6 +131,7 @@ def test_gradient_beats_random_search_on_the_paper_set_and_the_worst_case_reprod
     np.testing.assert_allclose(s["worst_margin"], r["worst"]["margin"], atol=1e-5)  # float32, batch vs single
 
 
+@pytest.mark.slow
 def test_adversarial_waveform_respects_d_max_and_bisection_brackets_the_breaking_size():
     # No random component: the search is over the 3 x 4 values of a piecewise-constant disturbance.
     plain = {
@@ -173,6 +175,7 @@ def test_a_config_with_nothing_to_search_is_refused(tmp_path):
         F.Falsifier(M.from_dict({"sim": {"T": 1.0}}))
 
 
+@pytest.mark.slow
 def test_counterexample_tuner_averages_the_minibatch_and_the_counterexamples():
     from omnijax import rollout
     from tuning.falsify import counterexample
@@ -209,6 +212,7 @@ def test_the_waveform_keys_cannot_be_distributions():
         M.from_dict({"disturbance": {"pwc_interval": {"uniform": [0.5, 1.0]}}})
 
 
+@pytest.mark.slow
 def test_tune_with_counterexample_rounds_reports_the_worst_margin_before_and_after(tmp_path, capsys):
     d = {**_PLANE, "tune": {"steps": 2, "batch": 4, "n_val": 4, "val_every": 1, "params": ["kb"]}}
     cfg = tmp_path / "tune.toml"

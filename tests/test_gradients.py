@@ -52,6 +52,7 @@ def test_gradient_wrt_every_gain_matches_central_differences():
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_forward_mode_equals_reverse_mode():
     f = lambda v: gain_cost(_unflat(v))  # noqa: E731
     v = _flat(GAINS)
@@ -60,6 +61,7 @@ def test_forward_mode_equals_reverse_mode():
     np.testing.assert_allclose(fwd, rev, rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_checkpointed_gradient_equals_plain():
     f = lambda v, s: gain_cost(_unflat(v), settings=s)  # noqa: E731
     v = _flat(GAINS)
@@ -85,6 +87,7 @@ def test_gradient_wrt_scenario_and_initial_state_matches_differences():
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_grad_of_vmap_equals_vmap_of_grad():
     amps = jnp.array([[0.05, 0.05, 0.05], [0.2, 0.0, 0.1], [0.0, 0.15, 0.3]])
     settings = oj.SimSettings(T=2.0)

@@ -44,6 +44,7 @@ def test_the_laws_differ_and_no_adaptation_keeps_d_hat_at_zero():
     assert np.max(np.abs(out["blf"].z1 - out["no_adaptation"].z1)) > 1e-4
 
 
+@pytest.mark.slow
 def test_sampled_mode_takes_the_law_too():
     s = dict(T=T, dt=DT, mode="sampled", control_period=0.02)
     a = oj.simulate(scenario=SCENARIO, settings=oj.SimSettings(**s))[0]

@@ -58,6 +58,7 @@ def test_bad_distributions_are_refused_naming_the_field(bad, text):
     assert text in str(e.value)
 
 
+@pytest.mark.slow
 def test_inverse_cdf_draws_have_the_right_distributions():
     import jax.numpy as jnp
     from scipy import stats
@@ -84,6 +85,7 @@ def test_inverse_cdf_draws_have_the_right_distributions():
         assert stats.kstest(x[:, j], dist.cdf).pvalue > 1e-3, j
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_chunk_size_or_device_count():
     assert len(jax.devices()) >= 2, "the suite runs with two forced host devices (conftest)"
     mc = M.from_dict(CROSSING)
@@ -102,6 +104,7 @@ def test_results_do_not_depend_on_chunk_size_or_device_count():
     assert M.satisfaction(joined, 0.95) == M.satisfaction(one, 0.95)
 
 
+@pytest.mark.slow
 def test_run_writes_summary_samples_figures_and_manifest(tmp_path):
     mc = M.from_dict(CROSSING)
     result = M.run(mc, tmp_path, progress=False)
@@ -147,6 +150,7 @@ def test_failed_samples_count_as_violations_in_every_family():
     assert all(r["successes"] == 9 for r in sat.values())
 
 
+@pytest.mark.slow
 def test_each_sample_re_simulates_alone_and_the_estimate_matches_single_rollouts(tmp_path):
     mc = M.from_dict(CROSSING)
     M.run(mc, tmp_path, progress=False, plots=False)
@@ -215,6 +219,7 @@ trajectories = 0
     assert sa == json.loads((killed / "summary.json").read_text())["satisfaction"]
 
 
+@pytest.mark.slow
 def test_a_different_config_in_the_same_folder_is_refused(tmp_path):
     small = dict(CROSSING, sampling={"n": 10, "chunk_size": 8, "trajectories": 0})
     M.evaluate(M.from_dict(small), tmp_path, progress=False)
@@ -226,6 +231,7 @@ def test_a_different_config_in_the_same_folder_is_refused(tmp_path):
     assert len(more["index"]) == 20
 
 
+@pytest.mark.slow
 def test_cli_mc_and_export_sample(tmp_path):
     from tuning import cli
 

@@ -23,6 +23,7 @@ sys.path.pop(0)
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_cross_entropy_recovers_a_known_small_probability_with_few_rollouts():
     result = rare_validation.validate(seed=3)
     p_true, r = result["p_true"], result["estimate"]
@@ -35,6 +36,7 @@ def test_cross_entropy_recovers_a_known_small_probability_with_few_rollouts():
     assert r["n_rollouts"] < 10_000 and result["plain_mc_rollouts_for_same_error"] > 100 * r["n_rollouts"]
 
 
+@pytest.mark.slow
 def test_rare_table_runs_after_plain_monte_carlo(tmp_path):
     mc = M.from_dict(dict(rare_validation.CONFIG, rare={"enabled": True, "n_per_level": 200, "n_final": 400}))
     result = M.run(mc, tmp_path, progress=False, plots=False)

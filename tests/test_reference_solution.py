@@ -81,6 +81,7 @@ def test_other_scenarios_match_dop853(spec):
     assert np.abs(_state_grid(traj) - ref).max() <= 1e-8
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("integrator, order", [("rk4", 4.0), ("euler", 1.0)])
 def test_observed_order(integrator, order):
     # The transient of the paper's run (first 4 s), where the solution changes fastest.

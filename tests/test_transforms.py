@@ -35,6 +35,7 @@ def _take(batched, i):
     )
 
 
+@pytest.mark.slow
 def test_jit_equals_eager():
     traj_jit, s_jit = oj.simulate(settings=oj.SimSettings(T=0.1))
     with jax.disable_jit():
@@ -43,6 +44,7 @@ def test_jit_equals_eager():
     jtu.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14), s_jit, s_eager)
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop_of_single_runs():
     batch = _scenarios(5)
     run = jax.vmap(lambda s: oj.simulate(scenario=s, settings=SHORT), in_axes=(_axes(batch),))
@@ -53,6 +55,7 @@ def test_vmap_equals_loop_of_single_runs():
         jtu.tree_map(lambda a, b, i=i: np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14), sums, s)
 
 
+@pytest.mark.slow
 def test_summary_alone_equals_summary_with_trajectory():
     batch = _scenarios(3)
     f = jax.vmap(lambda s: oj.simulate(scenario=s, settings=SHORT, save_trajectory=False)[1], in_axes=(_axes(batch),))
@@ -60,6 +63,7 @@ def test_summary_alone_equals_summary_with_trajectory():
     jtu.tree_map(np.testing.assert_array_equal, f(batch), g(batch))
 
 
+@pytest.mark.slow
 def test_float32_agrees_with_float64():
     # float32 (explicitly): the whole 45 s paper run agrees with float64 to 1e-4 in every state.
     t64, s64 = oj.simulate(settings=oj.SimSettings(dtype="float64"))
@@ -71,6 +75,7 @@ def test_float32_agrees_with_float64():
     assert bool(s32.violated) == bool(s64.violated) is False
 
 
+@pytest.mark.slow
 def test_sampled_mode_converges_to_continuous_at_first_order():
     ref, _ = oj.simulate(settings=oj.SimSettings(T=5.0, dt=0.001))
     errs = []
@@ -83,6 +88,7 @@ def test_sampled_mode_converges_to_continuous_at_first_order():
     assert 1.6 < errs[0] / errs[1] < 2.4, errs
 
 
+@pytest.mark.slow
 def test_sampled_mode_at_period_dt_is_close_to_continuous():
     cont, _ = oj.simulate(settings=oj.SimSettings(T=10.0, dt=0.001))
     samp, _ = oj.simulate(settings=oj.SimSettings(T=10.0, dt=0.001, mode="sampled"))
@@ -118,6 +124,7 @@ def test_torque_limit_is_respected(mode):
     assert np.all(np.isfinite(np.asarray(traj.pose)))
 
 
+@pytest.mark.slow
 def test_fusion_boundaries_change_no_result_or_gradient():
     """`SimSettings.fusion_boundaries` only changes how XLA fuses the step: the same trajectory and
     summary (to rounding) with and without, under vmap and in both modes, and the same gradient."""

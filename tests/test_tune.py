@@ -45,6 +45,7 @@ def test_cvar_is_the_mean_of_the_worst_tail():
     assert float(C.cvar(x, 0.8)) == 8.5 and float(C.cvar(x, 0.0)) == 4.5
 
 
+@pytest.mark.slow
 def test_tuning_cost_gradient_matches_differences_and_forward_mode_with_crossing_samples():
     tuner = T.Tuner.from_dict(CROSSING)
     idx = np.arange(8, dtype=np.int32)
@@ -84,6 +85,7 @@ def _one_gain_problem(**tune):
     return T.Tuner.from_dict(d)
 
 
+@pytest.mark.slow
 def test_tuner_finds_a_known_optimum_of_one_gain(tmp_path):
     tuner = _one_gain_problem(steps=60, learning_rate=0.1, val_every=60)
     idx = tuner.train_indices(0)
@@ -195,6 +197,7 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
     _check_run_folder(tuner, tmp_path, result, steps=8, val_every=2)
 
 
+@pytest.mark.slow
 def test_bounds_and_risk_options():
     d = dict(
         CROSSING,

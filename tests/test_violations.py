@@ -31,6 +31,7 @@ def _numpy_first_exit(dt, n):
     return None
 
 
+@pytest.mark.slow
 def test_continuous_loop_stays_inside_but_discrete_loop_crosses():
     _, fine = oj.simulate(scenario=CROSSING, settings=oj.SimSettings(T=2.0, dt=0.001))
     assert not bool(fine.violated)
@@ -54,6 +55,7 @@ def test_crossing_sample_is_frozen_with_finite_outputs():
     assert not bool(np.asarray(traj.t[k - 1]) >= float(s.first_violation_time))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_gradients_finite_for_crossing_sample_and_its_batch_neighbours(dtype):
     settings = oj.SimSettings(T=2.0, dt=0.01, dtype=dtype)
