@@ -56,6 +56,22 @@ def load(path) -> _mc.MonteCarlo:
     return _mc.from_dict(d)
 
 
+def _improved(best: dict, exact, x, pwc, seeds, s) -> dict:
+    """The best point so far: `best`, or the batch's smallest exact margin if it is smaller, with
+    its components x, waveform, noise seed and unit coordinates."""
+    exact = np.asarray(exact)
+    i = int(np.argmin(exact))
+    if exact[i] >= best["margin"]:
+        return best
+    return {
+        "margin": float(exact[i]),
+        "x": np.asarray(x[i]),
+        "pwc": np.asarray(pwc[i]),
+        "noise_seed": int(np.asarray(seeds)[i]),
+        "s": np.asarray(s[i]),
+    }
+
+
 class Falsifier:
     """The searches of one scenario set: the compiled PGD step and forward margins of
     `tuning.falsify.objective`, on batches sharded over the devices."""
@@ -165,15 +181,7 @@ class Falsifier:
                 all_finite &= bool(np.all(np.asarray(finite)))
                 ever_violated |= np.asarray(violated)
                 used += self.starts * s.grad_cost
-                i = int(np.argmin(exact))
-                if exact[i] < best["margin"]:
-                    best = {
-                        "margin": float(exact[i]),
-                        "x": np.asarray(x[i]),
-                        "pwc": np.asarray(pwc[i]),
-                        "noise_seed": int(seeds[i]),
-                        "s": np.asarray(at.s[i]),
-                    }
+                best = _improved(best, exact, x, pwc, seeds, at.s)
                 curve.append((used, best["margin"]))
                 bar.set_postfix(best=f"{best['margin']:.4f}")
                 bar.update(1)
@@ -206,15 +214,7 @@ class Falsifier:
             exact = np.asarray(exact)
             violating += int(np.sum(np.asarray(violated)))
             used += chunk
-            i = int(np.argmin(exact))
-            if exact[i] < best["margin"]:
-                best = {
-                    "margin": float(exact[i]),
-                    "x": np.asarray(x[i]),
-                    "pwc": np.asarray(pwc[i]),
-                    "noise_seed": int(seeds[i]),
-                    "s": u[i],
-                }
+            best = _improved(best, exact, x, pwc, seeds, u)
             curve.append((used, best["margin"]))
         return {
             "best": best,

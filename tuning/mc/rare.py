@@ -58,26 +58,14 @@ def _log_weight(u, mu, sigma):
     return np.sum(-0.5 * u**2 + 0.5 * ((u - mu) / sigma) ** 2 + np.log(sigma), axis=1)
 
 
-def cross_entropy(
-    mc: MonteCarlo,
-    n_per_level: int = 1000,
-    rho: float = 0.1,
-    max_levels: int = 12,
-    n_final: int = 2000,
-    seed: int = 1,
-    confidence: float = 0.95,
-    adapt_sigma: bool = False,
-    sigma_min: float = 0.3,
-    evaluator: Evaluator | None = None,
-) -> dict:
-    """Estimate P(any constraint violated) for the scenario distribution of `mc` (`estimate` on the
-    config's sharded evaluator); the result also names the random components."""
+def cross_entropy(mc: MonteCarlo, evaluator: Evaluator | None = None, **options) -> dict:
+    """Estimate P(any constraint violated) for the scenario distribution of `mc`: `estimate` (with
+    its keyword `options`) on the config's sharded evaluator; the result also names the random
+    components."""
     if mc.space.dim == 0:
         raise ValueError("cross-entropy needs at least one random component in the config")
     ev = evaluator or Evaluator(mc)
-    out = estimate(
-        ev.summaries_at, mc.space.dim, n_per_level, rho, max_levels, n_final, seed, confidence, adapt_sigma, sigma_min
-    )
+    out = estimate(ev.summaries_at, mc.space.dim, **options)
     out["names"] = mc.space.names
     return out
 

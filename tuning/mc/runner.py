@@ -12,6 +12,7 @@ indices) is re-run with full trajectories for the envelope plots.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -86,10 +87,8 @@ def run(mc: MonteCarlo, out, devices=None, progress: bool = True, plots: bool = 
     if mc.rare.enabled:
         from tuning.mc import rare
 
-        r = mc.rare
-        result["rare_event"] = rare.cross_entropy(
-            mc, r.n_per_level, r.rho, r.max_levels, r.n_final, r.seed, s.confidence, evaluator=ev
-        )
+        options = {k: v for k, v in dataclasses.asdict(mc.rare).items() if k != "enabled"}
+        result["rare_event"] = rare.cross_entropy(mc, ev, confidence=s.confidence, **options)
     result["timing"] = {
         "wall_s": time.perf_counter() - t0,
         "evaluate_s": t_eval,

@@ -3,18 +3,10 @@ writes a self-contained report.
 
     result = run(from_dict(DEFAULT), "runs/study")   # or: omnijax study --out runs/study
 
-The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the parts are
-`tuning.study.parts`; the report is `tuning.study.report`. Parts, each in
-its own sub-folder of the output, each resumable (a finished part is not recomputed; the Monte Carlo
-chunks and the tuner's checkpoint resume within a part):
-
-  paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
-  mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
-  tune         gradient tuning from the paper's gains, certified on fresh samples (`tuning.tune`)
-  sweeps       Theorem 1's knobs: eps x gamma_d and k_a x k_b grids, each one vmapped batch
-  baselines    the quadratic-Lyapunov backstepping and the BLF law without adaptation (`sim.law`),
-               on the distribution and with its disturbances scaled up
-  saturation   P(satisfy) and tracking against the per-wheel torque limit
+The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the six parts are
+`tuning.study.parts` (its docstring lists them); the report is `tuning.study.report`. Each part runs
+in its own sub-folder of the output and is resumable: a finished part is not recomputed, and the
+Monte Carlo chunks and the tuner's checkpoint resume within a part.
 
 `scale` multiplies every sample count (not the tuner's steps): 0.01 for a smoke test, 100 for
 10^6 Monte Carlo samples on a GPU. Every number of the report comes from the run that wrote it.
