@@ -151,6 +151,7 @@ FIGSIZE = {
     "margin_histograms": (13, 3.4),
     "estimate_vs_n": (7, 4),
     "learning_curves": (14, 4),
+    "validation_curves": (11, 4),
     "budget_curves": (7, 4),
     "heatmaps": (11, 4.5),
     "baselines": (11, 4.2),

@@ -200,7 +200,8 @@ def test_learning_curves_show_loss_validation_terms_and_gains():
     steps = np.arange(1, 7)
     history = [
         {
-            "step": int(s),
+            "iteration": int(s),
+            "rollouts": 100.0 * s,
             "loss": 1.0 / s,
             "tracking": 0.5 / s,
             "barrier": 0.1 * s,
@@ -215,14 +216,14 @@ def test_learning_curves_show_loss_validation_terms_and_gains():
         }
         for s in steps
     ]
-    val = [(0, 1.2), (3, 0.5), (6, 0.3)]
-    fig = TP.learning_curves(history, val)
+    val = [(0, 1.2), (300, 0.5), (600, 0.3)]
+    fig = TP.learning_curves(history, val, "lbfgs")
     _size(fig, "learning_curves")
     loss_ax, terms_ax, gains_ax = fig.axes
     train, valid = loss_ax.get_lines()
-    np.testing.assert_array_equal(train.get_xdata(), steps)
+    np.testing.assert_array_equal(train.get_xdata(), 100.0 * steps)  # against the training rollouts
     np.testing.assert_allclose(train.get_ydata(), 1.0 / steps, rtol=1e-15)
-    np.testing.assert_array_equal(valid.get_xdata(), [0, 3, 6])
+    np.testing.assert_array_equal(valid.get_xdata(), [0, 300, 600])
     np.testing.assert_array_equal(valid.get_ydata(), [1.2, 0.5, 0.3])
     assert loss_ax.get_yscale() == "log" and _legend(loss_ax) == ["training loss", "validation cost"]
     drawn = [t for t in TERMS if t != "effort"]
@@ -233,7 +234,8 @@ def test_learning_curves_show_loss_validation_terms_and_gains():
     assert [ln.get_label() for ln in gains_ax.get_lines()] == gains
     for ln, name in zip(gains_ax.get_lines(), gains):
         np.testing.assert_array_equal(ln.get_ydata(), [r[name] for r in history])
-    assert gains_ax.get_ylabel() == "gain"
+    assert gains_ax.get_ylabel() == "gain" and loss_ax.get_title() == "method: lbfgs"
+    assert all(ax.get_xlabel() == "training rollouts" for ax in fig.axes)
     # No validation yet: the training curve alone.
     assert len(TP.learning_curves(history, []).axes[0].get_lines()[1].get_xdata()) == 0
 

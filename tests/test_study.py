@@ -27,7 +27,7 @@ FIGURES = {
     "mc/envelopes.png": "envelopes",
     "mc/margins_hist.png": "margin_histograms",
     "mc/estimate_vs_n.png": "estimate_vs_n",
-    "tune/learning_curves.png": "learning_curves",
+    "tune/validation.png": "validation_curves",
     "sweeps/sweep_eps_gamma.png": "heatmaps",
     "sweeps/sweep_ka_kb.png": "heatmaps",
     "baselines/baselines.png": "baselines",
@@ -40,7 +40,7 @@ def _tiny() -> dict:
     d = copy.deepcopy(study.DEFAULT)
     d["sim"]["T"] = 1.5
     d["sampling"].update(chunk_size=64, trajectories=4)
-    d["tune"].update(steps=2, batch=8, n_val=16, val_every=1)
+    d["tune"].update(budget=200, batch=4, n_train=4, n_val=16, validations=2, population=4)
     d["study"].update(
         n_mc=120,
         n_test=40,

@@ -1,9 +1,8 @@
-"""Gain tuning: gradients of the full cost, a known optimum, resume, held-out improvement."""
+"""Gain tuning: gradients of the full cost, every method on a known optimum, equal budgets counted
+by a wrapper, resume after a kill, held-out improvement on the shipped config."""
 
 import csv
-import itertools
 import json
-import types
 
 import jax
 import jax.numpy as jnp
@@ -11,13 +10,11 @@ import numpy as np
 import pytest
 
 from omnijax import config as OC
-from omnijax.controller import Gains
 from omnijax.schema import ConfigError
-from tests import helpers as H
 from tuning import io
 from tuning.tune import cost as C
 from tuning.tune import tuner as T
-from tuning.tune.params import gain_columns
+from tuning.tune.params import gain_columns, gains_from_columns
 from tuning.tune.report import comparison_table
 
 CROSSING = {
@@ -49,7 +46,7 @@ def test_cvar_is_the_mean_of_the_worst_tail():
 def test_tuning_cost_gradient_matches_differences_and_forward_mode_with_crossing_samples():
     tuner = T.Tuner.from_dict(CROSSING)
     idx = np.arange(8, dtype=np.int32)
-    theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains))
+    theta = jnp.asarray(tuner.theta0())
     value, aux, g_rev = tuner.value_and_grad(theta, idx, "reverse")
     assert 0 < int(aux["violating"]) < 8  # the batch holds barrier-crossing scenarios
     assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(g_rev)))
@@ -62,61 +59,136 @@ def test_tuning_cost_gradient_matches_differences_and_forward_mode_with_crossing
         e = jnp.zeros_like(theta).at[i].set(h)
         fd[i] = (float(f(theta + e)) - float(f(theta - e))) / (2 * h)
     np.testing.assert_allclose(g_rev, fd, rtol=1e-5, atol=1e-9)
+    # The population form scores several parameter vectors at once, each as the single form does.
+    many = tuner.evaluate_many(jnp.stack([theta, theta + 0.1]), idx)
+    np.testing.assert_allclose(many, [float(f(theta)), float(f(theta + 0.1))], rtol=1e-12)
 
 
-def _one_gain_problem(**tune):
-    d = {
-        "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
-        "sim": {"T": 3.0},
-        "sampling": {"n": 10},
-        "cost": {"tracking": 1.0, "barrier": 0.0, "effort": 0.02},
-        "tune": {
-            "params": ["kb"],
-            "tie_axes": True,
-            "fresh_batches": False,
-            "n_train": 4,
-            "batch": 4,
-            "n_val": 4,
-            "patience": 100,
-            "schedule": "constant",
-            **tune,
-        },
-    }
+# A one-gain problem (k_b tied over the axes) on four scenarios that every method sees at every
+# evaluation: its minimiser is found by a dense grid of the same cost.
+ONE_GAIN = {
+    "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
+    "sim": {"T": 3.0},
+    "sampling": {"n": 10},
+    "cost": {"tracking": 1.0, "barrier": 0.0, "effort": 0.02},
+    "tune": {"params": ["kb"], "tie_axes": True, "fresh_batches": False, "n_train": 4, "batch": 4, "n_val": 4,
+             "patience": 100, "schedule": "constant", "grad_cost": 5.0},
+}  # fmt: skip
+
+
+def _one_gain(**tune):
+    d = json.loads(json.dumps(ONE_GAIN))
+    d["tune"].update(tune)
     return T.Tuner.from_dict(d)
 
 
-@pytest.mark.slow
-def test_tuner_finds_a_known_optimum_of_one_gain(tmp_path):
-    tuner = _one_gain_problem(steps=60, learning_rate=0.1, val_every=60)
-    idx = tuner.train_indices(0)
-    # Dense 1-D sweep of log(kb): the optimum the tuner must find.
-    grid = np.linspace(np.log(0.3), np.log(8.0), 81)
-    sweep = jax.vmap(lambda t: tuner.evaluate(t[None], idx)[0])(jnp.asarray(grid))
-    k = int(np.argmin(np.asarray(sweep)))
+@pytest.fixture(scope="module")
+def one_gain_optimum():
+    tuner = _one_gain(method="lbfgs")
+    grid = np.linspace(np.log(0.3), np.log(8.0), 161)
+    sweep = np.asarray(tuner.evaluate_many(jnp.asarray(grid)[:, None], tuner.train_set()))
+    k = int(np.argmin(sweep))
     assert 0 < k < len(grid) - 1  # an interior optimum
+    return grid, sweep, k
+
+
+def _last_log_kb(result):
+    return np.log(result["last_gains"]["kb1"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "method, tune",
+    [("lbfgs", {"budget": 1500}), ("adam", {"budget": 1500, "learning_rate": 0.1})],
+)
+def test_each_gradient_method_lands_on_the_known_optimum(tmp_path, one_gain_optimum, method, tune):
+    grid, _, k = one_gain_optimum
+    tuner = _one_gain(method=method, **tune)
     result = tuner.run(tmp_path, progress=False, evaluate_test=False)
-    found = np.log(result["best_gains"]["kb1"])
-    assert abs(found - grid[k]) <= 2 * (grid[1] - grid[0])
-    assert result["best_gains"]["kb1"] == result["best_gains"]["kb2"] == result["best_gains"]["kb3"]
+    step = grid[1] - grid[0]
+    tolerance = {"lbfgs": 1, "adam": 3}[method] * step  # L-BFGS converges; Adam's constant step dithers
+    assert abs(_last_log_kb(result) - grid[k]) <= tolerance
+    assert result["last_gains"]["kb1"] == result["last_gains"]["kb2"] == result["last_gains"]["kb3"]
 
 
-def test_interrupted_run_resumes_to_the_same_gains(tmp_path):
-    a = _one_gain_problem(steps=6, learning_rate=0.2, val_every=2)
-    full = a.run(tmp_path / "full", progress=False, evaluate_test=False)
-    b = _one_gain_problem(steps=6, learning_rate=0.2, val_every=2)
-    part = b.run(tmp_path / "cut", progress=False, stop_after=3, evaluate_test=False)
-    assert not part["finished"] and part["steps"] == 3
-    c = _one_gain_problem(steps=6, learning_rate=0.2, val_every=2)
-    resumed = c.run(tmp_path / "cut", progress=False, evaluate_test=False)
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["cma", "random"])
+def test_the_derivative_free_methods_run_and_improve_on_the_start(tmp_path, one_gain_optimum, method):
+    _, sweep, k = one_gain_optimum
+    tuner = _one_gain(method=method, budget=400, population=4, sigma=0.5)
+    start = float(tuner.evaluate(tuner.theta0(), tuner.train_set())[0])
+    result = tuner.run(tmp_path, progress=False, evaluate_test=False)
+    last = float(tuner.evaluate(jnp.asarray([_last_log_kb(result)]), tuner.train_set())[0])
+    # Better than the start by at least half of what the grid's optimum gains on it.
+    assert start - last >= 0.5 * (start - sweep[k]) > 0
+    per_iteration = (4 + (method == "random")) * 4  # (the incumbent and) 4 candidates on 4 rows
+    assert result["iterations"] == 400 // per_iteration
+
+
+class _Counting:
+    """Counts every row the tuner's compiled functions evaluate (the test's own wrapper)."""
+
+    def __init__(self, tuner, monkeypatch):
+        self.forward = self.gradient = self.validation = 0
+        val = tuner.val_indices()
+        for name in ("evaluate", "evaluate_many", "value_and_grad"):
+            monkeypatch.setattr(T.Tuner, name, self._wrap(getattr(T.Tuner, name), name, val))
+
+    def _wrap(self, fn, name, val):
+        def wrapper(tuner, theta, indices, *args):
+            n = len(indices)
+            if name == "value_and_grad":
+                self.gradient += n
+            elif name == "evaluate_many":
+                self.forward += n * np.shape(theta)[0]
+            else:  # validation, and the forward half of the cost measurement
+                self.validation += n
+            return fn(tuner, theta, indices, *args)
+
+        return wrapper
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["lbfgs", "adam", "cma", "random"])
+def test_the_rollouts_each_method_reports_are_what_it_ran(tmp_path, monkeypatch, method):
+    tuner = _one_gain(method=method, budget=300, population=3, validations=3)
+    count = _Counting(tuner, monkeypatch)
+    result = tuner.run(tmp_path, progress=False, evaluate_test=False)
+    # What the method ran, plus what measuring the value-and-gradient's cost ran (reported apart).
+    extra = result["measurement"] or {"forward_rows": 0, "gradient_rows": 0}
+    assert result["gradient_rows"] + extra["gradient_rows"] == count.gradient
+    assert result["forward_rows"] == count.forward
+    assert result["validation_rows"] + extra["forward_rows"] == count.validation
+    assert result["rollouts"] == count.forward + 5.0 * (count.gradient - extra["gradient_rows"]) <= 300
+    if result["stopped_by"] == "budget":  # spent up to what one more evaluation would pass
+        per_evaluation = {"lbfgs": 5 * 4, "adam": 5 * 4, "cma": 3 * 4, "random": 4 * 4}[method]
+        assert result["rollouts"] > 300 - per_evaluation
+    else:  # only L-BFGS stops by itself, converged on this one-gain problem
+        assert (method, result["stopped_by"]) == ("lbfgs", "converged")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["lbfgs", "cma"])
+def test_a_killed_run_resumes_to_the_same_gains(tmp_path, method):
+    def tuner():
+        return _one_gain(method=method, budget=500, population=4, validations=4)
+
+    full = tuner().run(tmp_path / "full", progress=False, evaluate_test=False)
+    part = tuner().run(tmp_path / "cut", progress=False, stop_after=3, evaluate_test=False)
+    assert not part["finished"] and part["iterations"] == 3
+    resumed = tuner().run(tmp_path / "cut", progress=False, evaluate_test=False)
     assert resumed["finished"] and resumed["best_gains"] == full["best_gains"]
-    assert resumed["validation"] == full["validation"]
+    assert resumed["last_gains"] == full["last_gains"] and resumed["validation"] == full["validation"]
+    assert (resumed["forward_rows"], resumed["gradient_rows"]) == (full["forward_rows"], full["gradient_rows"])
     assert (tmp_path / "cut" / "gains.toml").read_text() == (tmp_path / "full" / "gains.toml").read_text()
-    _check_run_folder(a, tmp_path / "full", full, steps=6, val_every=2)
-    _check_run_folder(c, tmp_path / "cut", resumed, steps=6, val_every=2)
-    assert _log(tmp_path / "cut") == _log(tmp_path / "full")  # the resumed log is the uninterrupted one
-
-
-GAIN_COLUMNS = ["ka1", "ka2", "ka3", "kb1", "kb2", "kb3", "eps", "gamma_d"]
+    drop = ("wall_s",)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in _log(tmp_path / "cut")] == [
+        {k: v for k, v in r.items() if k not in drop} for r in _log(tmp_path / "full")
+    ]
+    _check_run_folder(tmp_path / "full", full)
+    # Another config in the same folder is refused, naming the key.
+    with pytest.raises(ConfigError, match=r"tune\.budget = 500 there, 600 now"):
+        _one_gain(method=method, budget=600, population=4, validations=4).run(tmp_path / "full", progress=False)
 
 
 def _log(folder):
@@ -124,47 +196,23 @@ def _log(folder):
         return list(csv.DictReader(f))
 
 
-def _gains_of(row):
-    return Gains(
-        ka=[float(row[f"ka{i}"]) for i in (1, 2, 3)],
-        kb=[float(row[f"kb{i}"]) for i in (1, 2, 3)],
-        eps=float(row["eps"]),
-        gamma_d=float(row["gamma_d"]),
-    )
-
-
-def _check_run_folder(tuner, folder, result, steps, val_every):
-    """What a finished run leaves on disk: summary.json is the result, log.csv one row per step with
-    the logged columns, gains.toml the best validated gains."""
+def _check_run_folder(folder, result):
+    """What a finished run leaves on disk: summary.json is the result, log.csv one row per iteration
+    with its rollouts, gains.toml the best validated gains, which are a logged iterate's."""
     assert io.read_json(folder / "summary.json") == json.loads(json.dumps(result))
     rows = _log(folder)
-    assert [int(r["step"]) for r in rows] == list(range(1, steps + 1))
-    names = list(rows[0])
-    assert names[:2] == ["step", "loss"] and names[-9:] == ["grad_norm", *GAIN_COLUMNS]
-    assert {"tracking", "barrier", "effort", "violating", "worst_margin"} <= set(names)
-    # Validation every val_every steps; the best gains are the logged gains of the best validated
-    # step (or the start's, if no step beat it).
-    val = result["validation"]
-    assert [s for s, _ in val] == list(range(0, steps + 1, val_every))
-    best_step, best_val = min(val, key=lambda v: v[1])
-    assert result["best_validation_cost"] == best_val
-    start = tuner.param.to_gains(tuner.theta0())
-    best = gain_columns(_gains_of(rows[best_step - 1]) if best_step else start)
-    assert result["best_gains"] == best
-    toml = OC.read_toml(folder / "gains.toml")
-    assert toml == {
-        "gains": {
-            "ka": [best["ka1"], best["ka2"], best["ka3"]],
-            "kb": [best["kb1"], best["kb2"], best["kb3"]],
-            "eps": best["eps"],
-            "gamma_d": best["gamma_d"],
-        }
-    }
-    # The logged loss of a step is the training cost at the gains before it, on that step's batch.
-    theta = [tuner.theta0()] + [jnp.asarray(tuner.param.from_gains(_gains_of(r))) for r in rows[:-1]]
-    for k in (0, steps - 1):
-        value, _ = tuner.evaluate(theta[k], tuner.train_indices(k))
-        np.testing.assert_allclose(float(rows[k]["loss"]), float(value), rtol=1e-9)
+    assert [int(r["iteration"]) for r in rows] == list(range(1, result["iterations"] + 1))
+    spent = [float(r["rollouts"]) for r in rows]
+    assert spent == sorted(spent) and spent[-1] == result["rollouts"]
+    validated = [(float(r["rollouts"]), float(r["validation"])) for r in rows if r["validation"]]
+    assert validated == [tuple(v) for v in result["validation"][1:]]
+    best = result["best_gains"]
+    if result["best_validation_cost"] < result["initial_validation_cost"]:
+        logged = [{k: float(r[k]) for k in best} for r in rows if r["validation"]]
+        assert best in logged
+    toml = OC.read_toml(folder / "gains.toml")["gains"]
+    assert gain_columns(gains_from_columns(best)) == best
+    assert toml == {k: (list(v) if isinstance(v, tuple) else v) for k, v in gains_from_columns(best)._asdict().items()}
 
 
 @pytest.mark.slow
@@ -176,41 +224,31 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
     with open(Path(__file__).parents[1] / "experiments" / "configs" / "tune_paper.toml", "rb") as f:
         d = tomllib.load(f)
     d["sim"]["T"] = 5.0
-    d["tune"].update(steps=8, batch=16, n_val=32, val_every=2, n_test=64, learning_rate=0.05)
+    d["tune"].update(budget=600, n_train=8, n_val=32, validations=3, n_test=64)
     tuner = T.Tuner.from_dict(d)
     result = tuner.run(tmp_path, progress=False)
-    assert result["finished"] and result["best_validation_cost"] < result["initial_validation_cost"]
-    train_end = result["train_index_range"][1]
-    val_lo, val_hi = result["validation_index_range"]
-    test_lo, test_hi = result["test"]["test_index_range"]
-    assert train_end <= val_lo < val_hi <= test_lo < test_hi  # disjoint: never the training samples
+    assert result["method"] == "lbfgs" and result["finished"]
+    assert result["best_validation_cost"] < result["initial_validation_cost"]
+    assert max(tuner.train_set()) < result["validation_index_range"][0]  # never a validation sample
+    test = result["test"]
+    assert test["test_index_range"][0] >= result["validation_index_range"][1]
     for label in ("initial", "tuned"):
-        s = result["test"][label]["satisfaction"]
+        s = test[label]["satisfaction"]
         assert s["n"] == 64 and s["clopper_pearson"][0] <= s["p_hat"] <= s["clopper_pearson"][1]
-    comparison = (tmp_path / "comparison.md").read_text()
-    assert "| tuned |" in comparison and comparison == comparison_table(result["test"]) + "\n"
-    assert "[gains]" in (tmp_path / "gains.toml").read_text()
-    H.assert_png(tmp_path / "learning_curves.png", "learning_curves")
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["gradient_mode"] == "reverse"
-    assert result["test"]["tuned"]["gains"] == result["best_gains"]
-    _check_run_folder(tuner, tmp_path, result, steps=8, val_every=2)
+    # The paired difference is the difference of the two means (the same samples).
+    diff = test["tuned"]["test_cost_minus_initial"]["mean"]
+    assert diff == pytest.approx(test["tuned"]["test_cost"]["mean"] - test["initial"]["test_cost"]["mean"], abs=1e-12)
+    assert (tmp_path / "comparison.md").read_text() == comparison_table(test) + "\n"
+    assert result["measured_grad_cost"] > 1.0 and result["rollouts_measured"] > 0
+    assert np.all(np.asarray(list(result["best_gains"].values())[:3]) < np.asarray(result["ka_limits"]))
 
 
 @pytest.mark.slow
 def test_bounds_and_risk_options():
-    d = dict(
-        CROSSING,
-        tune={
-            "params": ["kb", "eps"],
-            "tie_axes": True,
-            "bounds": {"kb": [0.5, 10.0]},
-            "risk": "cvar_cost",
-            "alpha": 0.5,
-        },
-    )
+    d = dict(CROSSING, tune={"params": ["kb", "eps"], "tie_axes": True, "bounds": {"kb": [0.5, 10.0]},
+                             "risk": "cvar_cost", "alpha": 0.5})  # fmt: skip
     tuner = T.Tuner.from_dict(d)
-    theta = jnp.asarray(tuner.param.from_gains(tuner.mc.cfg.controller.gains))
+    theta = jnp.asarray(tuner.theta0())
     assert theta.shape == (2,)
     gains = tuner.param.to_gains(theta)
     np.testing.assert_allclose(gains.kb, [2.0, 2.0, 2.0])
@@ -222,80 +260,17 @@ def test_bounds_and_risk_options():
     mean_tuner = T.Tuner.from_dict(dict(d, tune=dict(d["tune"], risk="mean")))
     mean, _ = mean_tuner.evaluate(theta, idx)
     assert float(cvar) > float(mean)  # the worst half costs more than the average
-    with pytest.raises(ConfigError, match=r"tune\.bounds\.kb"):
+    with pytest.raises(ConfigError, match=r"gains\.kb = \[2\.0\] must lie inside its tuning bounds"):
         T.Tuner.from_dict(dict(d, tune=dict(d["tune"], bounds={"kb": [3.0, 10.0]})))  # start outside
 
 
-class _QuadraticTuner:
-    """A stand-in `Tuner` for `tuning.tune.baseline.random_search` (duck-typed): theta is the start
-    gains themselves, the loss ||theta - star||^2 on any indices; every call of `evaluate` is recorded."""
-
-    dtype = jnp.float64
-
-    def __init__(self, start, star, batch=3, n_train=10):
-        self.star, self.batch, self.n_train = np.asarray(star, float), batch, n_train
-        self.param = types.SimpleNamespace(from_gains=lambda g: np.asarray(g, float))
-        self.mc = types.SimpleNamespace(cfg=types.SimpleNamespace(controller=types.SimpleNamespace(gains=start)))
-        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
-
-    def val_indices(self):
-        return np.arange(1000, 1008, dtype=np.int32)
-
-    def train_indices(self, step):
-        rng = np.random.default_rng(step)
-        return rng.choice(self.n_train, size=self.batch, replace=False).astype(np.int32)
-
-    def cost(self, theta):
-        return float(np.sum((np.asarray(theta) - self.star) ** 2))
-
-    def evaluate(self, theta, indices):
-        assert isinstance(theta, jax.Array) and theta.dtype == self.dtype
-        self.calls.append((np.asarray(theta), np.asarray(indices)))
-        return jnp.sum((theta - jnp.asarray(self.star)) ** 2), {}
-
-    def split_calls(self):
-        val = self.val_indices()
-        training = [(t, i) for t, i in self.calls if not np.array_equal(i, val)]
-        validation = [(t, i) for t, i in self.calls if np.array_equal(i, val)]
-        return training, validation
-
-
-@pytest.mark.parametrize("budget", [600, 615, 14])
-def test_random_search_spends_at_most_its_budget_and_reports_the_rollouts_it_evaluated(budget):
-    from tuning.tune.baseline import random_search
-
-    tuner = _QuadraticTuner(start=[0.0, 0.0], star=[1.0, -0.5])
-    r = random_search(tuner, budget, population=4, sigma=0.2, seed=3)
-    per_iteration = (4 + 1) * 3  # the incumbent and 4 candidates, on a batch of 3
-    training, validation = tuner.split_calls()
-    assert len(training) + len(validation) == len(tuner.calls)
-    used = sum(len(i) for _, i in training)
-    it = r["iterations"]
-    assert it == budget // per_iteration and used == it * per_iteration
-    assert used <= budget < used + per_iteration  # never over, and no affordable iteration left out
-    assert [x for x, _ in r["curve"]] == [k * per_iteration for k in range(it + 1)]  # rollouts: training only
-    # Iteration k scores the incumbent first, then its candidates, all on the step's minibatch k.
-    for k in range(it):
-        calls = training[k * 5 : (k + 1) * 5]
-        assert all(np.array_equal(i, tuner.train_indices(k)) for _, i in calls)
-        np.testing.assert_array_equal(calls[0][0], validation[k][0])
-    # One validation per curve point, at the incumbent, and the incumbent's cost never rises.
-    assert len(validation) == it + 1
-    costs = [y for _, y in r["curve"]]
-    np.testing.assert_allclose(costs, [tuner.cost(t) for t, _ in validation], rtol=1e-14)
-    assert all(b <= a for a, b in itertools.pairwise(costs))
-    assert r["curve"][0][1] == tuner.cost([0.0, 0.0])
-    np.testing.assert_array_equal(r["theta"], validation[-1][0])
-
-
-def test_random_search_moves_toward_the_known_minimiser_and_is_reproducible():
-    from tuning.tune.baseline import random_search
-
-    start, star = np.array([0.0, 0.0]), np.array([1.0, -0.5])
-    a = random_search(_QuadraticTuner(start, star), 600, population=4, sigma=0.2, seed=3)
-    distance = np.linalg.norm(np.asarray(a["theta"]) - star)
-    assert a["iterations"] == 40 and distance < 0.1  # from 1.12 away, by steps of sigma = 0.2 (0.018 here)
-    assert a["curve"][-1][1] < 0.01 * a["curve"][0][1]
-    b = random_search(_QuadraticTuner(start, star), 600, population=4, sigma=0.2, seed=3)
-    c = random_search(_QuadraticTuner(start, star), 600, population=4, sigma=0.2, seed=4)
-    assert a["theta"] == b["theta"] and a["curve"] == b["curve"] and a["theta"] != c["theta"]
+def test_k_a_is_bounded_by_its_feasibility_limits_and_a_user_bound_tightens_them():
+    tuner = T.Tuner.from_dict({**CROSSING, "tune": {"params": ["ka"]}})
+    (name, lo, hi), = tuner.param.bounds  # fmt: skip
+    assert name == "ka" and lo == (0.0, 0.0, 0.0)
+    np.testing.assert_allclose(hi, tuner.ka_limits * (1 - 1e-6))
+    far = tuner.param.to_gains(jnp.full(3, 40.0))
+    assert np.all(np.asarray(far.ka) < tuner.ka_limits)  # no parameter reaches an infeasible k_a
+    user = T.Tuner.from_dict({**CROSSING, "tune": {"params": ["ka"], "bounds": {"ka": [0.5, 1.6]}}})
+    (_, lo, hi), = user.param.bounds  # fmt: skip
+    assert lo == (0.5, 0.5, 0.5) and hi[0] == 1.6 and hi[2] == pytest.approx(min(1.6, tuner.ka_limits[2] * (1 - 1e-6)))

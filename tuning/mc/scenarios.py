@@ -33,9 +33,9 @@ import numpy as np
 
 from omnijax import config as _config
 from omnijax import disturbance as _disturbance
-from omnijax import reference as _reference
 from omnijax.scenario import Scenario
 from omnijax.schema import ConfigError, number
+from tuning.mc import start as _start
 
 U_MAX = 8.5
 KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4}
@@ -170,45 +170,26 @@ def _check_support(s: Sampled) -> None:
 def check_initial_support(cfg: _config.SimConfig, sampled: tuple[Sampled, ...]) -> None:
     """Refuse a sampled initial state whose error can leave the barrier (Theorem 1's precondition).
 
-    z1(0) = pose - x1d(0) is checked exactly on the support box. For z2(0) = twist - alpha1(0):
-    exact when the pose is not sampled; otherwise the bound |alpha1_xy| <= max ||w_xy|| over the box
-    of w = x1d'(0) - K_a z1(0) (conservative: a box it refuses may still be feasible).
+    Exact on the box of the initial state's supports (`tuning.mc.start`): |z1(0)| at its corners,
+    |z2(0)| = |twist - J(theta)^T (x1d'(0) - K_a z1(0))| over every pose, heading and twist of it.
     """
-    lo = {
-        "pose": np.asarray(cfg.scenario.initial.pose, float).copy(),
-        "twist": np.asarray(cfg.scenario.initial.twist, float).copy(),
-    }
-    hi = {k: v.copy() for k, v in lo.items()}
-    for s in sampled:
-        if s.section == "initial" and s.key in lo:
-            a, b = s.support()
-            lo[s.key][s.index], hi[s.key][s.index] = a, b
-    ref = _reference.evaluate(_reference.as_reference(cfg.reference), jnp.asarray(0.0))
-    pos, vel = np.asarray(ref.pos), np.asarray(ref.vel)
+    box = _start.of_config(cfg, sampled)
     k1, k2 = np.asarray(cfg.controller.barrier.k1, float), np.asarray(cfg.controller.barrier.k2, float)
-    ka = np.asarray(cfg.controller.gains.ka, float)
-    z1_lo, z1_hi = lo["pose"] - pos, hi["pose"] - pos
-    z1_max = np.maximum(np.abs(z1_lo), np.abs(z1_hi))
+    z1_max = np.asarray(_start.z1_extent(box))
     for i in np.nonzero(z1_max >= k1)[0]:
         raise ConfigError(
             f"initial.pose[{i}] can give |z1{i + 1}(0)| = {z1_max[i]:.6g} >= barrier.k1[{i}] = {k1[i]:.6g}: "
             "a sampled initial error must stay inside the barrier (Theorem 1's precondition)"
         )
-    if np.all(lo["pose"] == hi["pose"]):
-        cos0, sin0 = math.cos(lo["pose"][2]), math.sin(lo["pose"][2])
-        w = vel - ka * z1_lo
-        alpha_lo = alpha_hi = np.array([cos0 * w[0] + sin0 * w[1], -sin0 * w[0] + cos0 * w[1], w[2]])
-    else:
-        w_corner = [vel - ka * np.where(np.array(bits), z1_hi, z1_lo) for bits in np.ndindex(2, 2, 2)]
-        r = max(math.hypot(w[0], w[1]) for w in w_corner)
-        w2 = [w[2] for w in w_corner]
-        alpha_lo, alpha_hi = np.array([-r, -r, min(w2)]), np.array([r, r, max(w2)])
-    z2_max = np.maximum(np.abs(hi["twist"] - alpha_lo), np.abs(lo["twist"] - alpha_hi))
+    ka = np.asarray(cfg.controller.gains.ka, float)
+    z2_max = np.asarray(_start.z2_extent(box, ka))
     for i in np.nonzero(z2_max >= k2)[0]:
+        scale = _start.feasible_scale(box, ka, k2)
         raise ConfigError(
-            f"initial.twist[{i}] (with the sampled initial pose) can give |z2{i + 1}(0)| up to "
-            f"{z2_max[i]:.6g} >= barrier.k2[{i}] = {k2[i]:.6g}: a sampled initial error must stay "
-            "inside the barrier (Theorem 1's precondition)"
+            f"initial.twist[{i}] with the sampled initial pose and gains.ka = {ka.tolist()} can give "
+            f"|z2{i + 1}(0)| up to {z2_max[i]:.6g} >= barrier.k2[{i}] = {k2[i]:.6g}: a sampled initial error must "
+            f"stay inside the barrier (Theorem 1's precondition); over this box of initial states the largest feasible "
+            f"gains.ka is {scale:.4g} x the one given"
         )
 
 

@@ -71,15 +71,16 @@ DEFAULT = {
         "certify_beta": 0.001,
     },
     "cost": {"tracking": 1.0, "barrier": 0.01, "effort": 0.001, "delta": 0.05},
-    # k_a <= 1.7: z2(0) = -J^T (x_d'(0) - k_a z1(0)) stays inside the barrier k2 for every initial pose of
-    # the distribution (beyond, some starts are infeasible: the k_a x k_b sweep shows it).
+    # The tuner bounds k_a itself by the largest gains that keep every start of the initial-pose box
+    # inside the barriers (tuning.mc.start.ka_limits): no hand-set bound. 4800 training rollouts: the
+    # budget of 30 Adam steps of 32 samples at 5 rollouts per value-and-gradient.
     "tune": {
         "params": ["ka", "kb", "eps", "gamma_d"],
-        "bounds": {"ka": [0.3, 1.7]},
-        "steps": 30,
+        "budget": 4800,
         "batch": 32,
+        "n_train": 16,
         "n_val": 128,
-        "val_every": 5,
+        "validations": 10,
         "learning_rate": 0.05,
     },
     "study": {

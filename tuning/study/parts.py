@@ -11,6 +11,7 @@ saturation   P(satisfy) and tracking against the per-wheel torque limit
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -92,8 +93,24 @@ def part_mc(study: Study, out: Path, progress: bool) -> dict:
 
 
 def part_tune(study: Study, out: Path, progress: bool) -> dict:
+    """The default method from the paper's gains, CMA-ES beside it (into out/cma) on the same
+    problem and budget, and the three gain sets on the same fresh test samples."""
+    from tuning.tune import plots
+    from tuning.tune import report as _report
+    from tuning.tune.params import gains_from_columns
+
     tuner = Tuner.from_dict(study.tune_tables)
-    return tuner.run(out, progress=progress)
+    result = tuner.run(out, progress=progress, evaluate_test=False)
+    tuned = {"tuned": gains_from_columns(result["best_gains"])}
+    if tuner.settings.method != "cma":
+        peer = dataclasses.replace(tuner, settings=dataclasses.replace(tuner.settings, method="cma"))
+        result["cma"] = peer.run(out / "cma", progress=progress, evaluate_test=False)
+        tuned["cma"] = gains_from_columns(result["cma"]["best_gains"])
+    result["test"] = _report.compare_on_test_set(tuner, tuned)
+    io.write_text(out / "comparison.md", _report.comparison_table(result["test"]) + "\n")
+    runs = {tuner.settings.method: result, **({"cma": result["cma"]} if "cma" in result else {})}
+    io.save_figure(plots.validation_curves(runs), out / "validation.png")
+    return result
 
 
 def part_sweeps(study: Study, out: Path, progress: bool) -> dict:

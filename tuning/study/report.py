@@ -28,6 +28,9 @@ def _tmax(t) -> str:
     return "none" if t == "inf" or (isinstance(t, float) and math.isinf(t)) else f"{float(t):g} N m"
 
 
+_METHOD_NAMES = {"lbfgs": "L-BFGS", "adam": "Adam", "cma": "CMA-ES", "random": "random search"}
+
+
 def _baseline_label(law: str) -> str:
     return LAW_LABELS[law]
 
@@ -45,8 +48,11 @@ def headline(results: dict) -> str:
         )
     if "tune" in results and "test" in results["tune"]:
         test = results["tune"]["test"]
-        for label, name in (("initial", "BLF, paper's gains"), ("tuned", "BLF, tuned gains")):
-            r = test[label]
+        method = results["tune"].get("method", "adam")
+        names = {"initial": "BLF, paper's gains", "tuned": f"BLF, tuned gains ({_METHOD_NAMES.get(method, method)})"}
+        names["cma"] = "BLF, tuned gains (CMA-ES)"
+        for label in (k for k in test if k in names):
+            r, name = test[label], names[label]
             lines.append(
                 f"| {name} | fresh test samples | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |"
             )
@@ -189,29 +195,44 @@ def _tune(results: dict) -> list:
     """Part 3: the tuner's validation cost, and both gain sets on the fresh test samples."""
     out: list = []
     r = results["tune"]
+    runs = {r["method"]: r, **({"cma": r["cma"]} if "cma" in r else {})}
     out += [
         "## 3. Tuning from the paper's gains, certified on fresh samples",
         "",
-        f"{r['steps']} Adam steps ({r['gradient_mode']}-mode gradients through the simulator; see `configs/study_tune.toml`); "
-        f"validation cost {r['initial_validation_cost']:.5g} -> {r['best_validation_cost']:.5g}.",
+        f"The default method ({_METHOD_NAMES[r['method']]}) and CMA-ES on the same problem (see `configs/study_tune.toml`): "
+        f"the same parameterisation (log-gains, k_a below {', '.join(f'{v:.4g}' for v in r['ka_limits'])}, the largest "
+        "gains that keep every start of the initial-pose box inside the barriers), the same budget of training "
+        "rollouts (a value-and-gradient of one scenario counted as "
+        f"{r['grad_cost']:g} rollouts; measured here: {_measured(r)}), the same validation schedule.",
         "",
-        "![learning curves](tune/learning_curves.png)",
-        "",
+        "| method | iterations | training rollouts | wall time [s] | validation cost: start -> best |",
+        "|---|---|---|---|---|",
     ]
+    for m, run in runs.items():
+        out.append(
+            f"| {_METHOD_NAMES[m]} | {run['iterations']} | {run['rollouts']:.0f} | {run['wall_s']:.1f} "
+            f"| {run['initial_validation_cost']:.5g} -> {run['best_validation_cost']:.5g} |"
+        )
+    out += ["", "![validation cost against rollouts](tune/validation.png)", ""]
     if "test" in r:
         test = r["test"]
+        labels = [k for k in test if k != "test_index_range"]
         out += [comparison_table(test), ""]
-        out += ["| gain | paper | tuned |", "|---|---|---|"]
+        out += ["| gain | " + " | ".join(labels) + " |", "|---" * (len(labels) + 1) + "|"]
         for k in test["initial"]["gains"]:
-            out.append(f"| {k} | {test['initial']['gains'][k]:.4g} | {test['tuned']['gains'][k]:.4g} |")
-        out += [
-            "",
-            "Tuned gains: " + _cert(test["tuned"]["certificate"]),
-            "",
-            "Paper's gains, same samples: " + _cert(test["initial"]["certificate"]),
-            "",
-        ]
+            out.append(f"| {k} | " + " | ".join(f"{test[label]['gains'][k]:.4g}" for label in labels) + " |")
+        out.append("")
+        for label in labels[1:]:
+            d = test[label]["test_cost_minus_initial"]
+            out.append(f"Test cost of {label} minus the paper's: {d['mean']:+.4g} ± {d['se']:.2g} (paired std error).")
+            out += ["", f"{label.capitalize()} gains: " + _cert(test[label]["certificate"]), ""]
+        out += ["Paper's gains, same samples: " + _cert(test["initial"]["certificate"]), ""]
     return out
+
+
+def _measured(r: dict) -> str:
+    m = r.get("measured_grad_cost")
+    return "no gradients" if m is None else f"{m:.2f}"
 
 
 def _sweeps(results: dict) -> list:

@@ -1,16 +1,18 @@
-"""Gain tuning through the differentiable simulator.
+"""Gain tuning through the simulator.
 
 cost        the per-sample cost: tracking, a relaxed log-barrier on the BLF margins, effort
-params      theta <-> gains (log or bounded-sigmoid), which gains are tuned
-objective   the minibatch loss as a pure jitted function of theta, and its gradients
-tuner       `[tune]`, `TuneState` and `Tuner` (init / update / validate)
-loop        the run on disk: one checkpoint per step, resume, the outputs
-report      the start and tuned gains on fresh test samples
-baseline    random search over the same parameterisation (a derivative-free reference)
+params      theta <-> gains (log, or bounded-sigmoid), which gains are tuned
+objective   the loss of a batch of scenarios as a pure jitted function of theta, its gradients
+tuner       `[tune]` and `Tuner`: the problem every method solves, k_a's feasibility limits
+oracle      the one door of every evaluation: counted, budgeted, logged and replayed
+methods     L-BFGS (the default), Adam, CMA-ES and random search
+loop        the run on disk: validation, the best gains, resume, the outputs
+report      the start and the tuned gains on fresh test samples, with paired cost differences
+baseline    random search with the historical per-step interface (experiments/gradient_vs_random.py)
 plots       learning curves
 command     `omnijax tune`
 """
 
-from tuning.tune.tuner import TEST_OFFSET, VAL_OFFSET, Tuner, TuneSettings, TuneState
+from tuning.tune.tuner import METHODS, TEST_OFFSET, VAL_OFFSET, Tuner, TuneSettings
 
-__all__ = ["TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "TuneState", "Tuner"]
+__all__ = ["METHODS", "TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "Tuner"]

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 
 def add_parser(sub) -> None:
-    t = sub.add_parser("tune", help="tune the gains by gradient descent through the simulator")
+    t = sub.add_parser("tune", help="tune the gains through the simulator (L-BFGS by default; Adam, CMA-ES, random)")
     t.add_argument("--config", required=True, help="a Monte Carlo config with [tune] and [cost] tables")
     t.add_argument("--out", default="runs/tune", help="output folder; a rerun resumes (default: runs/tune)")
-    t.add_argument("--steps", type=int, help="optimiser steps (overrides [tune] steps)")
+    t.add_argument("--method", choices=["lbfgs", "adam", "cma", "random"], help="overrides [tune] method")
+    t.add_argument("--budget", type=int, help="training rollouts (overrides [tune] budget)")
+    t.add_argument("--seed", type=int, help="the method's and the training set's seed (overrides [tune] seed)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument(
         "--counterexample-rounds",
@@ -33,12 +35,16 @@ def command(args) -> int:
         return counterexample.command_rounds(
             args.config, args.out, args.counterexample_rounds, settings, not args.quiet, "tune --counterexample-rounds"
         )
-    tuner = Tuner.load(args.config, steps=args.steps)
+    tuner = Tuner.load(args.config, method=args.method, budget=args.budget, seed=args.seed)
     result = tuner.run(args.out, progress=not args.quiet)
+    measured = result["measured_grad_cost"]
     print(
-        f"gradient mode {result['gradient_mode']}; validation cost {result['initial_validation_cost']:.5g} -> "
-        f"{result['best_validation_cost']:.5g} after {result['steps']} steps"
+        f"{result['method']}: validation cost {result['initial_validation_cost']:.5g} -> "
+        f"{result['best_validation_cost']:.5g} in {result['iterations']} iterations"
         + (" (early stop)" if result["early_stopped"] else "")
+        + f"; {result['rollouts']:.0f} training rollouts at {result['grad_cost']:g} per value-and-gradient"
+        + ("" if measured is None else f", {result['rollouts_measured']:.0f} at the measured {measured:.2f}")
+        + f"; {result['wall_s']:.1f} s"
     )
     if "test" in result:
         print(report.comparison_table(result["test"]))

@@ -1,93 +1,174 @@
-"""The tuning run on disk: the loop over `Tuner.update`, one checkpoint per step, the outputs.
+"""The tuning run on disk: one method through the oracle, validation, the best gains, the outputs.
+
+Validation follows the budget, the same for every method: the start, then the first iterate at or
+past each of `validations` equal shares of the training budget, and the last iterate. The best
+validated iterate is the result; `patience` validations in a row without improvement end the run.
 
 Files in the run folder: `tune_state.json` (the config the folder belongs to, `tuning.io.claim`),
-`checkpoint.npz` (the `TuneState` and the loop's log, one atomic file), `log.csv`, `gains.toml`
-(the best gains on the validation set), `summary.json`, `manifest.json` and, once finished,
-`comparison.md` and `learning_curves.png` (the start and the tuned gains on fresh test samples).
+`checkpoint.npz` (the oracle's log of every evaluation and the rows so far, one atomic file,
+rewritten after every iteration), `log.csv` (one row per iteration), `gains.toml` (the best
+validated gains), `summary.json`, `manifest.json` and, once finished, `comparison.md` and
+`learning_curves.png` (the start and the tuned gains on fresh test samples).
 """
 
 from __future__ import annotations
 
+import math
+import time
 from pathlib import Path
 
-import jax.numpy as jnp
+import jax
+import numpy as np
 
 from tuning import io
+from tuning.tune import methods as _methods
 from tuning.tune import report as _report
+from tuning.tune.oracle import Budget, Oracle, Stop
 from tuning.tune.params import gain_columns, write_gains_toml
 
 CHECKPOINT = "checkpoint.npz"
 
 
-def _start(tuner, out: Path):
-    """(state, log) from the checkpoint in `out`, or a fresh start (which validates theta0 once)."""
-    theta0 = tuner.theta0()
-    path = out / CHECKPOINT
-    io.claim(out, "tune", tuner.guard_config(), empty=not path.exists())
-    loaded = io.load_checkpoint(path, tuner.init(theta0, 0.0))
-    if loaded is not None:
-        state, log = loaded
-        log["val_history"] = [tuple(v) for v in log["val_history"]]
-        return state, log
-    val0, _ = tuner.evaluate(theta0, tuner.val_indices())
-    log = {"history": [], "val_history": [(0, float(val0))], "mode": None, "mode_times": {}}
-    return tuner.init(theta0, val0), log
+class _Run:
+    """The bookkeeping of one run: validation schedule, best iterate, rows, checkpoints."""
+
+    def __init__(self, tuner, out: Path, log: list, base_wall: float, stop_after: int | None, bar):
+        self.tuner, self.out, self.bar, self.stop_after = tuner, out, bar, stop_after
+        self.base_wall = base_wall  # seconds of the earlier calls of this run
+        self.oracle = Oracle(tuner, log, self.on_iterate)
+        s = tuner.settings
+        self.marks = [s.budget * (k + 1) / s.validations for k in range(s.validations)]
+        self.rows: list[dict] = []
+        self.validation: list[tuple[float, float]] = []  # (training rollouts, validation loss)
+        self.best_theta: np.ndarray | None = None
+        self.best_val, self.bad = math.inf, 0
+        self.new_iterations = 0
+        self.t0 = time.perf_counter()
+
+    def validate(self, theta) -> float:
+        val = self.oracle.validate(theta)
+        self.validation.append((self.oracle.spent, val))
+        if val < self.best_val:
+            self.best_theta, self.best_val, self.bad = np.asarray(theta), val, 0
+        else:
+            self.bad += 1
+        return val
+
+    def on_iterate(self, theta, value: float, extra: dict) -> None:
+        o = self.oracle
+        due = bool(self.marks) and o.spent >= self.marks[0] * (1 - 1e-12)
+        while self.marks and o.spent >= self.marks[0] * (1 - 1e-12):
+            self.marks.pop(0)
+        val = self.validate(theta) if due else None
+        c = o.counts
+        row = {"iteration": c.iterations, "rollouts": o.spent, "forward_rows": c.forward_rows,
+               "gradient_rows": c.gradient_rows, "wall_s": self.wall_s(), "loss": value, "validation": val,
+               **extra, **gain_columns(self.tuner.param.to_gains(np.asarray(theta, np.float64)))}  # fmt: skip
+        self.rows.append(row)
+        self.last = theta
+        if not o.replaying:
+            self.new_iterations += 1
+            self.save()
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{value:.4g}", rollouts=f"{o.spent:.0f}")
+        if self.bad >= self.tuner.settings.patience:
+            raise Stop
+        if self.stop_after is not None and self.new_iterations >= self.stop_after:
+            raise Stop
+
+    def save(self) -> None:
+        meta = {"log": self.oracle.log, "wall_s": self.wall_s()}
+        io.save_checkpoint(self.out / CHECKPOINT, [], meta)
+
+    def wall_s(self) -> float:
+        return self.base_wall + time.perf_counter() - self.t0
+
+
+def measure_grad_cost(tuner, theta, indices, repeats: int = 3) -> dict:
+    """The measured counterpart of `[tune] grad_cost`: the wall time of one value-and-gradient over
+    that of one forward evaluation of the same samples, compiled, best of `repeats` each; with the
+    rows the measurement itself ran (outside the training budget)."""
+    times = []
+    for fn in (lambda: tuner.value_and_grad(theta, indices), lambda: tuner.evaluate(theta, indices)):
+        jax.block_until_ready(fn())
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            best = min(best, time.perf_counter() - t0)
+        times.append(best)
+    rows = (repeats + 1) * len(indices)
+    return {"grad_cost": times[0] / times[1], "gradient_rows": rows, "forward_rows": rows}
 
 
 def run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test: bool) -> dict:
-    """`Tuner.run`: tune from the checkpoint in `out` (or the start), then write the outputs."""
+    """`Tuner.run`: replay the log in `out`, run the method on, then write the outputs."""
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
+    path = out / CHECKPOINT
+    io.claim(out, "tune", tuner.guard_config(), empty=not path.exists())
+    loaded = io.load_checkpoint(path, [])
+    log, base_wall = (loaded[1]["log"], loaded[1]["wall_s"]) if loaded else ([], 0.0)
     s = tuner.settings
-    state, log = _start(tuner, out)
-    if log["mode"] is None:
-        log["mode"], log["mode_times"] = tuner.choose_gradient_mode(state.theta, tuner.train_indices(0))
-    done_here = 0
-    with tqdm(total=s.steps, initial=int(state.step), desc="tune", disable=not progress) as bar:
-        while int(state.step) < s.steps and int(state.bad) < s.patience:
-            if stop_after is not None and done_here >= stop_after:
-                break
-            state, row = tuner.update(state, log["mode"])
-            log["history"].append(row)
-            step = int(state.step)
-            if step % s.val_every == 0 or step == s.steps:
-                state, val = tuner.validate(state)
-                log["val_history"].append((step, val))
-            io.save_checkpoint(out / CHECKPOINT, state, log)
-            bar.set_postfix(loss=f"{row['loss']:.4g}", grad=f"{row['grad_norm']:.2g}", viol=int(row["violating"]))
-            bar.update(1)
-            done_here += 1
-    return _write(tuner, out, state, log, evaluate_test)
+    theta0 = np.asarray(tuner.theta0(), np.float64)
+    with tqdm(desc=f"tune ({s.method})", unit="it", disable=not progress) as bar:
+        r = _Run(tuner, out, log, base_wall, stop_after, bar)
+        r.last = theta0
+        r.validate(theta0)
+        finished, r.stopped_by = True, "converged"
+        try:
+            _methods.METHODS[s.method](r.oracle, tuner, theta0)
+        except Budget:
+            r.stopped_by = "budget"
+        except Stop:
+            finished = r.bad >= s.patience
+            r.stopped_by = "patience" if finished else "interrupted"
+        if finished and r.rows and r.rows[-1]["validation"] is None:  # the last iterate, validated
+            r.rows[-1]["validation"] = r.validate(r.last)
+        r.save()
+    return _write(tuner, out, r, finished, evaluate_test)
 
 
-def _write(tuner, out: Path, state, log: dict, evaluate_test: bool) -> dict:
-    s = tuner.settings
-    steps = int(state.step)
-    finished = steps >= s.steps or int(state.bad) >= s.patience
-    best = tuner.param.to_gains(jnp.asarray(state.best_theta))
-    last_train = max(int(tuner.train_indices(k).max()) for k in range(max(steps, 1)))
+def _write(tuner, out: Path, r: _Run, finished: bool, evaluate_test: bool) -> dict:
+    s, o = tuner.settings, r.oracle
+    idx = tuner.train_set() if s.method == "lbfgs" else tuner.train_indices(0)
+    measurement = measure_grad_cost(tuner, tuner.theta0(), idx) if o.counts.gradient_rows else None
+    measured = None if measurement is None else measurement["grad_cost"]
+    best = tuner.param.to_gains(np.asarray(r.best_theta, np.float64))
+    c = o.counts
     result = {
+        "method": s.method,
         "finished": finished,
-        "steps": steps,
-        "early_stopped": int(state.bad) >= s.patience,
-        "gradient_mode": log["mode"],
-        "gradient_mode_times_s": log["mode_times"],
-        "best_validation_cost": float(state.best_val),
-        "initial_validation_cost": log["val_history"][0][1],
-        "validation": log["val_history"],
+        "stopped_by": r.stopped_by,
+        "early_stopped": r.bad >= s.patience,
+        "iterations": c.iterations,
+        "budget": s.budget,
+        "rollouts": o.spent,
+        "forward_rows": c.forward_rows,
+        "gradient_rows": c.gradient_rows,
+        "validation_rows": c.validation_rows,
+        "grad_cost": s.grad_cost,
+        "measured_grad_cost": measured,
+        "measurement": measurement,
+        "rollouts_measured": c.forward_rows + (measured or 0.0) * c.gradient_rows,
+        "wall_s": r.wall_s(),
+        "best_validation_cost": r.best_val,
+        "initial_validation_cost": r.validation[0][1],
+        "validation": r.validation,
         "best_gains": gain_columns(best),
-        "train_index_range": [0, last_train + 1],
+        "last_gains": gain_columns(tuner.param.to_gains(np.asarray(r.last, np.float64))),
+        "ka_limits": tuner.ka_limits.tolist(),
         "validation_index_range": [int(tuner.val_indices()[0]), int(tuner.val_indices()[-1]) + 1],
     }
-    io.write_csv(out / "log.csv", log["history"])
+    io.write_csv(out / "log.csv", [{k: ("" if v is None else v) for k, v in row.items()} for row in r.rows])
     write_gains_toml(best, out / "gains.toml")
     if finished and evaluate_test:
-        result["test"] = _report.compare_on_test_set(tuner, best)
+        result["test"] = _report.compare_on_test_set(tuner, {"tuned": best})
         io.write_text(out / "comparison.md", _report.comparison_table(result["test"]) + "\n")
         from tuning.tune import plots
 
-        io.save_figure(plots.learning_curves(log["history"], log["val_history"]), out / "learning_curves.png")
+        io.save_figure(plots.learning_curves(r.rows, r.validation, s.method), out / "learning_curves.png")
     io.write_json(out / "summary.json", result)
     io.write_manifest(out, "tune", tuner.resolved(), seed=tuner.mc.sampling.seed)
     return result

@@ -27,7 +27,17 @@ from tuning.mc.scenarios import ScenarioSpace
 from tuning.tune import cost as _cost
 from tuning.tune.params import Parameterisation
 
-__all__ = ["TEST_OFFSET", "VAL_OFFSET", "Fixed", "Objective", "loss", "value_and_grad", "value_and_grad_forward"]
+__all__ = [
+    "TEST_OFFSET",
+    "VAL_OFFSET",
+    "Fixed",
+    "Objective",
+    "loss",
+    "population_loss",
+    "sample_costs",
+    "value_and_grad",
+    "value_and_grad_forward",
+]
 
 RISKS = ("mean", "cvar_cost", "cvar_margin")
 # Sample indices of the three sets, disjoint by construction: training < VAL_OFFSET <= validation
@@ -112,6 +122,26 @@ class Objective:
 def loss(objective: Objective, theta, problem, indices, extra=None):
     """(value, aux) of `Objective.value`, jitted."""
     return objective.value(theta, problem, indices, extra)
+
+
+@functools.partial(jax.jit, static_argnames="objective")
+def population_loss(objective: Objective, thetas, problem, indices, extra=None):
+    """The losses (G,) of G parameter vectors thetas (G, P) on the same samples: one vmapped batch
+    of G * n rollouts (what a population method evaluates per generation)."""
+    return jax.vmap(lambda t: objective.value(t, problem, indices, extra)[0])(thetas)
+
+
+@functools.partial(jax.jit, static_argnames="objective")
+def sample_costs(objective: Objective, thetas, problem, indices):
+    """The weighted cost of each sample (G, n) for G parameter vectors thetas (G, P): what the
+    test set's paired comparison of gain sets needs."""
+
+    def one(theta):
+        gains = objective.param.to_gains(theta)
+        integrals, _, _ = jax.vmap(objective.per_sample, in_axes=(None, None, 0))(problem, gains, indices)
+        return _cost.combine(integrals, objective.weights).total
+
+    return jax.vmap(one)(thetas)
 
 
 @functools.partial(jax.jit, static_argnames="objective")

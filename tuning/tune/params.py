@@ -17,7 +17,15 @@ from omnijax.controller import Gains
 from omnijax.schema import ConfigError, Real, Vector, fail
 from tuning import io
 
-__all__ = ["GAIN_NAMES", "Parameterisation", "gain_columns", "parse_bounds", "parse_params", "write_gains_toml"]
+__all__ = [
+    "GAIN_NAMES",
+    "Parameterisation",
+    "gain_columns",
+    "gains_from_columns",
+    "parse_bounds",
+    "parse_params",
+    "write_gains_toml",
+]
 
 GAIN_NAMES = ("ka", "kb", "eps", "gamma_d")
 _VECTOR = ("ka", "kb")
@@ -47,7 +55,10 @@ def parse_bounds(path, v):
 
 @dataclasses.dataclass(frozen=True)
 class Parameterisation:
-    """theta (P,) <-> Gains: which gains are tuned, tied across axes or not, and their bounds."""
+    """theta (P,) <-> Gains: which gains are tuned, tied across axes or not, and their bounds.
+
+    bounds: ((name, lo, hi), ...) with lo, hi floats or, for k_a and k_b, 3-tuples (one per axis);
+    a bounded gain is lo + (hi - lo) sigmoid(theta), an unbounded one exp(theta)."""
 
     base: tuple  # the untuned gains, as floats: (ka (3,), kb (3,), eps, gamma_d)
     params: tuple
@@ -73,10 +84,11 @@ class Parameterisation:
     def sizes(self):
         return [(3 if (p in _VECTOR and not self.tie_axes) else 1) for p in self.params]
 
-    def _bound(self, name):
+    def _bound(self, name, size):
+        """(lo, hi) of a bounded gain, each shape=(size,) as floats, or None (log parameter)."""
         for b in self.bounds:
             if b[0] == name:
-                return b[1], b[2]
+                return tuple(np.broadcast_to(np.asarray(x, float), (size,)) for x in b[1:])
         return None
 
     def to_gains(self, theta) -> Gains:
@@ -85,13 +97,13 @@ class Parameterisation:
         for name, size in zip(self.params, self.sizes()):
             t = theta[i : i + size]
             i += size
-            b = self._bound(name)
-            g = jnp.exp(t) if b is None else b[0] + (b[1] - b[0]) * jax.nn.sigmoid(t)
-            if name in _VECTOR:
-                g = jnp.broadcast_to(g, (3,))
+            b = self._bound(name, size)
+            if b is None:
+                g = jnp.exp(t)
             else:
-                g = g[0]
-            values[name] = g
+                lo, hi = (jnp.asarray(x, theta.dtype) for x in b)
+                g = lo + (hi - lo) * jax.nn.sigmoid(t)
+            values[name] = jnp.broadcast_to(g, (3,)) if name in _VECTOR else g[0]
         return Gains(**values)
 
     def from_gains(self, gains: Gains) -> np.ndarray:
@@ -102,16 +114,18 @@ class Parameterisation:
                 if not np.allclose(v, v[0]):
                     raise ConfigError(f"tune.tie_axes = true needs equal components of gains.{name}, got {v.tolist()}")
                 v = v[:1]
-            b = self._bound(name)
+            b = self._bound(name, size)
             if b is None:
                 out.append(np.log(v))
-            else:
-                if np.any(v <= b[0]) or np.any(v >= b[1]):
-                    raise ConfigError(
-                        f"gains.{name} = {v.tolist()} must lie inside tune.bounds.{name} = {[b[0], b[1]]}"
-                    )
-                p = (v - b[0]) / (b[1] - b[0])
-                out.append(np.log(p / (1 - p)))
+                continue
+            lo, hi = b
+            if np.any(v <= lo) or np.any(v >= hi):
+                raise ConfigError(
+                    f"gains.{name} = {v.tolist()} must lie inside its tuning bounds ({lo.tolist()}, {hi.tolist()})"
+                    " (tune.bounds, and for ka the feasibility limits of the initial-state box)"
+                )
+            p = (v - lo) / (hi - lo)
+            out.append(np.log(p / (1 - p)))
         return np.concatenate(out)
 
 
@@ -125,6 +139,16 @@ def gain_columns(gains: Gains) -> dict:
         else:
             out.update({f"{name}{i + 1}": float(x) for i, x in enumerate(v)})
     return out
+
+
+def gains_from_columns(columns: dict) -> Gains:
+    """The inverse of `gain_columns`."""
+    return Gains(
+        ka=tuple(columns[f"ka{i}"] for i in (1, 2, 3)),
+        kb=tuple(columns[f"kb{i}"] for i in (1, 2, 3)),
+        eps=columns["eps"],
+        gamma_d=columns["gamma_d"],
+    )
 
 
 def write_gains_toml(gains: Gains, path) -> None:

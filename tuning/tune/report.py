@@ -1,48 +1,71 @@
-"""The tuner's verdict: the start and the tuned gains on the same fresh test samples."""
+"""The tuner's verdict: the start and the tuned gain sets on the same fresh test samples.
+
+Each gain set gets the outcome of `tuning.mc.outcome` (P(all constraints hold) with intervals and a
+certificate, tracking, torque) and its tuning cost on every test sample; since the samples are the
+same for every gain set, a difference of costs is judged by the paired standard error (the
+standard deviation of the per-sample differences over sqrt(n)).
+"""
 
 from __future__ import annotations
 
+import math
+
+import jax.numpy as jnp
 import numpy as np
 
 from omnijax.controller import Gains
 from tuning import mc as _mc
+from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET
 from tuning.tune.params import gain_columns
 
 __all__ = ["compare_on_test_set", "comparison_table"]
 
 
-def compare_on_test_set(tuner, tuned: Gains) -> dict:
-    """The config's (start) gains and `tuned` on the same n_test samples from TEST_OFFSET on, as one
-    compiled, sharded batch: each row `tuning.mc.outcome` with a certificate, and the gains."""
+def _mean_se(x: np.ndarray) -> dict:
+    return {"mean": float(np.mean(x)), "se": float(np.std(x, ddof=1) / math.sqrt(len(x))) if len(x) > 1 else 0.0}
+
+
+def compare_on_test_set(tuner, tuned: dict[str, Gains]) -> dict:
+    """The config's (start) gains, "initial", and each labelled gain set of `tuned` on the same
+    n_test samples from TEST_OFFSET on, as one compiled, sharded batch each for the outcomes and the
+    costs. Every row: the gains, `tuning.mc.outcome` with a certificate, the test cost (mean and
+    standard error) and, for the tuned sets, the paired difference of cost from the start's."""
     mc = tuner.mc
-    labelled = (("initial", mc.cfg.controller.gains), ("tuned", tuned))
+    labelled = [("initial", mc.cfg.controller.gains), *tuned.items()]
     controllers = [mc.cfg.controller._replace(gains=Gains(*(np.asarray(x, float) for x in g))) for _, g in labelled]
     n_test = tuner.settings.n_test
     batch = _mc.Evaluator(mc).summaries_for(_mc.stack_controllers(controllers), TEST_OFFSET, n_test)
+    thetas = jnp.asarray(np.stack([tuner.param.from_gains(g) for _, g in labelled]), tuner.dtype)
+    idx = jnp.arange(TEST_OFFSET, TEST_OFFSET + n_test, dtype=jnp.int32)
+    costs = np.asarray(_objective.sample_costs(tuner.objective, thetas, tuner.problem, idx), np.float64)
     certify = (mc.sampling.certify_eps, mc.sampling.certify_beta)
     rows: dict = {}
     for i, (label, gains) in enumerate(labelled):
         one = {k: v[i] for k, v in batch.items()}
         rows[label] = {"gains": gain_columns(gains), **_mc.outcome(one, mc.sampling.confidence, certify)}
+        rows[label]["test_cost"] = _mean_se(costs[i])
+        if i:
+            rows[label]["test_cost_minus_initial"] = _mean_se(costs[i] - costs[0])
     rows["test_index_range"] = [TEST_OFFSET, TEST_OFFSET + n_test]
     return rows
 
 
 def comparison_table(test: dict) -> str:
-    """Markdown: initial vs tuned gains on the test set."""
+    """Markdown: the start and the tuned gain sets on the test set, one row each."""
     lines = [
-        "| gains | mean RMS position error [m] | p95 RMS position error [m] | mean peak torque [N m] "
-        "| P(all constraints hold) | Clopper-Pearson 95 % |",
-        "|---|---|---|---|---|---|",
+        "| gains | mean test cost (± std error) | mean RMS position error [m] | p95 RMS position error [m] "
+        "| mean peak torque [N m] | P(all constraints hold) | Clopper-Pearson 95 % |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for label in ("initial", "tuned"):
-        r = test[label]
-        sat = r["satisfaction"]
+    for label, r in test.items():
+        if label == "test_index_range":
+            continue
+        sat, cost = r["satisfaction"], r["test_cost"]
         cp = sat["clopper_pearson"]
         lines.append(
-            f"| {label} | {r['rms_position_error_mean']:.4g} | {r['rms_position_error_p95']:.4g} | "
-            f"{r['peak_torque_mean']:.3g} | {sat['p_hat']:.4f} ({sat['successes']}/{sat['n']}) "
-            f"| [{cp[0]:.4f}, {cp[1]:.4f}] |"
+            f"| {label} | {cost['mean']:.4g} ± {cost['se']:.2g} | {r['rms_position_error_mean']:.4g} "
+            f"| {r['rms_position_error_p95']:.4g} | {r['peak_torque_mean']:.3g} "
+            f"| {sat['p_hat']:.4f} ({sat['successes']}/{sat['n']}) | [{cp[0]:.4f}, {cp[1]:.4f}] |"
         )
     return "\n".join(lines)

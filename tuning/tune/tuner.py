@@ -1,15 +1,17 @@
-"""Gradient-based gain tuning with optax through the vmapped simulator.
+"""Gain tuning through the vmapped simulator: the `[tune]` table and the `Tuner` problem.
 
     tuner = Tuner.from_dict(config)        # a Monte Carlo config plus [tune] and [cost] tables
-    result = tuner.run("runs/tune")        # checkpoints every step; a rerun resumes
+    result = tuner.run("runs/tune")        # logs every evaluation; a rerun resumes
 
-Each step draws a minibatch of scenarios from the config's distribution (fresh every step, or from
-a fixed training set), evaluates the cost of `tuning.tune.objective` by one vmapped rollout with
-the running cost integrated inside the scan, and takes an optax step (Adam with gradient clipping
-and a cosine schedule by default). Scenario indices are disjoint by construction: training samples
-use indices < VAL_OFFSET, validation samples [VAL_OFFSET, TEST_OFFSET), the final test set
->= TEST_OFFSET, so the reported satisfaction probabilities are estimated on samples the tuner never
-saw. The loop's state is a `TuneState` pytree (optax style), saved after every step as one file.
+The objective is the cost of `tuning.tune.objective` averaged over scenarios of the config's
+distribution; `[tune] method` chooses who minimises it (`tuning.tune.methods`): L-BFGS on a fixed
+training set (a sample-average approximation: the same scenarios at every evaluation, so that a
+line search compares like with like), Adam on minibatches, CMA-ES or random search. Every method
+sees the same parameterisation (`tuning.tune.params`: log-gains; k_a bounded by the largest gains
+that keep every start of the initial-state box inside the barriers, `tuning.mc.start`), the same
+budget of training rollouts, the same validation schedule and the same fresh test set. Scenario
+indices are disjoint by construction: training samples < VAL_OFFSET <= validation < TEST_OFFSET
+<= test, so the reported probabilities are estimated on samples the tuner never saw.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import dataclasses
 import functools
 import time
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,64 +30,64 @@ import optax
 from omnijax import config as _config
 from omnijax import schema
 from omnijax.schema import field
-from tuning import io, optim
+from omnijax.settings import SimSettings
+from tuning import io
 from tuning import mc as _mc
+from tuning.mc import start as _start
 from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
 from tuning.tune import cost as _cost
 from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET, VAL_OFFSET
-from tuning.tune.params import GAIN_NAMES, Parameterisation, gain_columns, parse_bounds, parse_params
+from tuning.tune.params import GAIN_NAMES, Parameterisation, parse_bounds, parse_params
 
-__all__ = ["TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "TuneState", "Tuner"]
+__all__ = ["METHODS", "TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "Tuner"]
+
+METHODS = ("lbfgs", "adam", "cma", "random")
+SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * SEED_BLOCK)
+MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 
 
 @dataclasses.dataclass(frozen=True)
 class TuneSettings:
-    """The `[tune]` table (see docs/configs.md for each key)."""
+    """The `[tune]` table (docs/configs.md says what each key does)."""
 
+    method: str = field("lbfgs", schema.Choice(METHODS))
     params: tuple = field(GAIN_NAMES, parse_params)
     tie_axes: bool = field(False, schema.Boolean())
     bounds: tuple = field((), parse_bounds)  # ((name, lo, hi), ...)
-    steps: int = field(50, schema.Integer(lo=1))
-    batch: int = field(64, schema.Integer(lo=1))
+    budget: int = field(4800, schema.Integer(lo=1))  # training rollouts, forward-equivalent
+    grad_cost: float = field(5.0, schema.Real(lo=0.0))  # rollouts one value-and-gradient row counts for
+    batch: int = field(32, schema.Integer(lo=1))
     fresh_batches: bool = field(True, schema.Boolean())
-    n_train: int = field(256, schema.Integer(lo=1))
-    n_val: int = field(256, schema.Integer(lo=1))
-    val_every: int = field(5, schema.Integer(lo=1))
+    n_train: int = field(16, schema.Integer(lo=1))
+    n_val: int = field(128, schema.Integer(lo=1))
+    validations: int = field(10, schema.Integer(lo=1))
     patience: int = field(4, schema.Integer(lo=1))
+    seed: int = field(0, schema.Integer(lo=0, hi=MAX_SEED))
     learning_rate: float = field(0.05, schema.POSITIVE)
     clip_norm: float = field(1.0, schema.POSITIVE)
     schedule: str = field("cosine", schema.Choice(("cosine", "constant")))
+    population: int = field(10, schema.Integer(lo=2))
+    sigma: float = field(0.3, schema.POSITIVE)
     risk: str = field("mean", schema.Choice(_objective.RISKS))
     alpha: float = field(0.9, schema.Real(lo=0.0, strict=False, hi=1.0))
     margin_weight: float = field(1.0, schema.NONNEGATIVE)  # of CVaR of -min margin (risk = "cvar_margin")
-    gradient: str = field("reverse", schema.Choice(("reverse", "forward", "auto")))
+    gradient: str = field("forward", schema.Choice(("forward", "reverse", "auto")))
     n_test: int = field(1000, schema.Integer(lo=1))
-
-
-class TuneState(NamedTuple):
-    """The tuning loop's state after `step` steps (a pytree: checkpointed as one file)."""
-
-    step: Any  # shape=(), int32: optimiser steps taken
-    theta: Any  # shape=(P,): the parameters now
-    opt_state: Any  # the optimiser's state (an optax pytree)
-    best_theta: Any  # shape=(P,): the parameters of the best validation cost so far
-    best_val: Any  # shape=(): that cost
-    bad: Any  # shape=(), int32: validations in a row without improvement
 
 
 @dataclasses.dataclass(frozen=True)
 class Tuner:
     """A tuning problem: the Monte Carlo config (scenarios, simulation, start gains), `[tune]`,
-    `[cost]`, and optionally fixed counterexample scenarios averaged into every minibatch."""
+    `[cost]`, and optionally fixed counterexample scenarios averaged into every evaluation."""
 
     mc: _mc.MonteCarlo
     settings: TuneSettings
     weights: _cost.CostWeights
-    optimizer: optax.GradientTransformation | None = None
+    optimizer: optax.GradientTransformation | None = None  # Adam's, by default (method = "adam")
     fixed: _objective.Fixed | None = None
-    sim: Any = None  # SimSettings of the rollouts (default: the config's, with jax.checkpoint on)
+    sim: SimSettings | None = None  # SimSettings of the rollouts (default: the config's, with jax.checkpoint on)
 
     def __post_init__(self):
         if self.fixed is not None and self.settings.risk != "mean":
@@ -114,9 +115,32 @@ class Tuner:
         return jnp.dtype(self.mc.cfg.settings.dtype)
 
     @functools.cached_property
+    def ka_limits(self) -> np.ndarray:
+        """The largest k_a (per axis, shape=(3,)) that keeps every start of the config's initial-state
+        box inside the z2 barrier (`tuning.mc.start.ka_limits`): the upper bound of the tuned k_a."""
+        cfg = self.mc.cfg
+        box = _start.of_config(cfg, self.mc.space.sampled)
+        return _start.ka_limits(box, np.asarray(cfg.controller.barrier.k2, float))
+
+    @functools.cached_property
     def param(self) -> Parameterisation:
+        """The parameterisation: `[tune] bounds`, and k_a below its feasibility limits (strictly:
+        a gain on the limit would put a start on the barrier)."""
         s = self.settings
-        return Parameterisation.of(self.mc.cfg.controller.gains, s.params, s.tie_axes, s.bounds)
+        bounds = [b for b in s.bounds if b[0] != "ka"]
+        if "ka" in s.params:
+            limit = self.ka_limits * (1.0 - 1e-6)
+            if s.tie_axes:
+                limit = np.full(3, limit.min())
+            lo, hi = np.zeros(3), limit
+            for name, user_lo, user_hi in s.bounds:
+                if name == "ka":
+                    lo, hi = np.full(3, user_lo), np.minimum(hi, user_hi)
+            if s.tie_axes:
+                bounds.append(("ka", float(lo[0]), float(hi[0])))
+            else:
+                bounds.append(("ka", tuple(lo.tolist()), tuple(hi.tolist())))
+        return Parameterisation.of(self.mc.cfg.controller.gains, s.params, s.tie_axes, tuple(bounds))
 
     @functools.cached_property
     def objective(self) -> _objective.Objective:
@@ -136,71 +160,59 @@ class Tuner:
 
     def evaluate(self, theta, indices):
         """(loss, aux) of the samples `indices` at theta (no gradient)."""
-        return _objective.loss(self.objective, theta, self.problem, jnp.asarray(indices), self.fixed)
+        return _objective.loss(
+            self.objective, jnp.asarray(theta, self.dtype), self.problem, jnp.asarray(indices), self.fixed
+        )
 
-    def value_and_grad(self, theta, indices, mode: str = "reverse"):
-        """(loss, aux, gradient) at theta on the samples `indices`; mode "reverse" or "forward"."""
+    def evaluate_many(self, thetas, indices):
+        """The losses (G,) of G parameter vectors thetas (G, P) on the same samples, one batch."""
+        thetas = jnp.asarray(thetas, self.dtype)
+        return _objective.population_loss(self.objective, thetas, self.problem, jnp.asarray(indices), self.fixed)
+
+    def value_and_grad(self, theta, indices, mode: str | None = None):
+        """(loss, aux, gradient) at theta on the samples `indices`; mode "forward" or "reverse"
+        (default `[tune] gradient`; "auto" means forward here, `choose_gradient_mode` measures)."""
+        mode = mode or ("forward" if self.settings.gradient == "auto" else self.settings.gradient)
         fn = _objective.GRADIENTS[mode]
-        return fn(self.objective, theta, self.problem, jnp.asarray(indices), self.fixed)
+        return fn(self.objective, jnp.asarray(theta, self.dtype), self.problem, jnp.asarray(indices), self.fixed)
 
     # -- indices ----------------------------------------------------------------------------------
 
     def train_indices(self, step: int) -> np.ndarray:
+        """The minibatch of step `step` (Adam, CMA-ES, random search): `batch` fresh samples, or a
+        subset of the fixed training set (fresh_batches = false)."""
         s = self.settings
+        base = s.seed * SEED_BLOCK
         if s.fresh_batches:
-            start = (step * s.batch) % (VAL_OFFSET - s.batch)
-            return np.arange(start, start + s.batch, dtype=np.int32)
-        rng = np.random.default_rng([self.mc.sampling.seed, step])
-        return rng.choice(s.n_train, size=min(s.batch, s.n_train), replace=False).astype(np.int32)
+            start = (step * s.batch) % (SEED_BLOCK - s.batch)
+            return np.arange(base + start, base + start + s.batch, dtype=np.int32)
+        rng = np.random.default_rng([self.mc.sampling.seed, s.seed, step])
+        return (base + rng.choice(s.n_train, size=min(s.batch, s.n_train), replace=False)).astype(np.int32)
+
+    def train_set(self) -> np.ndarray:
+        """The fixed training set (L-BFGS): the first n_train samples of the seed's block."""
+        base = self.settings.seed * SEED_BLOCK
+        return np.arange(base, base + self.settings.n_train, dtype=np.int32)
 
     def val_indices(self) -> np.ndarray:
         return np.arange(VAL_OFFSET, VAL_OFFSET + self.settings.n_val, dtype=np.int32)
 
-    # -- the optimiser ----------------------------------------------------------------------------
+    # -- what the methods need --------------------------------------------------------------------
 
-    def make_optimizer(self) -> optax.GradientTransformation:
+    def make_optimizer(self, steps: int) -> optax.GradientTransformation:
+        """Adam with gradient clipping and (schedule = "cosine") a cosine decay over `steps`."""
         if self.optimizer is not None:
             return self.optimizer
         s = self.settings
         lr = (
-            optax.cosine_decay_schedule(s.learning_rate, s.steps, alpha=0.1)
+            optax.cosine_decay_schedule(s.learning_rate, steps, alpha=0.1)
             if s.schedule == "cosine"
             else s.learning_rate
         )
         return optax.chain(optax.clip_by_global_norm(s.clip_norm), optax.adam(lr))
 
-    def init(self, theta, val) -> TuneState:
-        """The state before the first step, at theta with validation cost `val`."""
-        zero = jnp.zeros((), jnp.int32)
-        return TuneState(zero, theta, self.make_optimizer().init(theta), theta, jnp.asarray(val, self.dtype), zero)
-
-    def update(self, state: TuneState, mode: str) -> tuple[TuneState, dict]:
-        """One optimiser step on the step's minibatch: (new state, the step's log row)."""
-        step = int(state.step)
-        value, aux, grad = self.value_and_grad(state.theta, self.train_indices(step), mode)
-        grad = jnp.where(jnp.isfinite(grad), grad, 0.0)  # never a NaN step (none expected)
-        updates, opt_state = optim.update(self.make_optimizer(), grad, state.opt_state, state.theta)
-        theta = optax.apply_updates(state.theta, updates)
-        row = {
-            "step": step + 1,
-            "loss": float(value),
-            **{k: float(v) for k, v in aux.items()},
-            "grad_norm": float(optax.tree.norm(grad)),
-            **gain_columns(self.param.to_gains(theta)),
-        }
-        return state._replace(step=state.step + 1, theta=theta, opt_state=opt_state), row
-
-    def validate(self, state: TuneState) -> tuple[TuneState, float]:
-        """The validation cost at state.theta, and the state with the best-so-far bookkeeping."""
-        val, _ = self.evaluate(state.theta, self.val_indices())
-        if float(val) < float(state.best_val):
-            return state._replace(
-                best_theta=state.theta, best_val=jnp.asarray(val, self.dtype), bad=jnp.zeros_like(state.bad)
-            ), float(val)
-        return state._replace(bad=state.bad + 1), float(val)
-
     def choose_gradient_mode(self, theta, indices) -> tuple[str, dict]:
-        """'reverse' or 'forward' as configured; 'auto' times both on this batch and takes the faster."""
+        """The configured mode; "auto" times both on this batch and takes the faster."""
         if self.settings.gradient != "auto":
             return self.settings.gradient, {}
         times: dict[str, float] = {}
@@ -230,9 +242,9 @@ class Tuner:
     # -- the run ------------------------------------------------------------------------------------
 
     def run(self, out, progress: bool = True, stop_after: int | None = None, evaluate_test: bool = True) -> dict:
-        """Tune, checkpointing every step into `out`; a rerun resumes from the last checkpoint.
+        """Tune, logging every evaluation into `out`; a rerun replays the log and resumes.
 
-        stop_after: end after that many steps of this call (an interruption, for tests).
+        stop_after: end after that many new iterations of this call (an interruption, for tests).
         """
         from tuning.tune import loop
 

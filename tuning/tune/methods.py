@@ -1,0 +1,112 @@
+"""The tuning methods: each minimises the same objective through the same `Oracle`.
+
+    lbfgs    quasi-Newton (L-BFGS-B of scipy.optimize) on a fixed training set of n_train
+             scenarios: a sample-average approximation with common random numbers, so that the
+             line search compares the same scenarios at every trial point. The line search runs
+             on the host between calls of one compiled value-and-gradient: optax's lbfgs compiles
+             the whole line search, the gradient inside it, into one program whose compile took
+             23 s here against 7 s for the gradient alone (docs/tuning.md).
+    adam     Adam (optax) on a fresh minibatch of `batch` scenarios at every step, with gradient
+             clipping and a cosine schedule over the steps the budget buys.
+    cma      CMA-ES (Hansen's `cma`, the reference implementation) with `population` candidates
+             per generation, all scored on the generation's minibatch in one vmapped call, from a
+             step size `sigma` in the parameter space (log-gains).
+    random   random search: the incumbent and `population` Gaussian perturbations of it (scale
+             `sigma`) scored on the step's minibatch, the best kept.
+
+Every method is a function (oracle, tuner, theta0) that runs until the oracle's budget stops it
+(`Budget`) or it has converged; its randomness comes from `[tune] seed`, so a replayed run retraces
+it exactly.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from tuning import optim
+from tuning.tune.oracle import Oracle
+
+__all__ = ["METHODS", "adam", "cma_es", "lbfgs", "random_search"]
+
+
+def lbfgs(oracle: Oracle, tuner, theta0) -> None:
+    """L-BFGS-B on the fixed training set, until the budget or convergence."""
+    from scipy import optimize
+
+    idx = tuner.train_set()
+
+    def fun(theta):
+        value, grad, _ = oracle.value_and_grad(theta, idx)
+        # A non-finite sample never reaches here (the objective freezes it); a non-finite gradient
+        # component would stall the line search, so it is refused as a very bad point.
+        if not (math.isfinite(value) and np.all(np.isfinite(grad))):
+            return 1e30, np.zeros_like(grad)
+        return value, grad
+
+    def callback(intermediate_result):
+        oracle.iterate(intermediate_result.x, intermediate_result.fun)
+
+    optimize.minimize(
+        fun, np.asarray(theta0, np.float64), jac=True, method="L-BFGS-B", callback=callback,
+        options={"maxcor": 10, "maxfun": 10**9, "maxiter": 10**9, "gtol": 1e-10, "ftol": 1e-12},
+    )  # fmt: skip
+
+
+def adam(oracle: Oracle, tuner, theta0) -> None:
+    """Adam on fresh minibatches (or subsets of the training set) until the budget; the cosine
+    schedule spans the steps the budget buys."""
+    s = tuner.settings
+    steps = max(1, int(s.budget // (s.batch * s.grad_cost)))
+    opt = tuner.make_optimizer(steps)
+    theta = jnp.asarray(theta0, tuner.dtype)
+    state = opt.init(theta)
+    for k in itertools.count():
+        value, grad, aux = oracle.value_and_grad(theta, tuner.train_indices(k))
+        g = jnp.asarray(np.where(np.isfinite(grad), grad, 0.0), tuner.dtype)  # never a NaN step
+        updates, state = optim.update(opt, g, state, theta)
+        theta = optax.apply_updates(theta, updates)
+        oracle.iterate(theta, value, grad_norm=float(np.linalg.norm(grad)), **aux)
+
+
+class _Normal:
+    """Standard normal draws of shape (lam, n) from one seeded generator (CMA-ES's `randn`)."""
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, lam: int, n: int) -> np.ndarray:
+        return self.rng.standard_normal((lam, n))
+
+
+def cma_es(oracle: Oracle, tuner, theta0) -> None:
+    """CMA-ES, one generation per minibatch, its mean the iterate, until the budget."""
+    import cma
+
+    s = tuner.settings
+    opts = {"popsize": s.population, "seed": np.nan, "randn": _Normal(s.seed), "verbose": -9, "tolfun": 0.0}
+    es = cma.CMAEvolutionStrategy(np.asarray(theta0, np.float64), s.sigma, opts)
+    for k in itertools.count():
+        candidates = np.asarray(es.ask())
+        values = oracle.values(candidates, tuner.train_indices(k))
+        es.tell(list(candidates), values.tolist())
+        oracle.iterate(es.mean, float(np.min(values)), sigma=float(es.sigma))
+
+
+def random_search(oracle: Oracle, tuner, theta0) -> None:
+    """The incumbent and `population` Gaussian perturbations of it on each minibatch, the best kept."""
+    s = tuner.settings
+    rng = np.random.default_rng(s.seed)
+    best = np.asarray(theta0, np.float64)
+    for k in itertools.count():
+        candidates = np.vstack([best, best + s.sigma * rng.standard_normal((s.population, best.size))])
+        values = oracle.values(candidates, tuner.train_indices(k))
+        best = candidates[int(np.argmin(values))]
+        oracle.iterate(best, float(np.min(values)))
+
+
+METHODS = {"lbfgs": lbfgs, "adam": adam, "cma": cma_es, "random": random_search}
