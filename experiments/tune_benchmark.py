@@ -9,16 +9,18 @@ problem (`tuning.study.config.DEFAULT`: 45 s, sampled at 50 Hz, 4 N m, float32),
 randomness). Methods: lbfgs, adam, cma, random, all from the paper's gains, with the parameterisation,
 validation schedule and test samples of the config.
 
-Budgets are counted by measured cost: before the runs, one value-and-gradient of each gradient
-method's batch is timed against one forward evaluation of the same batch (compiled, best of 3), and
-that ratio is the run's `grad_cost`, so that every method's budget buys the same seconds of rollouts
-on this machine. Every program is compiled by a short warm-up run before the timed runs (the
-situation of a persistent compilation cache); the compile seconds are reported apart.
+Budgets are counted by measured cost: before the runs, one value-and-gradient is timed against one
+forward evaluation of the same samples (compiled, best of 3) at every batch size a gradient method
+uses (L-BFGS's stages, Adam's minibatch), and those ratios are the runs' `Tuner.grad_costs`, so that
+a gradient row counts for what it costs on this machine, in the budget and in every reported count.
+Every program is compiled by a warm-up run of each method before the timed runs (the situation of a
+persistent compilation cache); the warm-up seconds are reported apart.
 
 Results: each run's best validated gains on the config's fresh test samples (the tuning cost with
 paired standard errors, P(all constraints hold) with Clopper-Pearson, mean RMS position error), and
-learning curves: the fresh-test cost (on the first `--curve-n` test samples) of every validated
-iterate against the training rollouts and the seconds spent. Written to `--out`
+learning curves: at every validation, the fresh-test cost (on the first `--curve-n` test samples)
+of what the run would return if stopped there (its best validated iterate so far), against the
+training rollouts and the seconds spent. Written to `--out`
 (tune_benchmark.json, tune_benchmark.md, tune_benchmark.png); the committed copies are in docs/.
 """
 
@@ -26,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import copy
+import csv
+import dataclasses
 import math
 import sys
 import tempfile
@@ -46,7 +50,7 @@ from tuning.study import config as _study  # noqa: E402
 from tuning.tune import objective as _objective  # noqa: E402
 from tuning.tune import report as _report  # noqa: E402
 from tuning.tune.loop import measure_grad_cost  # noqa: E402
-from tuning.tune.params import gains_from_columns  # noqa: E402
+from tuning.tune.params import gain_columns, gains_from_columns  # noqa: E402
 from tuning.tune.tuner import TEST_OFFSET, Tuner  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,46 +66,46 @@ def problems() -> dict:
     }
 
 
-def tuner_of(tables: dict, **tune) -> Tuner:
+def tuner_of(tables: dict, grad_costs: tuple = (), **tune) -> Tuner:
     d = copy.deepcopy(tables)
     d["tune"].update(tune)
-    return Tuner.from_dict(d)
+    return dataclasses.replace(Tuner.from_dict(d), grad_costs=grad_costs)
 
 
 def grad_costs(tables: dict) -> dict:
-    """The measured cost of a value-and-gradient row, per gradient method (on its own batch)."""
-    out = {}
-    for method in ("lbfgs", "adam"):
-        t = tuner_of(tables, method=method)
-        idx = t.train_set() if method == "lbfgs" else t.train_indices(0)
-        out[method] = measure_grad_cost(t, t.theta0(), idx)["grad_cost"]
-    return out
+    """The measured cost of a value-and-gradient row at each batch size a gradient method uses:
+    method -> ((batch size, ratio), ...)."""
+    t = tuner_of(tables)
+    sizes = {"lbfgs": t.train_sizes(), "adam": [t.settings.batch]}
+    measured = {
+        n: measure_grad_cost(t, t.theta0(), t.train_set(n))["grad_cost"] for n in {*sizes["lbfgs"], *sizes["adam"]}
+    }
+    return {m: tuple((n, measured[n]) for n in ns) for m, ns in sizes.items()}
 
 
 def _read_rows(folder: Path) -> list:
-    import csv
-
     if not (folder / "log.csv").exists():  # no iteration ended within the budget
         return []
     with open(folder / "log.csv", newline="") as f:
         return list(csv.DictReader(f))
 
 
-def run_one(tables: dict, method: str, seed: int, budget: int, grad_cost: float) -> dict:
+def run_one(tables: dict, method: str, seed: int, budget: int, costs: tuple) -> dict:
     """One tuning run in a temporary folder: its summary and its validated iterates."""
-    t = tuner_of(tables, method=method, seed=seed, budget=budget, grad_cost=grad_cost)
+    t = tuner_of(tables, costs, method=method, seed=seed, budget=budget)
     with tempfile.TemporaryDirectory() as tmp:
         summary = t.run(tmp, progress=False, evaluate_test=False)
         rows = _read_rows(Path(tmp))
-    start = {"rollouts": 0.0, "wall_s": 0.0, "gains": _start_gains(t)}
+    start = {"rollouts": 0.0, "wall_s": 0.0, "validation": summary["initial_validation_cost"], "gains": _start_gains(t)}
     points = [start] + [_point(r) for r in rows if r["validation"]]
-    return {"method": method, "seed": seed, "budget": budget, "grad_cost": grad_cost, "summary": summary,
+    return {"method": method, "seed": seed, "budget": budget, "grad_costs": costs, "summary": summary,
             "points": points}  # fmt: skip
 
 
 def _point(row: dict) -> dict:
     gains = {k: float(row[k]) for k in _gain_keys()}
-    return {"rollouts": float(row["rollouts"]), "wall_s": float(row["wall_s"]), "gains": gains}
+    return {"rollouts": float(row["rollouts"]), "wall_s": float(row["wall_s"]), "validation": float(row["validation"]),
+            "gains": gains}  # fmt: skip
 
 
 def _gain_keys():
@@ -109,8 +113,6 @@ def _gain_keys():
 
 
 def _start_gains(t: Tuner) -> dict:
-    from tuning.tune.params import gain_columns
-
     return gain_columns(t.mc.cfg.controller.gains)
 
 
@@ -127,26 +129,44 @@ def test_costs(tuner: Tuner, gains: list, n: int, chunk: int = 8) -> np.ndarray:
     return np.concatenate(out)
 
 
-def benchmark(name: str, tables: dict, seeds: int, factors: list, curve_n: int, log) -> dict:
+def benchmark(name: str, tables: dict, seeds: int, factors: list, curve_n: int, out: Path, log) -> dict:
+    """Every method, seed and budget on one problem. Each run's record is written to `out/runs/` as
+    it ends, and a rerun into the same folder reuses the records there (and the measured costs, so
+    that every run of a problem counts gradients alike): a killed benchmark resumes."""
     base = tuner_of(tables)
     budget = base.settings.budget
-    costs = grad_costs(tables)
-    log(f"{name}: measured value-and-gradient cost {costs}")
-    compile_s = {}
-    for method in METHODS:  # compile every program once (and time it)
+    setup_path = out / "runs" / f"{name}.setup.json"
+    if setup_path.exists():
+        setup = io.read_json(setup_path)
+        costs = {m: tuple(tuple(c) for c in pairs) for m, pairs in setup["grad_costs"].items()}
+    else:
+        setup = {"grad_costs": grad_costs(tables), "warmup_s": {}}
+        costs = setup["grad_costs"]
+    log(f"{name}: measured value-and-gradient cost (batch size, ratio) {costs}")
+    warmup_s = {}
+    for method in METHODS:  # compile every program once (and time it): a warm-up run that reaches each stage
         t0 = time.perf_counter()
-        run_one(tables, method, 0, max(200, budget // 20), costs.get(method, base.settings.grad_cost))
-        compile_s[method] = time.perf_counter() - t0
+        run_one(tables, method, 0, budget, costs.get(method, ()))
+        warmup_s[method] = time.perf_counter() - t0
+    if not setup["warmup_s"]:  # the first process's warm-up: the one that compiled from nothing
+        setup["warmup_s"] = warmup_s
+        io.write_json(setup_path, setup)
     runs = []
     for f in factors:
         for seed in range(seeds):
             for method in METHODS:
-                r = run_one(tables, method, seed, int(budget * f), costs.get(method, base.settings.grad_cost))
+                path = out / "runs" / f"{name}.{method}.{seed}.{f:g}x.json"
+                if path.exists():
+                    runs.append(io.read_json(path))
+                    continue
+                r = run_one(tables, method, seed, int(budget * f), costs.get(method, ()))
                 r["factor"] = f
+                io.write_json(path, r)
                 runs.append(r)
-                s = r["summary"]
-                log(f"  {name} {f}x seed {seed} {method}: {s['rollouts']:.0f} rollouts, {s['wall_s']:.1f} s")
-    return {"budget": budget, "grad_cost": costs, "warmup_s": compile_s, "runs": runs,
+                m = r["summary"]
+                log(f"  {name} {f:g}x seed {seed} {method}: {m['rollouts']:.0f} rollouts, {m['wall_s']:.1f} s, "
+                    f"stopped by {m['stopped_by']}")  # fmt: skip
+    return {"budget": budget, "grad_costs": costs, "warmup_s": setup["warmup_s"], "runs": runs,
             **evaluate(base, runs, curve_n)}  # fmt: skip
 
 
@@ -166,9 +186,20 @@ def evaluate(base: Tuner, runs: list, curve_n: int) -> dict:
         for p in r["points"]:
             p["test_cost"] = float(curve[k].mean())
             k += 1
+        _incumbents(r["points"])
     return {"test": test, "n_test": n_test, "curve_n": curve_n,
             "per_sample_mean": {k: float(v.mean()) for k, v in per_sample.items()},
             "paired": _paired(runs, per_sample)}  # fmt: skip
+
+
+def _incumbents(points: list) -> None:
+    """What the run would return if stopped at each point: the best validated iterate so far, and
+    its test cost (`result_test_cost`)."""
+    best = points[0]
+    for p in points:
+        if p["validation"] < best["validation"]:
+            best = p
+        p["result_test_cost"] = best["test_cost"]
 
 
 def _paired(runs: list, per_sample: dict) -> dict:
@@ -189,10 +220,11 @@ def goals(result: dict) -> list:
     for name, b in result["problems"].items():
         by = {(r["method"], r["seed"], r["factor"]): r for r in b["runs"]}
         seeds = sorted({r["seed"] for r in b["runs"]})
+        base = min(r["factor"] for r in b["runs"])  # 1x in the full benchmark
         for seed in seeds:
-            cma, lb = by[("cma", seed, 1)], by[("lbfgs", seed, 1)]
-            target = cma["points"][-1]["test_cost"]
-            reach = next((p for p in lb["points"] if p["test_cost"] <= target), None)
+            cma, lb = by[("cma", seed, base)], by[("lbfgs", seed, base)]
+            target = cma["points"][-1]["result_test_cost"]  # CMA-ES's result: its best validated gains
+            reach = next((p for p in lb["points"] if p["result_test_cost"] <= target), None)
             cma_rollouts, cma_wall = cma["summary"]["rollouts"], cma["points"][-1]["wall_s"]
             row = {"problem": name, "seed": seed, "cma_final_test_cost": target,
                    "lbfgs_rollouts_to_reach": None if reach is None else reach["rollouts"],
@@ -239,13 +271,16 @@ def _reach(g: dict) -> str:
 
 def _problem_table(name: str, b: dict) -> list:
     t = b["test"]
-    costs = ", ".join(f"{NAMES[m]} {c:.2f}" for m, c in b["grad_cost"].items())
+    costs = "; ".join(
+        f"{NAMES[m]}: " + ", ".join(f"{c:.2f} at {n}" for n, c in pairs) for m, pairs in b["grad_costs"].items()
+    )
     lines = [
         f"**{name}** (budget {b['budget']} training rollouts at 1x; a value-and-gradient row counted as {costs} "
         f"rollouts, measured; {b['n_test']} fresh test samples):",
         "",
         "| method | budget | fresh-test cost, mean over seeds (each seed: minus L-BFGS's, ± paired SE) "
-        "| mean RMS position error [m] | P(all hold), worst seed [Clopper-Pearson 95 %] | rollouts | wall [s] |",
+        "| mean RMS position error [m] | P(all hold), worst seed [Clopper-Pearson 95 %] "
+        "| rollouts (measured) | wall [s] |",
         "|---|---|---|---|---|---|---|",
     ]
     init = t["initial"]
@@ -257,7 +292,7 @@ def _problem_table(name: str, b: dict) -> list:
             keys = [f"{m}/{r['seed']}/{f}" for r in rs]
             cost = np.mean([b["per_sample_mean"][k] for k in keys])
             pairs = [b["paired"][k] for k in keys] if m != "lbfgs" else []
-            se = " (" + ", ".join(f"{-d['mean']:+.4f} ± {d['se']:.4f}" for d in pairs) + ")" if pairs else ""
+            se = " (" + ", ".join(f"{-d['mean']:+.5f} ± {d['se']:.5f}" for d in pairs) + ")" if pairs else ""
             rms = np.mean([t[k]["rms_position_error_mean"] for k in keys])
             worst = min(keys, key=lambda k: t[k]["satisfaction"]["p_hat"])
             spent = np.mean([r["summary"]["rollouts"] for r in rs])
@@ -282,11 +317,11 @@ def figure(result: dict):
     colors = {"lbfgs": "tab:blue", "adam": "tab:orange", "cma": "tab:green", "random": "tab:gray"}
     for row, name in zip(axes, probs):
         for r in result["problems"][name]["runs"]:
-            if r["factor"] != 1:
+            if r["factor"] != min(q["factor"] for q in result["problems"][name]["runs"]):
                 continue
             label = NAMES[r["method"]] if r["seed"] == 0 else None
             for ax, key in zip(row, ("rollouts", "wall_s")):
-                ax.plot([p[key] for p in r["points"]], [p["test_cost"] for p in r["points"]], "o-", ms=2.5, lw=1,
+                ax.plot([p[key] for p in r["points"]], [p["result_test_cost"] for p in r["points"]], "o-", ms=2.5, lw=1,
                         color=colors[r["method"]], alpha=0.8, label=label)  # fmt: skip
         row[0].set_xlabel("training rollouts (measured accounting)")
         row[1].set_xlabel("seconds (compiled programs)")
@@ -316,23 +351,34 @@ def main(argv=None) -> dict:
     p.add_argument("--problems", nargs="+", default=list(problems()))
     p.add_argument("--curve-n", type=int, default=500, help="test samples of the learning curves")
     p.add_argument("--readme", help="rewrite the benchmark block of this README")
+    p.add_argument("--render", metavar="JSON", help="only render the tables, figure and README block of a result")
     args = p.parse_args(argv)
+    if args.render:
+        return render(io.read_json(args.render), Path(args.out), args.readme)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result: dict = {"machine": io.machine_info(), "problems": {}}
     for name in args.problems:
-        result["problems"][name] = benchmark(name, problems()[name], args.seeds, args.budgets, args.curve_n,
+        result["problems"][name] = benchmark(name, problems()[name], args.seeds, args.budgets, args.curve_n, out,
                                              lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
+        io.write_json(out / "tune_benchmark.partial.json", result)  # what is done so far, if a later step fails
     result["goals"] = goals(result)
     result["wall_s"] = time.perf_counter() - t0
-    table = markdown(result)
     io.write_json(out / "tune_benchmark.json", result)
+    io.write_manifest(out, "experiments/tune_benchmark.py", vars(args), seed=list(range(args.seeds)))
+    return render(result, out, args.readme)
+
+
+def render(result: dict, out: Path, readme: str | None) -> dict:
+    """The Markdown tables, the learning-curve figure and (readme) the README block of a result."""
+    result["goals"] = goals(result)
+    table = markdown(result)
+    out.mkdir(parents=True, exist_ok=True)
     io.write_text(out / "tune_benchmark.md", table)
     io.save_figure(figure(result), out / "tune_benchmark.png")
-    io.write_manifest(out, "experiments/tune_benchmark.py", vars(args), seed=list(range(args.seeds)))
-    if args.readme:
-        update_readme(Path(args.readme), table)
+    if readme:
+        update_readme(Path(readme), table)
     print(table)
     return result
 

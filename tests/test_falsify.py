@@ -214,7 +214,10 @@ def test_the_waveform_keys_cannot_be_distributions():
 
 @pytest.mark.slow
 def test_tune_with_counterexample_rounds_reports_the_worst_margin_before_and_after(tmp_path, capsys):
-    d = {**_PLANE, "tune": {"budget": 100, "n_train": 4, "n_val": 4, "validations": 2, "params": ["kb"]}}
+    d = {
+        **_PLANE,
+        "tune": {"budget": 100, "n_train": 4, "n_train_max": 4, "n_val": 4, "validations": 2, "params": ["kb"]},
+    }
     cfg = tmp_path / "tune.toml"
     io.write_toml(cfg, d)
     out = tmp_path / "cegis"

@@ -40,7 +40,7 @@ def _tiny() -> dict:
     d = copy.deepcopy(study.DEFAULT)
     d["sim"]["T"] = 1.5
     d["sampling"].update(chunk_size=64, trajectories=4)
-    d["tune"].update(budget=200, batch=4, n_train=4, n_val=16, validations=2, population=4)
+    d["tune"].update(budget=200, batch=4, n_train=4, n_train_max=4, n_val=16, validations=2, population=4)
     d["study"].update(
         n_mc=120,
         n_test=40,

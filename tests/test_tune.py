@@ -71,7 +71,8 @@ ONE_GAIN = {
     "sim": {"T": 3.0},
     "sampling": {"n": 10},
     "cost": {"tracking": 1.0, "barrier": 0.0, "effort": 0.02},
-    "tune": {"params": ["kb"], "tie_axes": True, "fresh_batches": False, "n_train": 4, "batch": 4, "n_val": 4,
+    "tune": {"params": ["kb"], "tie_axes": True, "fresh_batches": False, "n_train": 4, "n_train_max": 4, "batch": 4,
+             "n_val": 4,
              "patience": 100, "schedule": "constant", "grad_cost": 5.0},
 }  # fmt: skip
 
@@ -109,6 +110,20 @@ def test_each_gradient_method_lands_on_the_known_optimum(tmp_path, one_gain_opti
     tolerance = {"lbfgs": 1, "adam": 3}[method] * step  # L-BFGS converges; Adam's constant step dithers
     assert abs(_last_log_kb(result) - grid[k]) <= tolerance
     assert result["last_gains"]["kb1"] == result["last_gains"]["kb2"] == result["last_gains"]["kb3"]
+
+
+@pytest.mark.slow
+def test_lbfgs_stages_end_on_the_optimum_of_the_largest_training_set(tmp_path):
+    tuner = _one_gain(method="lbfgs", budget=3000, n_train_max=16)
+    assert tuner.train_sizes() == [4, 16]
+    assert set(tuner.train_set(4)) <= set(tuner.train_set(16))  # nested sets
+    grid = np.linspace(np.log(0.3), np.log(8.0), 161)
+    sweep = np.asarray(tuner.evaluate_many(jnp.asarray(grid)[:, None], tuner.train_set(16)))
+    result = tuner.run(tmp_path, progress=False, evaluate_test=False)
+    assert abs(_last_log_kb(result) - grid[int(np.argmin(sweep))]) <= grid[1] - grid[0]
+    batches = dict(result["gradient_rows_by_batch"])
+    assert set(batches) == {4, 16} and batches[16] > 0
+    assert [m["batch"] for m in result["measurement"]] == [4, 16]  # a measured ratio per stage
 
 
 @pytest.mark.slow
@@ -155,11 +170,12 @@ def test_the_rollouts_each_method_reports_are_what_it_ran(tmp_path, monkeypatch,
     count = _Counting(tuner, monkeypatch)
     result = tuner.run(tmp_path, progress=False, evaluate_test=False)
     # What the method ran, plus what measuring the value-and-gradient's cost ran (reported apart).
-    extra = result["measurement"] or {"forward_rows": 0, "gradient_rows": 0}
+    extra = {k: sum(m[k] for m in result["measurement"]) for k in ("forward_rows", "gradient_rows")}
     assert result["gradient_rows"] + extra["gradient_rows"] == count.gradient
     assert result["forward_rows"] == count.forward
     assert result["validation_rows"] + extra["forward_rows"] == count.validation
     assert result["rollouts"] == count.forward + 5.0 * (count.gradient - extra["gradient_rows"]) <= 300
+    assert sum(rows for _, rows in result["gradient_rows_by_batch"]) == result["gradient_rows"]
     if result["stopped_by"] == "budget":  # spent up to what one more evaluation would pass
         per_evaluation = {"lbfgs": 5 * 4, "adam": 5 * 4, "cma": 3 * 4, "random": 4 * 4}[method]
         assert result["rollouts"] > 300 - per_evaluation
@@ -170,8 +186,8 @@ def test_the_rollouts_each_method_reports_are_what_it_ran(tmp_path, monkeypatch,
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["lbfgs", "cma"])
 def test_a_killed_run_resumes_to_the_same_gains(tmp_path, method):
-    def tuner():
-        return _one_gain(method=method, budget=500, population=4, validations=4)
+    def tuner():  # L-BFGS in two stages (4, then 16 scenarios): the resumed run crosses from one to the next
+        return _one_gain(method=method, budget=500, population=4, validations=4, n_train_max=16)
 
     full = tuner().run(tmp_path / "full", progress=False, evaluate_test=False)
     part = tuner().run(tmp_path / "cut", progress=False, stop_after=3, evaluate_test=False)
@@ -186,9 +202,14 @@ def test_a_killed_run_resumes_to_the_same_gains(tmp_path, method):
         {k: v for k, v in r.items() if k not in drop} for r in _log(tmp_path / "full")
     ]
     _check_run_folder(tmp_path / "full", full)
+    if method == "lbfgs":
+        stages = [r["n_train"] for r in _log(tmp_path / "full")]
+        assert stages[:3] == ["4"] * 3 and "16" in stages  # the kill was in the first stage, the end in the second
     # Another config in the same folder is refused, naming the key.
     with pytest.raises(ConfigError, match=r"tune\.budget = 500 there, 600 now"):
-        _one_gain(method=method, budget=600, population=4, validations=4).run(tmp_path / "full", progress=False)
+        _one_gain(method=method, budget=600, population=4, validations=4, n_train_max=16).run(
+            tmp_path / "full", progress=False
+        )
 
 
 def _log(folder):

@@ -129,19 +129,23 @@ class Evaluator:
 
         controllers: a `Controller` whose leaves have a leading axis G (`stack_controllers`); gains,
         barrier widths, torque limits and the nominal model are all traced, so a sweep over any of
-        them is one compiled program. The G * size rollouts are one flattened batch, sharded like
-        `summaries`. Returns `flatten_summary` arrays of shape (G, size, ...).
+        them is one compiled program. The G * size rollouts are one flattened batch, evaluated in
+        blocks of `[sampling] chunk_size` rows (one compiled shape, the last block padded), each
+        sharded like `summaries`. Returns `flatten_summary` arrays of shape (G, size, ...).
         """
         controllers = omnijax.as_arrays(controllers, self.dtype)
         g = int(jtu.tree_leaves(controllers)[0].shape[0])
         total = g * size
-        n = self.padded(total)
-        which = np.minimum(np.arange(n) // size, g - 1)
-        index = (start + np.arange(n) % size).astype(np.int32)
-        flat = jtu.tree_map(lambda a: self.put(np.asarray(a)[which]), controllers)
-        summary = for_controllers(self.problem, flat, self.put(index), seed=self.mc.sampling.seed, **self.static)
-        out = flatten_summary(summary)
-        return {k: v[:total].reshape((g, size) + v.shape[1:]) for k, v in out.items()}
+        block = self.padded(min(total, self.mc.sampling.chunk_size))
+        parts = []
+        for lo in range(0, total, block):
+            rows = np.minimum(np.arange(lo, lo + block), total - 1)  # the last block repeats its last row
+            which, index = rows // size, (start + rows % size).astype(np.int32)
+            flat = jtu.tree_map(lambda a, w=which: self.put(np.asarray(a)[w]), controllers)
+            summary = for_controllers(self.problem, flat, self.put(index), seed=self.mc.sampling.seed, **self.static)
+            parts.append(flatten_summary(summary))
+        out = {k: np.concatenate([p[k] for p in parts])[:total] for k in parts[0]}
+        return {k: v.reshape((g, size) + v.shape[1:]) for k, v in out.items()}
 
     def summaries_at(self, u, noise_seed):
         """`Summary` (NumPy, batched) of the scenarios given by standard normal draws u (n, dim)

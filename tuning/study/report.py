@@ -205,13 +205,13 @@ def _tune(results: dict) -> list:
         "rollouts (a value-and-gradient of one scenario counted as "
         f"{r['grad_cost']:g} rollouts; measured here: {_measured(r)}), the same validation schedule.",
         "",
-        "| method | iterations | training rollouts | wall time [s] | validation cost: start -> best |",
-        "|---|---|---|---|---|",
+        "| method | iterations | training rollouts | counted by the measured ratio | wall time [s] | validation cost: start -> best |",
+        "|---|---|---|---|---|---|",
     ]
     for m, run in runs.items():
         out.append(
-            f"| {_METHOD_NAMES[m]} | {run['iterations']} | {run['rollouts']:.0f} | {run['wall_s']:.1f} "
-            f"| {run['initial_validation_cost']:.5g} -> {run['best_validation_cost']:.5g} |"
+            f"| {_METHOD_NAMES[m]} | {run['iterations']} | {run['rollouts']:.0f} | {run['rollouts_measured']:.0f} "
+            f"| {run['wall_s']:.1f} | {run['initial_validation_cost']:.5g} -> {run['best_validation_cost']:.5g} |"
         )
     out += ["", "![validation cost against rollouts](tune/validation.png)", ""]
     if "test" in r:

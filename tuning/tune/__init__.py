@@ -8,7 +8,6 @@ oracle      the one door of every evaluation: counted, budgeted, logged and repl
 methods     L-BFGS (the default), Adam, CMA-ES and random search
 loop        the run on disk: validation, the best gains, resume, the outputs
 report      the start and the tuned gains on fresh test samples, with paired cost differences
-baseline    random search with the historical per-step interface (experiments/gradient_vs_random.py)
 plots       learning curves
 command     `omnijax tune`
 """

@@ -32,10 +32,11 @@ CHECKPOINT = "checkpoint.npz"
 class _Run:
     """The bookkeeping of one run: validation schedule, best iterate, rows, checkpoints."""
 
-    def __init__(self, tuner, out: Path, log: list, base_wall: float, stop_after: int | None, bar):
+    def __init__(self, tuner, out: Path, meta: dict, stop_after: int | None, bar):
         self.tuner, self.out, self.bar, self.stop_after = tuner, out, bar, stop_after
-        self.base_wall = base_wall  # seconds of the earlier calls of this run
-        self.oracle = Oracle(tuner, log, self.on_iterate)
+        self.base_wall = meta["wall_s"]  # seconds of the earlier calls of this run
+        self.mode, self.mode_times = meta["mode"], meta["mode_times"]
+        self.oracle = Oracle(tuner, meta["log"], self.on_iterate, self.mode)
         s = tuner.settings
         self.marks = [s.budget * (k + 1) / s.validations for k in range(s.validations)]
         self.rows: list[dict] = []
@@ -77,19 +78,19 @@ class _Run:
             raise Stop
 
     def save(self) -> None:
-        meta = {"log": self.oracle.log, "wall_s": self.wall_s()}
+        meta = {"log": self.oracle.log, "wall_s": self.wall_s(), "mode": self.mode, "mode_times": self.mode_times}
         io.save_checkpoint(self.out / CHECKPOINT, [], meta)
 
     def wall_s(self) -> float:
         return self.base_wall + time.perf_counter() - self.t0
 
 
-def measure_grad_cost(tuner, theta, indices, repeats: int = 3) -> dict:
-    """The measured counterpart of `[tune] grad_cost`: the wall time of one value-and-gradient over
-    that of one forward evaluation of the same samples, compiled, best of `repeats` each; with the
-    rows the measurement itself ran (outside the training budget)."""
+def measure_grad_cost(tuner, theta, indices, mode: str | None = None, repeats: int = 3) -> dict:
+    """The measured counterpart of `[tune] grad_cost` for a batch of len(indices): the wall time of
+    one value-and-gradient over that of one forward evaluation of the same samples, compiled, best
+    of `repeats` each; with the rows the measurement itself ran (outside the training budget)."""
     times = []
-    for fn in (lambda: tuner.value_and_grad(theta, indices), lambda: tuner.evaluate(theta, indices)):
+    for fn in (lambda: tuner.value_and_grad(theta, indices, mode), lambda: tuner.evaluate(theta, indices)):
         jax.block_until_ready(fn())
         best = math.inf
         for _ in range(repeats):
@@ -109,11 +110,16 @@ def run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test:
     path = out / CHECKPOINT
     io.claim(out, "tune", tuner.guard_config(), empty=not path.exists())
     loaded = io.load_checkpoint(path, [])
-    log, base_wall = (loaded[1]["log"], loaded[1]["wall_s"]) if loaded else ([], 0.0)
     s = tuner.settings
     theta0 = np.asarray(tuner.theta0(), np.float64)
+    if loaded:
+        meta = loaded[1]
+    else:  # gradient = "auto": both modes timed on the first training batch, once; the choice is kept
+        first = tuner.train_set() if s.method == "lbfgs" else tuner.train_indices(0)
+        mode, times = tuner.choose_gradient_mode(theta0, first) if s.method in ("lbfgs", "adam") else (None, {})
+        meta = {"log": [], "wall_s": 0.0, "mode": mode, "mode_times": times}
     with tqdm(desc=f"tune ({s.method})", unit="it", disable=not progress) as bar:
-        r = _Run(tuner, out, log, base_wall, stop_after, bar)
+        r = _Run(tuner, out, meta, stop_after, bar)
         r.last = theta0
         r.validate(theta0)
         finished, r.stopped_by = True, "converged"
@@ -132,9 +138,12 @@ def run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test:
 
 def _write(tuner, out: Path, r: _Run, finished: bool, evaluate_test: bool) -> dict:
     s, o = tuner.settings, r.oracle
-    idx = tuner.train_set() if s.method == "lbfgs" else tuner.train_indices(0)
-    measurement = measure_grad_cost(tuner, tuner.theta0(), idx) if o.counts.gradient_rows else None
-    measured = None if measurement is None else measurement["grad_cost"]
+    wall_s = r.wall_s()  # the run's seconds, without the measurement below
+    # The measured cost of a gradient row at every batch size the run used (L-BFGS: one per stage).
+    theta0 = tuner.theta0()
+    measurement = {n: measure_grad_cost(tuner, theta0, tuner.train_set(n), r.mode) for n in sorted(o.gradient_sizes)}
+    measured_rows = sum(measurement[n]["grad_cost"] * rows for n, rows in o.gradient_sizes.items())
+    measured = measured_rows / o.counts.gradient_rows if o.counts.gradient_rows else None
     best = tuner.param.to_gains(np.asarray(r.best_theta, np.float64))
     c = o.counts
     result = {
@@ -149,10 +158,14 @@ def _write(tuner, out: Path, r: _Run, finished: bool, evaluate_test: bool) -> di
         "gradient_rows": c.gradient_rows,
         "validation_rows": c.validation_rows,
         "grad_cost": s.grad_cost,
-        "measured_grad_cost": measured,
-        "measurement": measurement,
-        "rollouts_measured": c.forward_rows + (measured or 0.0) * c.gradient_rows,
-        "wall_s": r.wall_s(),
+        "grad_costs": [list(g) for g in tuner.grad_costs],
+        "gradient": r.mode,
+        "gradient_mode_times": r.mode_times,
+        "measured_grad_cost": measured,  # the measured ratios, averaged over the run's gradient rows
+        "measurement": [{"batch": n, **m} for n, m in measurement.items()],
+        "gradient_rows_by_batch": [[n, r] for n, r in sorted(o.gradient_sizes.items())],
+        "rollouts_measured": c.forward_rows + measured_rows,
+        "wall_s": wall_s,
         "best_validation_cost": r.best_val,
         "initial_validation_cost": r.validation[0][1],
         "validation": r.validation,

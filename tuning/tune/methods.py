@@ -1,11 +1,15 @@
 """The tuning methods: each minimises the same objective through the same `Oracle`.
 
-    lbfgs    quasi-Newton (L-BFGS-B of scipy.optimize) on a fixed training set of n_train
-             scenarios: a sample-average approximation with common random numbers, so that the
-             line search compares the same scenarios at every trial point. The line search runs
+    lbfgs    quasi-Newton (L-BFGS-B of scipy.optimize) on fixed training sets: sample-average
+             approximations with common random numbers, so that the line search compares the
+             same scenarios at every trial point. The sets grow in stages (n_train, 4 n_train, ...
+             up to n_train_max, nested): a small set finds the basin in a few cheap evaluations,
+             a larger one removes the small set's bias; a stage ends when L-BFGS-B's relative
+             reduction of the loss falls below STAGE_FTOL (the last stage runs until the budget
+             or convergence), and the next starts from its end point. The line search runs
              on the host between calls of one compiled value-and-gradient: optax's lbfgs compiles
-             the whole line search, the gradient inside it, into one program whose compile took
-             23 s here against 7 s for the gradient alone (docs/tuning.md).
+             the whole line search, the gradient inside it, into one program that took three
+             times as long to compile as the gradient alone (docs/tuning.md).
     adam     Adam (optax) on a fresh minibatch of `batch` scenarios at every step, with gradient
              clipping and a cosine schedule over the steps the budget buys.
     cma      CMA-ES (Hansen's `cma`, the reference implementation) with `population` candidates
@@ -34,34 +38,46 @@ from tuning.tune.oracle import Oracle
 __all__ = ["METHODS", "adam", "cma_es", "lbfgs", "random_search"]
 
 
+STAGE_FTOL = 1e-4  # a stage's end: relative loss reduction of an iteration below this (scipy's ftol)
+
+
 def lbfgs(oracle: Oracle, tuner, theta0) -> None:
-    """L-BFGS-B on the fixed training set, until the budget or convergence."""
+    """L-BFGS-B on the stages' training sets, until the budget or convergence of the last."""
     from scipy import optimize
 
-    idx = tuner.train_set()
+    theta = np.asarray(theta0, np.float64)
+    sizes = tuner.train_sizes()
+    for stage, n in enumerate(sizes):
+        fun, callback = _stage(oracle, tuner.train_set(n))
+        ftol = 1e-12 if stage == len(sizes) - 1 else STAGE_FTOL
+        theta = optimize.minimize(
+            fun, theta, jac=True, method="L-BFGS-B", callback=callback,
+            options={"maxcor": 10, "maxfun": 10**9, "maxiter": 10**9, "gtol": 1e-10, "ftol": ftol},
+        ).x  # fmt: skip
 
-    def fun(theta):
-        value, grad, _ = oracle.value_and_grad(theta, idx)
+
+def _stage(oracle: Oracle, idx):
+    """The loss-and-gradient and the iteration callback of L-BFGS-B on the training set idx."""
+
+    def fun(x):
+        value, grad, _ = oracle.value_and_grad(x, idx)
         # A non-finite sample never reaches here (the objective freezes it); a non-finite gradient
         # component would stall the line search, so it is refused as a very bad point.
         if not (math.isfinite(value) and np.all(np.isfinite(grad))):
             return 1e30, np.zeros_like(grad)
         return value, grad
 
-    def callback(intermediate_result):
-        oracle.iterate(intermediate_result.x, intermediate_result.fun)
+    def callback(intermediate_result):  # scipy passes the OptimizeResult to a parameter of this name
+        oracle.iterate(intermediate_result.x, intermediate_result.fun, n_train=len(idx))
 
-    optimize.minimize(
-        fun, np.asarray(theta0, np.float64), jac=True, method="L-BFGS-B", callback=callback,
-        options={"maxcor": 10, "maxfun": 10**9, "maxiter": 10**9, "gtol": 1e-10, "ftol": 1e-12},
-    )  # fmt: skip
+    return fun, callback
 
 
 def adam(oracle: Oracle, tuner, theta0) -> None:
     """Adam on fresh minibatches (or subsets of the training set) until the budget; the cosine
     schedule spans the steps the budget buys."""
     s = tuner.settings
-    steps = max(1, int(s.budget // (s.batch * s.grad_cost)))
+    steps = max(1, int(s.budget // (s.batch * tuner.grad_cost(s.batch))))
     opt = tuner.make_optimizer(steps)
     theta = jnp.asarray(theta0, tuner.dtype)
     state = opt.init(theta)

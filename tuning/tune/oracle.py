@@ -5,9 +5,9 @@ batch) or for a loss and its gradient (`value_and_grad`), and tells it when an i
 (`iterate`). The oracle
 
   - counts what ran: forward rows (one rollout of one scenario each) and gradient rows (one
-    value-and-gradient of one scenario each), and the training rollouts they make, forward rows
-    plus `grad_cost` times the gradient rows; before an evaluation that would pass the budget it
-    raises `Budget`;
+    value-and-gradient of one scenario each, per batch size), and the training rollouts they make,
+    forward rows plus each gradient row times `Tuner.grad_cost` of its batch size; before an
+    evaluation that would pass the budget it raises `Budget`;
   - logs every answer (the query, the result), so that the run is a pure function of its log: a
     resumed run replays the methods from the start and the oracle answers from the log, without a
     rollout, until the log is exhausted (`Replay`; a query that differs from the logged one is
@@ -50,10 +50,13 @@ class Counts(NamedTuple):
 class Oracle:
     """Counts, budgets, logs and replays the evaluations of one tuning run (see the module)."""
 
-    def __init__(self, tuner, log: list | None = None, on_iterate: Callable | None = None):
+    def __init__(self, tuner, log: list | None = None, on_iterate: Callable | None = None, mode: str | None = None):
         self.tuner = tuner
+        self.mode = mode  # the gradient mode ("forward" | "reverse"; None: the tuner's)
         s = tuner.settings
-        self.budget, self.grad_cost = float(s.budget), float(s.grad_cost)
+        self.budget = float(s.budget)
+        self.spent = 0.0  # training rollouts so far (forward rows + gradient rows at their cost)
+        self.gradient_sizes: dict[int, int] = {}  # batch size -> gradient rows run at that size
         self.log: list[dict] = list(log or [])
         self.replayed = 0  # entries of the log answered so far
         self.counts = Counts(0, 0, 0, 0)
@@ -61,11 +64,6 @@ class Oracle:
         self.wall_s = 0.0  # seconds spent in new evaluations (a replayed answer costs none)
 
     # -- accounting -----------------------------------------------------------------------------
-
-    @property
-    def spent(self) -> float:
-        """Training rollouts so far: forward rows + grad_cost x gradient rows."""
-        return self.counts.forward_rows + self.grad_cost * self.counts.gradient_rows
 
     @property
     def replaying(self) -> bool:
@@ -103,6 +101,7 @@ class Oracle:
 
         out = self._answer("values", query, thetas.shape[0] * n, compute)
         self.counts = self.counts._replace(forward_rows=self.counts.forward_rows + thetas.shape[0] * n)
+        self.spent += thetas.shape[0] * n
         return np.asarray(out["values"])
 
     def value_and_grad(self, theta, indices) -> tuple[float, np.ndarray, dict]:
@@ -112,12 +111,15 @@ class Oracle:
         query = {"theta": theta.tolist(), "indices": [int(indices[0]), int(indices[-1]), n]}
 
         def compute():
-            value, aux, grad = self.tuner.value_and_grad(theta, indices)
+            value, aux, grad = self.tuner.value_and_grad(theta, indices, self.mode)
             aux = {k: float(v) for k, v in aux.items()}
             return {"value": float(value), "grad": np.asarray(grad, np.float64).tolist(), "aux": aux}
 
-        out = self._answer("gradient", query, self.grad_cost * n, compute)
+        cost = self.tuner.grad_cost(n) * n
+        out = self._answer("gradient", query, cost, compute)
         self.counts = self.counts._replace(gradient_rows=self.counts.gradient_rows + n)
+        self.gradient_sizes[n] = self.gradient_sizes.get(n, 0) + n
+        self.spent += cost
         return out["value"], np.asarray(out["grad"]), out["aux"]
 
     def validate(self, theta) -> float:

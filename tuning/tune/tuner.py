@@ -60,7 +60,8 @@ class TuneSettings:
     grad_cost: float = field(5.0, schema.Real(lo=0.0))  # rollouts one value-and-gradient row counts for
     batch: int = field(32, schema.Integer(lo=1))
     fresh_batches: bool = field(True, schema.Boolean())
-    n_train: int = field(16, schema.Integer(lo=1))
+    n_train: int = field(8, schema.Integer(lo=1))  # L-BFGS's first training set (and fresh_batches = false's)
+    n_train_max: int = field(128, schema.Integer(lo=1))  # L-BFGS's last: n_train x 4^k up to this
     n_val: int = field(128, schema.Integer(lo=1))
     validations: int = field(10, schema.Integer(lo=1))
     patience: int = field(4, schema.Integer(lo=1))
@@ -88,10 +89,14 @@ class Tuner:
     optimizer: optax.GradientTransformation | None = None  # Adam's, by default (method = "adam")
     fixed: _objective.Fixed | None = None
     sim: SimSettings | None = None  # SimSettings of the rollouts (default: the config's, with jax.checkpoint on)
+    grad_costs: tuple = ()  # ((batch size, rollouts one gradient row counts for), ...): measured, overrides grad_cost
 
     def __post_init__(self):
-        if self.fixed is not None and self.settings.risk != "mean":
-            raise schema.ConfigError(f"tune.risk = {self.settings.risk!r}: counterexample rounds need risk = 'mean'")
+        s = self.settings
+        if self.fixed is not None and s.risk != "mean":
+            raise schema.ConfigError(f"tune.risk = {s.risk!r}: counterexample rounds need risk = 'mean'")
+        if s.n_train_max < s.n_train:
+            raise schema.ConfigError(f"tune.n_train_max = {s.n_train_max} must be >= tune.n_train = {s.n_train}")
 
     @classmethod
     def from_dict(cls, d: dict, optimizer=None, **overrides) -> Tuner:
@@ -171,7 +176,7 @@ class Tuner:
 
     def value_and_grad(self, theta, indices, mode: str | None = None):
         """(loss, aux, gradient) at theta on the samples `indices`; mode "forward" or "reverse"
-        (default `[tune] gradient`; "auto" means forward here, `choose_gradient_mode` measures)."""
+        (default `[tune] gradient`; "auto": forward here, a run chooses once by `choose_gradient_mode`)."""
         mode = mode or ("forward" if self.settings.gradient == "auto" else self.settings.gradient)
         fn = _objective.GRADIENTS[mode]
         return fn(self.objective, jnp.asarray(theta, self.dtype), self.problem, jnp.asarray(indices), self.fixed)
@@ -189,10 +194,24 @@ class Tuner:
         rng = np.random.default_rng([self.mc.sampling.seed, s.seed, step])
         return (base + rng.choice(s.n_train, size=min(s.batch, s.n_train), replace=False)).astype(np.int32)
 
-    def train_set(self) -> np.ndarray:
-        """The fixed training set (L-BFGS): the first n_train samples of the seed's block."""
+    def train_sizes(self) -> list[int]:
+        """L-BFGS's training sets, smallest first: n_train, 4 n_train, ... up to n_train_max."""
+        s = self.settings
+        sizes = [s.n_train]
+        while sizes[-1] < s.n_train_max:
+            sizes.append(min(4 * sizes[-1], s.n_train_max))
+        return sizes
+
+    def train_set(self, n: int | None = None) -> np.ndarray:
+        """A fixed training set (L-BFGS): the first n (default n_train) samples of the seed's block;
+        the sets of the stages are nested."""
         base = self.settings.seed * SEED_BLOCK
-        return np.arange(base, base + self.settings.n_train, dtype=np.int32)
+        return np.arange(base, base + (n or self.settings.n_train), dtype=np.int32)
+
+    def grad_cost(self, n: int) -> float:
+        """Training rollouts one value-and-gradient row of a batch of n counts for: the measured
+        ratio of `grad_costs` where given, else `[tune] grad_cost`."""
+        return float(dict(self.grad_costs).get(n, self.settings.grad_cost))
 
     def val_indices(self) -> np.ndarray:
         return np.arange(VAL_OFFSET, VAL_OFFSET + self.settings.n_val, dtype=np.int32)
@@ -212,7 +231,8 @@ class Tuner:
         return optax.chain(optax.clip_by_global_norm(s.clip_norm), optax.adam(lr))
 
     def choose_gradient_mode(self, theta, indices) -> tuple[str, dict]:
-        """The configured mode; "auto" times both on this batch and takes the faster."""
+        """The configured mode; "auto" times both on this batch (compiled, once each) and takes the
+        faster, with the seconds of each."""
         if self.settings.gradient != "auto":
             return self.settings.gradient, {}
         times: dict[str, float] = {}
@@ -237,6 +257,8 @@ class Tuner:
         r["cost"] = dataclasses.asdict(self.weights)
         if self.fixed is not None:
             r["counterexamples"] = io.jsonable(self.fixed)
+        if self.grad_costs:
+            r["grad_costs"] = [list(c) for c in self.grad_costs]
         return r
 
     # -- the run ------------------------------------------------------------------------------------
