@@ -9,7 +9,7 @@ import pytest
 from tuning import cli, io
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "study"
-VOLATILE = {"wall_s", "load_average_at_start"}  # the machine's, not the study's
+VOLATILE = {"wall_s", "tuner_wall_s", "load_average_at_start"}  # the machine's, not the study's
 
 
 def _compare(new, old, path=""):

@@ -204,7 +204,7 @@ def test_a_killed_run_resumes_to_the_same_gains(tmp_path, method):
     _check_run_folder(tmp_path / "full", full)
     if method == "lbfgs":
         stages = [r["n_train"] for r in _log(tmp_path / "full")]
-        assert stages[:3] == ["4"] * 3 and "16" in stages  # the kill was in the first stage, the end in the second
+        assert set(stages) == {"4", "16"} and stages[2] == "16"  # killed in the second stage: the replay crosses both
     # Another config in the same folder is refused, naming the key.
     with pytest.raises(ConfigError, match=r"tune\.budget = 500 there, 600 now"):
         _one_gain(method=method, budget=600, population=4, validations=4, n_train_max=16).run(

@@ -101,6 +101,7 @@ def part_tune(study: Study, out: Path, progress: bool) -> dict:
 
     tuner = Tuner.from_dict(study.tune_tables)
     result = tuner.run(out, progress=progress, evaluate_test=False)
+    result["tuner_wall_s"] = result["wall_s"]  # the run's own seconds (the part's replace wall_s)
     tuned = {"tuned": gains_from_columns(result["best_gains"])}
     if tuner.settings.method != "cma":
         peer = dataclasses.replace(tuner, settings=dataclasses.replace(tuner.settings, method="cma"))

@@ -203,7 +203,9 @@ def _tune(results: dict) -> list:
         f"the same parameterisation (log-gains, k_a below {', '.join(f'{v:.4g}' for v in r['ka_limits'])}, the largest "
         "gains that keep every start of the initial-pose box inside the barriers), the same budget of training "
         "rollouts (a value-and-gradient of one scenario counted as "
-        f"{r['grad_cost']:g} rollouts; measured here: {_measured(r)}), the same validation schedule.",
+        f"{r['grad_cost']:g} rollouts; measured here: {_measured(r)}), the same validation schedule. "
+        "The wall time includes compiling: one program per batch size (L-BFGS's three training sets, CMA-ES's "
+        "population batch), shared by the runs of one process; docs/tune_benchmark.md times the methods warm.",
         "",
         "| method | iterations | training rollouts | counted by the measured ratio | wall time [s] | validation cost: start -> best |",
         "|---|---|---|---|---|---|",
@@ -211,7 +213,7 @@ def _tune(results: dict) -> list:
     for m, run in runs.items():
         out.append(
             f"| {_METHOD_NAMES[m]} | {run['iterations']} | {run['rollouts']:.0f} | {run['rollouts_measured']:.0f} "
-            f"| {run['wall_s']:.1f} | {run['initial_validation_cost']:.5g} -> {run['best_validation_cost']:.5g} |"
+            f"| {run.get('tuner_wall_s', run['wall_s']):.1f} | {run['initial_validation_cost']:.5g} -> {run['best_validation_cost']:.5g} |"
         )
     out += ["", "![validation cost against rollouts](tune/validation.png)", ""]
     if "test" in r:
@@ -222,10 +224,13 @@ def _tune(results: dict) -> list:
         for k in test["initial"]["gains"]:
             out.append(f"| {k} | " + " | ".join(f"{test[label]['gains'][k]:.4g}" for label in labels) + " |")
         out.append("")
+        shown = {"tuned": f"the tuned ({_METHOD_NAMES[r['method']]})", "cma": "CMA-ES's"}
         for label in labels[1:]:
-            d = test[label]["test_cost_minus_initial"]
-            out.append(f"Test cost of {label} minus the paper's: {d['mean']:+.4g} ± {d['se']:.2g} (paired std error).")
-            out += ["", f"{label.capitalize()} gains: " + _cert(test[label]["certificate"]), ""]
+            d, name = test[label]["test_cost_minus_initial"], shown.get(label, label)
+            out.append(
+                f"Test cost of {name} gains minus the paper's: {d['mean']:+.4g} ± {d['se']:.2g} (paired std error)."
+            )
+            out += ["", f"{name[0].upper() + name[1:]} gains: " + _cert(test[label]["certificate"]), ""]
         out += ["Paper's gains, same samples: " + _cert(test["initial"]["certificate"]), ""]
     return out
 

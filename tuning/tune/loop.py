@@ -44,6 +44,8 @@ class _Run:
         self.best_theta: np.ndarray | None = None
         self.best_val, self.bad = math.inf, 0
         self.new_iterations = 0
+        self.last = np.asarray(tuner.theta0(), np.float64)  # the latest iterate
+        self.stopped_by = "converged"  # or "budget", "patience", "interrupted"
         self.t0 = time.perf_counter()
 
     def validate(self, theta) -> float:
@@ -120,9 +122,8 @@ def run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test:
         meta = {"log": [], "wall_s": 0.0, "mode": mode, "mode_times": times}
     with tqdm(desc=f"tune ({s.method})", unit="it", disable=not progress) as bar:
         r = _Run(tuner, out, meta, stop_after, bar)
-        r.last = theta0
         r.validate(theta0)
-        finished, r.stopped_by = True, "converged"
+        finished = True
         try:
             _methods.METHODS[s.method](r.oracle, tuner, theta0)
         except Budget:
