@@ -44,6 +44,7 @@ def add_parser(sub) -> None:
 def command(args) -> int:
     """`omnijax falsify`: load, check, search, write; prints the two methods side by side."""
     from omnijax.schema import ConfigError, Integer
+    from tuning import lock
     from tuning.falsify import counterexample, outputs
     from tuning.falsify.objective import FalsifySettings, check_settings
     from tuning.falsify.search import Falsifier, load, smallest_breaking_d_max
@@ -70,13 +71,20 @@ def command(args) -> int:
             args.config, args.out, args.tune_rounds, settings, progress, "falsify --tune-rounds"
         )
     f = Falsifier(load(args.config), settings)
-    result = f.run(progress=progress)
-    result["measured_grad_cost"] = f.measured_grad_cost()
-    bisection = smallest_breaking_d_max(f, settings.d_max, args.bisect, progress) if args.bisect else None
-    js = outputs.write(f, result, args.out, plots=not args.no_plots, bisection=bisection)
+    with lock.held(args.out):  # before the search: a folder in use (or a file) is refused now, not after it
+        result = f.run(progress=progress)
+        result["measured_grad_cost"] = f.measured_grad_cost()
+        bisection = smallest_breaking_d_max(f, settings.d_max, args.bisect, progress) if args.bisect else None
+        js = outputs.write(f, result, args.out, plots=not args.no_plots, bisection=bisection)
+    _print(js, settings.family, bisection, args)
+    return 0
+
+
+def _print(js: dict, family: str, bisection, args) -> None:
+    """The two methods side by side, the worst scenario, the bisection and the files written."""
     print(
         f"budget {js['budget_rollouts']} rollouts each (one gradient = {js['grad_cost']} rollouts; measured "
-        f"{js['measured_grad_cost']:.2f}); smallest margin ({settings.family}) found:"
+        f"{js['measured_grad_cost']:.2f}); smallest margin ({family}) found:"
     )
     print(f"  projected gradient: {js['gradient']['best_margin']:.5g}  ({js['gradient']['wall_s']:.1f} s)")
     print(f"  random search:      {js['random']['best_margin']:.5g}  ({js['random']['wall_s']:.1f} s)")
@@ -99,4 +107,3 @@ def command(args) -> int:
         f"wrote {args.out}/worst.toml (omnijax simulate --config {args.out}/worst.toml), result.json, manifest.json"
         + ("" if args.no_plots else ", worst_errors.png, worst_margins.png, budget.png")
     )
-    return 0

@@ -15,7 +15,7 @@ import numpy as np
 
 from omnijax import config as _config
 from omnijax.schema import Integer
-from tuning import io
+from tuning import io, lock
 from tuning.falsify.objective import FalsifySettings
 from tuning.falsify.outputs import jsonable_best
 from tuning.falsify.search import Falsifier
@@ -79,11 +79,12 @@ def command_rounds(config, out, rounds: int, settings: FalsifySettings, progress
     `counterexample_tuning` on a tuning config, written to `out` with a manifest, and printed."""
     tuner = Tuner.load(config)
     out = Path(out)
-    r = counterexample_tuning(tuner, settings, rounds, out, progress)
-    io.write_json(out / "tune_rounds.json", r)
-    resolved = tuner.resolved()
-    resolved["falsify"] = dataclasses.asdict(settings)
-    io.write_manifest(out, command, resolved, seed=settings.seed)
+    with lock.held(out):
+        r = counterexample_tuning(tuner, settings, rounds, out, progress)
+        io.write_json(out / "tune_rounds.json", r)
+        resolved = tuner.resolved()
+        resolved["falsify"] = dataclasses.asdict(settings)
+        io.write_manifest(out, command, resolved, seed=settings.seed)
     for h in r["rounds"]:
         print(f"round {h['round']}: worst-case margin found {h['worst_margin']:.5g} with gains {h['gains']}")
     print(

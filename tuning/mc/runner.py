@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from omnijax.schema import ConfigError
-from tuning import io
+from tuning import io, lock
 from tuning.mc import outcomes as _outcomes
 from tuning.mc import scenarios as _scenarios
 from tuning.mc.config import MonteCarlo, from_dict
@@ -42,10 +42,15 @@ def _chunk_path(out: Path, k: int) -> Path:
 
 
 def evaluate(mc: MonteCarlo, out, devices=None, progress: bool = True, evaluator=None) -> dict[str, np.ndarray]:
-    """All n per-sample outcomes, computing only the chunks that are not already in `out/chunks`."""
+    """All n per-sample outcomes, computing only the chunks that are not already in `out/chunks`
+    (`out` locked against another process meanwhile, `tuning.lock`)."""
+    with lock.held(out):
+        return _evaluate(mc, Path(out), devices, progress, evaluator)
+
+
+def _evaluate(mc: MonteCarlo, out: Path, devices, progress: bool, evaluator) -> dict[str, np.ndarray]:
     from tqdm import tqdm
 
-    out = Path(out)
     chunks_dir = out / "chunks"
     io.claim(out, "mc", chunk_config(mc), empty=not any(chunks_dir.glob("chunk_*.npz")))
     chunks_dir.mkdir(parents=True, exist_ok=True)
@@ -64,8 +69,13 @@ def evaluate(mc: MonteCarlo, out, devices=None, progress: bool = True, evaluator
 
 
 def run(mc: MonteCarlo, out, devices=None, progress: bool = True, plots: bool = True) -> dict:
-    """Evaluate, write `summary.json`, `samples.npz`, the manifest and the figures into `out`."""
-    out = Path(out)
+    """Evaluate, write `summary.json`, `samples.npz`, the manifest and the figures into `out`,
+    holding the folder's lock throughout."""
+    with lock.held(out):
+        return _run(mc, Path(out), devices, progress, plots)
+
+
+def _run(mc: MonteCarlo, out: Path, devices, progress: bool, plots: bool) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     ev = Evaluator(mc, devices)

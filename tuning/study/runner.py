@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from omnijax.schema import ConfigError
-from tuning import io
+from tuning import io, lock
 from tuning.study import report as _report
 from tuning.study.config import PARTS, Study, export_configs
 from tuning.study.parts import PART_FUNCTIONS
@@ -32,10 +32,15 @@ def run(study: Study, out, only=None, progress: bool = True) -> dict:
 
     Each finished part leaves `out/<part>/result.json`; a rerun with the same config and scale skips
     it, so a killed study resumes where it stopped. The report is rewritten from every finished part.
+    `out` is locked against another process meanwhile (`tuning.lock`).
     """
+    with lock.held(out):
+        return _run(study, Path(out), only, progress)
+
+
+def _run(study: Study, out: Path, only, progress: bool) -> dict:
     from tqdm import tqdm
 
-    out = Path(out)
     only = tuple(only if only else PARTS)
     for p in only:
         if p not in PARTS:

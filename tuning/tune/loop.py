@@ -20,7 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from tuning import io
+from tuning import io, lock
 from tuning.tune import methods as _methods
 from tuning.tune import report as _report
 from tuning.tune.oracle import Budget, Oracle, Stop
@@ -105,7 +105,13 @@ def measure_grad_cost(tuner, theta, indices, mode: str | None = None, repeats: i
 
 
 def run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test: bool) -> dict:
-    """`Tuner.run`: replay the log in `out`, run the method on, then write the outputs."""
+    """`Tuner.run`: replay the log in `out`, run the method on, then write the outputs; `out` is
+    locked against another process for the whole run (`tuning.lock`)."""
+    with lock.held(out):
+        return _run(tuner, out, progress, stop_after, evaluate_test)
+
+
+def _run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test: bool) -> dict:
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
