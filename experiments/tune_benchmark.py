@@ -49,7 +49,6 @@ from tuning import io  # noqa: E402
 from tuning.study import config as _study  # noqa: E402
 from tuning.tune import objective as _objective  # noqa: E402
 from tuning.tune import report as _report  # noqa: E402
-from tuning.tune.loop import measure_grad_cost  # noqa: E402
 from tuning.tune.params import gain_columns, gains_from_columns  # noqa: E402
 from tuning.tune.tuner import TEST_OFFSET, Tuner  # noqa: E402
 
@@ -78,7 +77,7 @@ def grad_costs(tables: dict) -> dict:
     t = tuner_of(tables)
     sizes = {"lbfgs": t.train_sizes(), "adam": [t.settings.batch]}
     measured = {
-        n: measure_grad_cost(t, t.theta0(), t.train_set(n))["grad_cost"] for n in {*sizes["lbfgs"], *sizes["adam"]}
+        n: t.measure_grad_cost(t.theta0(), t.train_set(n))["grad_cost"] for n in {*sizes["lbfgs"], *sizes["adam"]}
     }
     return {m: tuple((n, measured[n]) for n in ns) for m, ns in sizes.items()}
 

@@ -11,10 +11,8 @@ at a fixed heading they are affine in (z1_x, z1_y), so their extremes lie at the
 that rectangle; at a fixed corner they are A cos(theta) + B sin(theta), whose extremes over an
 interval of headings lie at its ends or at the stationary points atan2(B, A) and atan2(B, A) + pi
 inside it. The extremes over the box are therefore attained on a finite set of candidates (4
-corners x 4 headings, twists at their ends), and `z2_extent` is exact, not a bound. As a function of
-the gains it is a maximum of smooth functions: differentiable almost everywhere, which is what the
-tuner's start penalty needs (`tuning.tune.objective`). Written in jax.numpy; it also runs eagerly on
-NumPy inputs (the config checks).
+corners x 4 headings, twists at their ends), and `z2_extent` is exact, not a bound. Written in
+jax.numpy; it runs eagerly on NumPy inputs (the config checks, the tuner's k_a limits).
 """
 
 from __future__ import annotations
@@ -42,10 +40,6 @@ class StartBox(NamedTuple):
     twist_hi: Any
     ref_pos: Any
     ref_vel: Any
-
-    def as_tuples(self) -> StartBox:
-        """The box as tuples of floats: hashable, for a static argument of a jitted function."""
-        return StartBox(*(tuple(float(v) for v in np.asarray(f, float)) for f in self))
 
 
 def start_box(pose_lo, pose_hi, twist_lo, twist_hi, reference) -> StartBox:
@@ -122,14 +116,17 @@ def feasible_scale(box: StartBox, ka, k2, s_max: float = 1e3, iterations: int = 
         return bool(np.all(np.asarray(z2_extent(box, s * ka)) < k2))
 
     lo = 1.0 if feasible(1.0) else 0.0
-    if not feasible(lo):
-        return 0.0
-    if feasible(s_max):
+    return _largest(feasible, lo, s_max, iterations) if feasible(lo) else 0.0
+
+
+def _largest(ok, lo: float, s_max: float, iterations: int) -> float:
+    """The upper end of the interval {s <= s_max: ok(s)} that holds lo (ok(lo) is true), by bisection."""
+    if ok(s_max):
         return s_max
     hi = s_max
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if feasible(mid) else (lo, mid)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return lo
 
 
@@ -152,17 +149,5 @@ def ka_limits(box: StartBox, k2, s_max: float = 1e3, iterations: int = 60) -> np
     def th(h):
         return all(float(np.asarray(z2_extent(box, [0.0, 0.0, c]))[2]) < k2[2] for c in (0.0, h))
 
-    out = []
-    for ok in (xy, th):
-        if not ok(0.0):
-            out.append(0.0)
-            continue
-        lo, hi = 0.0, s_max
-        if ok(hi):
-            out.append(s_max)
-            continue
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-        out.append(lo)
-    return np.array([out[0], out[0], out[1]])
+    h_xy, h_th = (_largest(ok, 0.0, s_max, iterations) if ok(0.0) else 0.0 for ok in (xy, th))
+    return np.array([h_xy, h_xy, h_th])

@@ -17,7 +17,6 @@ import math
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from tuning import io, lock
@@ -87,23 +86,6 @@ class _Run:
         return self.base_wall + time.perf_counter() - self.t0
 
 
-def measure_grad_cost(tuner, theta, indices, mode: str | None = None, repeats: int = 3) -> dict:
-    """The measured counterpart of `[tune] grad_cost` for a batch of len(indices): the wall time of
-    one value-and-gradient over that of one forward evaluation of the same samples, compiled, best
-    of `repeats` each; with the rows the measurement itself ran (outside the training budget)."""
-    times = []
-    for fn in (lambda: tuner.value_and_grad(theta, indices, mode), lambda: tuner.evaluate(theta, indices)):
-        jax.block_until_ready(fn())
-        best = math.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn())
-            best = min(best, time.perf_counter() - t0)
-        times.append(best)
-    rows = (repeats + 1) * len(indices)
-    return {"grad_cost": times[0] / times[1], "gradient_rows": rows, "forward_rows": rows}
-
-
 def run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test: bool) -> dict:
     """`Tuner.run`: replay the log in `out`, run the method on, then write the outputs; `out` is
     locked against another process for the whole run (`tuning.lock`)."""
@@ -148,7 +130,7 @@ def _write(tuner, out: Path, r: _Run, finished: bool, evaluate_test: bool) -> di
     wall_s = r.wall_s()  # the run's seconds, without the measurement below
     # The measured cost of a gradient row at every batch size the run used (L-BFGS: one per stage).
     theta0 = tuner.theta0()
-    measurement = {n: measure_grad_cost(tuner, theta0, tuner.train_set(n), r.mode) for n in sorted(o.gradient_sizes)}
+    measurement = {n: tuner.measure_grad_cost(theta0, tuner.train_set(n), r.mode) for n in sorted(o.gradient_sizes)}
     measured_rows = sum(measurement[n]["grad_cost"] * rows for n, rows in o.gradient_sizes.items())
     measured = measured_rows / o.counts.gradient_rows if o.counts.gradient_rows else None
     best = tuner.param.to_gains(np.asarray(r.best_theta, np.float64))

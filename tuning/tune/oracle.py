@@ -10,16 +10,15 @@ batch) or for a loss and its gradient (`value_and_grad`), and tells it when an i
     evaluation that would pass the budget it raises `Budget`;
   - logs every answer (the query, the result), so that the run is a pure function of its log: a
     resumed run replays the methods from the start and the oracle answers from the log, without a
-    rollout, until the log is exhausted (`Replay`; a query that differs from the logged one is
-    refused). The methods are deterministic (their randomness comes from explicit seeds), so the
-    replay retraces the same path and a killed run ends with the gains an uninterrupted one finds.
+    rollout, until the log is exhausted (a query that differs from the logged one is refused). The
+    methods are deterministic (their randomness comes from explicit seeds), so the replay retraces
+    the same path and a killed run ends with the gains an uninterrupted one finds.
 
 The loop (`tuning.tune.loop`) validates at `iterate`, keeps the best gains and writes the log.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -61,7 +60,6 @@ class Oracle:
         self.replayed = 0  # entries of the log answered so far
         self.counts = Counts(0, 0, 0, 0)
         self.on_iterate = on_iterate
-        self.wall_s = 0.0  # seconds spent in new evaluations (a replayed answer costs none)
 
     # -- accounting -----------------------------------------------------------------------------
 
@@ -81,9 +79,7 @@ class Oracle:
                 )
             self.replayed += 1
             return entry["result"]
-        t0 = time.perf_counter()
         result = compute()
-        self.wall_s += time.perf_counter() - t0
         self.log.append({"kind": kind, "query": query, "result": result})
         self.replayed = len(self.log)
         return result

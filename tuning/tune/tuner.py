@@ -48,6 +48,17 @@ SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * S
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 
 
+def best_seconds(fn, repeats: int) -> float:
+    """The best wall time of `repeats` calls of fn (a jax computation), after one call that compiles it."""
+    jax.block_until_ready(fn())
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneSettings:
     """The `[tune]` table (docs/configs.md says what each key does)."""
@@ -230,17 +241,21 @@ class Tuner:
         )
         return optax.chain(optax.clip_by_global_norm(s.clip_norm), optax.adam(lr))
 
+    def measure_grad_cost(self, theta, indices, mode: str | None = None, repeats: int = 3) -> dict:
+        """The measured counterpart of `[tune] grad_cost` for a batch of len(indices): the wall time
+        of one value-and-gradient over that of one forward evaluation of the same samples, compiled,
+        best of `repeats` each; with the rows the measurement itself ran (outside the training budget)."""
+        grad = best_seconds(lambda: self.value_and_grad(theta, indices, mode), repeats)
+        forward = best_seconds(lambda: self.evaluate(theta, indices), repeats)
+        rows = (repeats + 1) * len(indices)
+        return {"grad_cost": grad / forward, "gradient_rows": rows, "forward_rows": rows}
+
     def choose_gradient_mode(self, theta, indices) -> tuple[str, dict]:
         """The configured mode; "auto" times both on this batch (compiled, once each) and takes the
         faster, with the seconds of each."""
         if self.settings.gradient != "auto":
             return self.settings.gradient, {}
-        times: dict[str, float] = {}
-        for mode in _objective.GRADIENTS:
-            jax.block_until_ready(self.value_and_grad(theta, indices, mode))  # compile
-            t0 = time.perf_counter()
-            jax.block_until_ready(self.value_and_grad(theta, indices, mode))
-            times[mode] = time.perf_counter() - t0
+        times = {m: best_seconds(lambda m=m: self.value_and_grad(theta, indices, m), 1) for m in _objective.GRADIENTS}
         return min(times, key=times.__getitem__), times
 
     def resolved(self) -> dict:
