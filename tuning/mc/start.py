@@ -12,7 +12,8 @@ that rectangle; at a fixed corner they are A cos(theta) + B sin(theta), whose ex
 interval of headings lie at its ends or at the stationary points atan2(B, A) and atan2(B, A) + pi
 inside it. The extremes over the box are therefore attained on a finite set of candidates (4
 corners x 4 headings, twists at their ends), and `z2_extent` is exact, not a bound. Written in
-jax.numpy; it runs eagerly on NumPy inputs (the config checks, the tuner's k_a limits).
+NumPy: it runs on concrete values only (the config checks, the tuner's k_a limits, whose bisections
+call it hundreds of times), where JAX's op-by-op dispatch cost 1.8 s per tuner.
 """
 
 from __future__ import annotations
@@ -63,43 +64,43 @@ def of_config(cfg, sampled) -> StartBox:
 
 def z1_extent(box: StartBox):
     """max |z1_i(0)| over the box, shape=(3,)."""
-    pos = jnp.asarray(box.ref_pos)
-    return jnp.maximum(jnp.abs(jnp.asarray(box.pose_lo) - pos), jnp.abs(jnp.asarray(box.pose_hi) - pos))
+    pos = np.asarray(box.ref_pos)
+    return np.maximum(np.abs(np.asarray(box.pose_lo) - pos), np.abs(np.asarray(box.pose_hi) - pos))
 
 
 def _headings(lo, hi, a, b):
     """Candidate headings (n, 4) where a cos + b sin (a, b of shape (n,)) is extreme over [lo, hi]:
     the two ends and the two stationary points, each replaced by an end when outside the interval."""
-    star = jnp.arctan2(b, a)
-    out = [jnp.broadcast_to(lo, star.shape), jnp.broadcast_to(hi, star.shape)]
-    for phase in (0.0, jnp.pi):
+    star = np.arctan2(b, a)
+    out = [np.broadcast_to(lo, star.shape), np.broadcast_to(hi, star.shape)]
+    for phase in (0.0, np.pi):
         t = star + phase
         # the representative of t + 2 pi k closest above lo
-        t = lo + jnp.mod(t - lo, 2 * jnp.pi)
-        out.append(jnp.where(t <= hi, t, lo))
-    return jnp.stack(out, axis=-1)
+        t = lo + np.mod(t - lo, 2 * np.pi)
+        out.append(np.where(t <= hi, t, lo))
+    return np.stack(out, axis=-1)
 
 
 def z2_extent(box: StartBox, ka):
     """max |z2_i(0)| over the box for the gains K_a = diag(ka), shape=(3,) (exact; see the module)."""
-    ka = jnp.asarray(ka)
-    lo, hi = jnp.asarray(box.pose_lo), jnp.asarray(box.pose_hi)
-    pos, vel = jnp.asarray(box.ref_pos), jnp.asarray(box.ref_vel)
+    ka = np.asarray(ka)
+    lo, hi = np.asarray(box.pose_lo), np.asarray(box.pose_hi)
+    pos, vel = np.asarray(box.ref_pos), np.asarray(box.ref_vel)
     # The four corners of the (z1_x, z1_y) rectangle, and w_x, w_y there.
-    zx = jnp.stack([lo[0], hi[0], lo[0], hi[0]]) - pos[0]
-    zy = jnp.stack([lo[1], lo[1], hi[1], hi[1]]) - pos[1]
+    zx = np.stack([lo[0], hi[0], lo[0], hi[0]]) - pos[0]
+    zy = np.stack([lo[1], lo[1], hi[1], hi[1]]) - pos[1]
     wx, wy = vel[0] - ka[0] * zx, vel[1] - ka[1] * zy
     extremes = []
     for a, b in ((wx, wy), (wy, -wx)):  # alpha1_x = wx cos + wy sin; alpha1_y = wy cos - wx sin
         th = _headings(lo[2], hi[2], a, b)  # (4 corners, 4 headings)
-        values = a[:, None] * jnp.cos(th) + b[:, None] * jnp.sin(th)
-        extremes.append((jnp.min(values), jnp.max(values)))
-    w_th = vel[2] - ka[2] * (jnp.stack([lo[2], hi[2]]) - pos[2])
-    extremes.append((jnp.min(w_th), jnp.max(w_th)))
-    alpha_min = jnp.stack([e[0] for e in extremes])
-    alpha_max = jnp.stack([e[1] for e in extremes])
-    t_lo, t_hi = jnp.asarray(box.twist_lo), jnp.asarray(box.twist_hi)
-    return jnp.maximum(jnp.abs(t_hi - alpha_min), jnp.abs(t_lo - alpha_max))
+        values = a[:, None] * np.cos(th) + b[:, None] * np.sin(th)
+        extremes.append((np.min(values), np.max(values)))
+    w_th = vel[2] - ka[2] * (np.stack([lo[2], hi[2]]) - pos[2])
+    extremes.append((np.min(w_th), np.max(w_th)))
+    alpha_min = np.stack([e[0] for e in extremes])
+    alpha_max = np.stack([e[1] for e in extremes])
+    t_lo, t_hi = np.asarray(box.twist_lo), np.asarray(box.twist_hi)
+    return np.maximum(np.abs(t_hi - alpha_min), np.abs(t_lo - alpha_max))
 
 
 def feasible_scale(box: StartBox, ka, k2, s_max: float = 1e3, iterations: int = 60) -> float:
