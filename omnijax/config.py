@@ -73,6 +73,10 @@ _VEC = schema.Vector(schema.Real())
 _POS_VEC = schema.Vector(schema.POSITIVE)
 _NONNEG_VEC = schema.Vector(schema.NONNEGATIVE)
 
+MAX_NOISE_TERMS = 100_000
+"""The most Fourier terms of band-limited noise: each term is three cosines per channel and step,
+and each sample holds 9 numbers per term (far past the terms a disturbance's spectrum can show)."""
+
 SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
     "robot": {**_ROBOT, "input_matrix": schema.Choice(_robot.INPUT_MATRICES)},
     "plant": dict(_ROBOT),
@@ -89,8 +93,8 @@ SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
         "step_size": _VEC,
         "noise_std": _NONNEG_VEC,
         "noise_cutoff": schema.POSITIVE,
-        "noise_terms": schema.Integer(lo=0),
-        "noise_seed": schema.Integer(lo=0),
+        "noise_terms": schema.Integer(lo=0, hi=MAX_NOISE_TERMS),
+        "noise_seed": schema.SEED,
         "pwc": _pwc,
         "pwc_interval": schema.POSITIVE,
     },
@@ -241,15 +245,30 @@ def from_dict(d: Mapping) -> SimConfig:
     return _build(_parse(d))
 
 
+MAX_CONFIG_BYTES = 16 * 2**20
+"""The largest config file read (a config of the project is a few kB; /dev/zero is endless)."""
+
+
 def read_toml(path) -> dict:
-    """The tables of a TOML file (tomllib), or a ConfigError naming the file and what is wrong."""
+    """The tables of a TOML file (tomllib), or a ConfigError naming the file and what is wrong: not
+    readable, larger than MAX_CONFIG_BYTES, not UTF-8, not TOML, or nested too deep to parse."""
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+            data = f.read(MAX_CONFIG_BYTES + 1)
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // 2**20} MiB, the most a config file may hold")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {data[e.start]:#04x} at offset {e.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: arrays or tables nested too deep to parse") from None
 
 
 def load(path) -> SimConfig:

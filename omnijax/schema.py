@@ -28,6 +28,12 @@ T = TypeVar("T")
 # A value echoed in a message is cut to this many characters (a 10^6-entry list is not printed whole).
 _ECHO_CHARS = 120
 
+MAX_SEED = 2**32 - 1
+"""The largest seed: `jax.random.PRNGKey` takes a seed of 32 bits whether or not 64-bit mode is on."""
+
+MAX_SAMPLES = 2**31 - 1
+"""The largest sample count or sample index: indices are int32 (`jax.random.fold_in` folds in 32 bits)."""
+
 
 class ConfigError(ValueError):
     """A user input that is out of range, of the wrong type or unknown; the message says which."""
@@ -102,6 +108,10 @@ class Integer:
 
     def __call__(self, path: str, value: Any) -> int:
         return number(path, value, lo=self.lo, hi=self.hi, strict=False, hi_strict=False, integer=True)
+
+
+SEED = Integer(lo=0, hi=MAX_SEED)
+"""A random seed: an integer in [0, 2^32 - 1]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,12 +223,12 @@ def spec_of(cls: type) -> dict[str, Parser]:
 def parse_into(cls: type[T], section: str, table: Any, overrides: Mapping[str, Any] | None = None) -> T:
     """The dataclass `cls` from a config table: the keys given parsed by `spec_of(cls)`, the others at
     their defaults. `overrides` (e.g. command-line options; None values are ignored) replace keys of
-    the table and are parsed the same way."""
+    the table and are parsed the same way; a message names both, e.g. `sampling.n (--n)`."""
     spec = spec_of(cls)
     values = parse_table(section, table, spec)
     for key, value in (overrides or {}).items():
         if value is not None:
-            values[key] = spec[key](f"{section}.{key}", value)
+            values[key] = spec[key](f"{section}.{key} (--{key.replace('_', '-')})", value)
     return cls(**values)
 
 

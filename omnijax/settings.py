@@ -17,6 +17,10 @@ from omnijax import robot as _robot
 MODES = ("continuous", "sampled")
 DTYPES = ("float64", "float32")
 
+MAX_STEPS = 10**7
+"""The most steps T / dt of one rollout: the paper's scenario takes 4,500; a saved trajectory of
+10^7 steps already holds about 3 GB."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SimSettings:
@@ -71,6 +75,12 @@ def check_settings(s: SimSettings) -> None:
         v = getattr(s, name)
         if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             raise ValueError(f"sim.{name} = {v!r} must be a finite number > 0")
+    steps = s.T / s.dt
+    if not steps <= MAX_STEPS:  # also catches an overflow to inf (T = 1e308, dt = 1e-308)
+        raise ValueError(
+            f"sim.T = {s.T!r} and sim.dt = {s.dt!r} give T / dt = {steps:.3g} steps, more than the "
+            f"{MAX_STEPS:.0e} a rollout may take: shorten sim.T or lengthen sim.dt"
+        )
     if not is_multiple(s.T, s.dt):
         raise ValueError(f"sim.dt = {s.dt!r} must divide sim.T = {s.T!r} into a whole number of steps")
     if s.integrator not in _integrators.INTEGRATORS:

@@ -47,11 +47,23 @@ def parser() -> argparse.ArgumentParser:
     for name in COMMANDS:
         importlib.import_module(name).add_parser(sub)
     for sp in sub.choices.values():
-        sp.add_argument("--cpu-devices", type=int, help="JAX devices on the CPU (default: one per core)")
+        sp.add_argument("--cpu-devices", type=_positive, help="JAX devices on the CPU (default: one per core)")
     return p
 
 
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
 def main(argv=None) -> int:
+    """Run one command: 0 on success, 2 on bad input or a failed write (one line on stderr), 130 on
+    Ctrl-C (one line saying that the same command resumes the run)."""
     args = parser().parse_args(argv)
     _init_jax(args.cpu_devices)
     from omnijax.schema import ConfigError
@@ -59,8 +71,18 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except (ConfigError, OSError) as e:
-        print(f"omnijax {args.command}: error: {e}", file=sys.stderr)
+        what = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.filename and e.strerror else str(e)
+        print(f"omnijax {args.command}: error: {what}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        out = getattr(args, "out", None)
+        where = (
+            f"every finished step in {out} is kept, and the same command resumes from there"
+            if out and os.path.isdir(out)
+            else "nothing was written"
+        )
+        print(f"omnijax {args.command}: interrupted; {where}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -77,6 +77,7 @@ def counterexample_tuning(tuner: Tuner, settings: FalsifySettings, rounds: int, 
 def command_rounds(config, out, rounds: int, settings: FalsifySettings, progress: bool, command: str) -> int:
     """`omnijax falsify --tune-rounds R` and `omnijax tune --counterexample-rounds R`: the rounds of
     `counterexample_tuning` on a tuning config, written to `out` with a manifest, and printed."""
+    Integer(lo=1)(command.split()[-1], rounds)  # the option as the user typed it, before any work
     tuner = Tuner.load(config)
     out = Path(out)
     with lock.held(out):

@@ -85,7 +85,7 @@ class FalsifySettings:
 
 _SPEC: dict[str, schema.Parser] = {
     **{name: schema.Integer(lo=1) for name in ("starts", "steps", "restarts", "pwc_intervals", "grad_cost")},
-    "seed": schema.Integer(lo=0),
+    "seed": schema.SEED,
     "learning_rate": schema.POSITIVE,
     "temperature": schema.POSITIVE,
     "d_max": schema.NONNEGATIVE,

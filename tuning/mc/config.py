@@ -26,10 +26,10 @@ class Sampling:
     `trajectories` samples are also kept as full trajectories; intervals at `confidence`; the
     certificate asks whether P(violation) <= certify_eps at confidence 1 - certify_beta."""
 
-    n: int = field(1000, schema.Integer(lo=1))
-    seed: int = field(0, schema.Integer(lo=0))
-    chunk_size: int = field(1024, schema.Integer(lo=1))
-    trajectories: int = field(64, schema.Integer(lo=0))
+    n: int = field(1000, schema.Integer(lo=1, hi=schema.MAX_SAMPLES))
+    seed: int = field(0, schema.SEED)
+    chunk_size: int = field(1024, schema.Integer(lo=1, hi=schema.MAX_SAMPLES))
+    trajectories: int = field(64, schema.Integer(lo=0, hi=schema.MAX_SAMPLES))
     confidence: float = field(0.95, schema.UnitInterval())
     certify_eps: float = field(1e-2, schema.UnitInterval())
     certify_beta: float = field(1e-3, schema.UnitInterval())
@@ -40,11 +40,11 @@ class Rare:
     """The `[rare]` table: cross-entropy importance sampling after the plain run (`tuning.mc.rare`)."""
 
     enabled: bool = field(False, schema.Boolean())
-    n_per_level: int = field(1000, schema.Integer(lo=10))
+    n_per_level: int = field(1000, schema.Integer(lo=10, hi=schema.MAX_SAMPLES))
     rho: float = field(0.1, schema.UnitInterval())
     max_levels: int = field(12, schema.Integer(lo=1))
-    n_final: int = field(2000, schema.Integer(lo=10))
-    seed: int = field(1, schema.Integer(lo=0))
+    n_final: int = field(2000, schema.Integer(lo=10, hi=schema.MAX_SAMPLES))
+    seed: int = field(1, schema.SEED)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -69,11 +69,13 @@ class TuneSettings:
     bounds: tuple = field((), parse_bounds)  # ((name, lo, hi), ...)
     budget: int = field(4800, schema.Integer(lo=1))  # training rollouts, forward-equivalent
     grad_cost: float = field(5.0, schema.Real(lo=0.0))  # rollouts one value-and-gradient row counts for
-    batch: int = field(32, schema.Integer(lo=1))
+    batch: int = field(32, schema.Integer(lo=1, hi=SEED_BLOCK // 2))
     fresh_batches: bool = field(True, schema.Boolean())
-    n_train: int = field(8, schema.Integer(lo=1))  # L-BFGS's first training set (and fresh_batches = false's)
-    n_train_max: int = field(128, schema.Integer(lo=1))  # L-BFGS's last: n_train x 4^k up to this
-    n_val: int = field(128, schema.Integer(lo=1))
+    n_train: int = field(
+        8, schema.Integer(lo=1, hi=SEED_BLOCK)
+    )  # L-BFGS's first training set (and fresh_batches = false's)
+    n_train_max: int = field(128, schema.Integer(lo=1, hi=SEED_BLOCK))  # L-BFGS's last: n_train x 4^k up to this
+    n_val: int = field(128, schema.Integer(lo=1, hi=TEST_OFFSET - VAL_OFFSET))
     validations: int = field(10, schema.Integer(lo=1))
     patience: int = field(4, schema.Integer(lo=1))
     seed: int = field(0, schema.Integer(lo=0, hi=MAX_SEED))
@@ -86,7 +88,7 @@ class TuneSettings:
     alpha: float = field(0.9, schema.Real(lo=0.0, strict=False, hi=1.0))
     margin_weight: float = field(1.0, schema.NONNEGATIVE)  # of CVaR of -min margin (risk = "cvar_margin")
     gradient: str = field("forward", schema.Choice(("forward", "reverse", "auto")))
-    n_test: int = field(1000, schema.Integer(lo=1))
+    n_test: int = field(1000, schema.Integer(lo=1, hi=schema.MAX_SAMPLES + 1 - TEST_OFFSET))
 
 
 @dataclasses.dataclass(frozen=True)
