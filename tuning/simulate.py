@@ -32,13 +32,16 @@ def status_line(summary) -> str:
 
 
 def command(args) -> int:
+    import jax
     import numpy as np
 
     from omnijax import config as _config
     from omnijax import reference as _reference
     from tuning import io, plots
+    from tuning.mc import memory
 
     cfg = _config.load(args.config) if args.config else _config.from_dict({})
+    memory.check_trajectories(cfg.settings, 1, jax.devices()[:1], "omnijax simulate")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     io.write_manifest(out, "simulate", cfg.resolved, seed=cfg.resolved["disturbance"]["noise_seed"])

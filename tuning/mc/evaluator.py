@@ -113,8 +113,10 @@ class Evaluator:
         return jax.device_put(a, self.sharding)
 
     def indices(self, start: int, size: int):
-        """Sample indices [start, start + padded(size)) on the devices."""
-        return self.put(np.arange(start, start + self.padded(size), dtype=np.int32))
+        """Sample indices [start, start + size) on the devices, padded to `padded(size)` by repeating
+        the last (so that no index passes start + size - 1, which may be the largest int32)."""
+        idx = np.minimum(np.arange(start, start + self.padded(size), dtype=np.int64), start + size - 1)
+        return self.put(idx.astype(np.int32))
 
     def summaries(self, start: int, size: int) -> dict[str, np.ndarray]:
         """Per-sample outcomes of samples [start, start + size): index, u, x, noise_seed, Summary."""

@@ -13,6 +13,7 @@ indices) is re-run with full trajectories for the envelope plots.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from omnijax.schema import ConfigError
 from tuning import io, lock
+from tuning.mc import memory
 from tuning.mc import outcomes as _outcomes
 from tuning.mc import scenarios as _scenarios
 from tuning.mc.config import MonteCarlo, from_dict
@@ -43,34 +45,73 @@ def _chunk_path(out: Path, k: int) -> Path:
 
 def evaluate(mc: MonteCarlo, out, devices=None, progress: bool = True, evaluator=None) -> dict[str, np.ndarray]:
     """All n per-sample outcomes, computing only the chunks that are not already in `out/chunks`
-    (`out` locked against another process meanwhile, `tuning.lock`)."""
+    (`out` locked against another process meanwhile, `tuning.lock`).
+
+    Chunk k holds samples [k * chunk_size, k * chunk_size + rows), rows = min(n, chunk_size) (one
+    compiled shape; a run of n < chunk_size allocates n rows, not chunk_size). A chunk file that
+    cannot be read, that another config wrote (each chunk holds its config's fingerprint), or that
+    holds other samples than these (a smaller n's chunk) is recomputed, with a note on stderr.
+    """
+    memory.check_chunk(mc, devices)
     with lock.held(out):
         return _evaluate(mc, Path(out), devices, progress, evaluator)
+
+
+def _stored_chunk(out: Path, k: int, start: int, rows: int, fp: str) -> dict[str, np.ndarray] | None:
+    """Chunk k as stored, if it is whole, of this config (fingerprint `fp`) and holds samples
+    [start, start + rows); else None (and the file removed, with a note saying why)."""
+    path = _chunk_path(out, k)
+    try:
+        chunk = io.read_npz(path)
+        stored = str(chunk.pop("fingerprint"))
+        index = chunk["index"]
+        lengths = {len(v) for v in chunk.values()}
+    except (ConfigError, KeyError, TypeError) as e:
+        why = f"cannot be used ({e})"
+    else:
+        if stored != fp:
+            why = f"was computed for another config (fingerprint {stored}, this run's {fp})"
+        elif lengths == {len(index)} and np.array_equal(index[:rows], np.arange(start, start + rows)):
+            return chunk
+        else:
+            why = f"holds {len(index)} samples from {index[0] if len(index) else '-'}, not [{start}, {start + rows})"
+    print(f"mc: {path} {why}: computing it again", file=sys.stderr)
+    path.unlink(missing_ok=True)
+    return None
 
 
 def _evaluate(mc: MonteCarlo, out: Path, devices, progress: bool, evaluator) -> dict[str, np.ndarray]:
     from tqdm import tqdm
 
     chunks_dir = out / "chunks"
-    io.claim(out, "mc", chunk_config(mc), empty=not any(chunks_dir.glob("chunk_*.npz")))
+    stored = {p.name for p in chunks_dir.glob("chunk_*.npz")}  # one listing, not one stat per chunk
+    fp = io.fingerprint(chunk_config(mc))  # also in each chunk: a chunk of another config is never used
+    io.claim(out, "mc", chunk_config(mc), empty=not stored)
     chunks_dir.mkdir(parents=True, exist_ok=True)
-    size = mc.sampling.chunk_size
-    n = mc.sampling.n
+    size, n = mc.sampling.chunk_size, mc.sampling.n
+    rows = memory.chunk_rows(n, size)
     n_chunks = -(-n // size)
-    todo = [k for k in range(n_chunks) if not _chunk_path(out, k).exists()]
+    chunks = {}
+    for k in range(n_chunks):
+        if _chunk_path(out, k).name in stored and (c := _stored_chunk(out, k, k * size, rows, fp)) is not None:
+            chunks[k] = c
     ev = evaluator or Evaluator(mc, devices)
-    done = min(n, (n_chunks - len(todo)) * size)
-    with tqdm(total=n, unit="sample", desc="mc", disable=not progress, initial=done) as bar:
-        for k in todo:
-            io.write_npz(_chunk_path(out, k), ev.summaries(k * size, size))
-            bar.update(min(size, n - k * size))
-    chunks = [io.read_npz(_chunk_path(out, k)) for k in range(n_chunks)]
-    return {name: np.concatenate([c[name] for c in chunks])[:n] for name in chunks[0]}
+    with tqdm(total=n, unit="sample", desc="mc", disable=not progress, initial=min(n, len(chunks) * size)) as bar:
+        for k in range(n_chunks):
+            if k not in chunks:
+                chunks[k] = ev.summaries(k * size, rows)
+                io.write_npz(_chunk_path(out, k), {**chunks[k], "fingerprint": np.array(fp)})
+                bar.update(min(size, n - k * size))
+    return {name: np.concatenate([chunks[k][name] for k in range(n_chunks)])[:n] for name in chunks[0]}
 
 
 def run(mc: MonteCarlo, out, devices=None, progress: bool = True, plots: bool = True) -> dict:
     """Evaluate, write `summary.json`, `samples.npz`, the manifest and the figures into `out`,
-    holding the folder's lock throughout."""
+    holding the folder's lock throughout. A chunk that would not fit in memory is refused before
+    the folder is touched (`tuning.mc.memory`); with `progress`, the estimate is printed."""
+    line = memory.check_chunk(mc, devices)
+    if progress:
+        print(f"mc: {line}", file=sys.stderr)
     with lock.held(out):
         return _run(mc, Path(out), devices, progress, plots)
 

@@ -1,0 +1,55 @@
+"""The memory estimate of a Monte Carlo chunk: above what XLA's compiled program says it takes, and
+a refusal whose suggested chunk size is itself accepted."""
+
+import re
+
+import jax
+import numpy as np
+import pytest
+
+from omnijax.schema import ConfigError
+from tuning import mc as M
+from tuning.mc import evaluator as E
+from tuning.mc import memory
+
+BASE = {"initial": {"pose": [{"uniform": [-0.5, 0.5]}, -0.2, 0.1]}, "sim": {"T": 1.0}}
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},
+        {
+            "sim": {"T": 1.0, "dtype": "float32"},
+            "disturbance": {
+                "noise_std": [0.1, 0.1, 0.1],
+                "noise_terms": 64,
+                "pwc": [[0.1] * 16, [0.0] * 16, [0.0] * 16],
+            },
+        },
+    ],
+    ids=["float64", "float32 with noise and a waveform"],
+)
+def test_the_estimate_is_above_the_compiled_programs_memory(extra):
+    mc = M.from_dict({**BASE, **extra, "sampling": {"n": 512, "chunk_size": 512}})
+    ev = E.Evaluator(mc, jax.devices()[:1])
+    n = 512
+    compiled = E.at_indices.lower(ev.problem, ev.indices(0, n), seed=0, **ev.static).compile()
+    ma = compiled.memory_analysis()
+    actual = ma.temp_size_in_bytes + ma.output_size_in_bytes + ma.argument_size_in_bytes
+    d = mc.cfg.scenario.disturbance
+    terms, intervals = np.shape(d.noise_amp)[-1], np.shape(d.pwc)[-1]
+    estimate = n * memory.sample_bytes(mc.cfg.settings, terms, intervals, mc.space.dim)
+    assert actual <= estimate <= 3 * actual  # above the truth, and not so far above that it refuses sane chunks
+
+
+def test_a_chunk_too_large_is_refused_with_a_size_that_is_accepted():
+    mc = M.from_dict({**BASE, "sampling": {"n": 10**9, "chunk_size": 10**9}})
+    with pytest.raises(
+        ConfigError, match=r"sampling\.chunk_size = 1000000000 needs about .* use chunk_size <= (\d+)"
+    ) as e:
+        memory.check_chunk(mc)
+    fits = int(re.search(r"use chunk_size <= (\d+)", str(e.value)).group(1))
+    line = memory.check_chunk(M.from_dict({**BASE, "sampling": {"n": 10**9, "chunk_size": fits}}))
+    assert f"chunks of {fits}: about" in line
+    assert memory.budget_bytes() > 0
