@@ -176,3 +176,56 @@ def load_npz(path) -> dict:
     garbage collector runs, and its ResourceWarning is an error under filterwarnings = error)."""
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
+
+
+class Killed(BaseException):
+    """What a kill between two writes does to a run: raised in place of the next write, a
+    BaseException so that no handler of the run catches it (a SIGKILL runs none)."""
+
+
+class WriteLimit:
+    """Counts the atomic writes of `tuning.io` and kills the run (`Killed`) in place of the write
+    after `allowed` of them (None: never)."""
+
+    def __init__(self, monkeypatch):
+        import contextlib
+
+        from tuning import io
+
+        self.allowed: int | None = None
+        self.writes: list[str] = []
+        real = io._atomic
+
+        @contextlib.contextmanager
+        def atomic(path, mode):
+            if self.allowed is not None and len(self.writes) >= self.allowed:
+                raise Killed(str(path))
+            with real(path, mode) as f:
+                yield f
+            self.writes.append(str(path))
+
+        monkeypatch.setattr(io, "_atomic", atomic)
+
+    def run(self, fn, allowed: int | None):
+        """fn() with at most `allowed` writes: its result, or None if it was killed."""
+        self.allowed, self.writes = allowed, []
+        try:
+            return fn()
+        except Killed:
+            return None
+        finally:
+            self.allowed = None
+
+
+def kill_between_every_write(monkeypatch, run, folder, same) -> list[str]:
+    """Fault injection: `run(folder(k))` killed after k writes, for every k from 0 to the number of
+    writes of an uninterrupted run, then the same call again, to the end; `same(resumed, reference)`
+    compares its result with the uninterrupted run's. Returns the files the uninterrupted run wrote."""
+    limit = WriteLimit(monkeypatch)
+    reference = limit.run(lambda: run(folder("reference")), None)
+    written = list(limit.writes)
+    assert len(written) >= 2
+    for k in range(len(written)):
+        assert limit.run(lambda k=k: run(folder(k)), k) is None, f"the run killed after {k} writes finished"
+        same(limit.run(lambda k=k: run(folder(k)), None), reference)
+    return written

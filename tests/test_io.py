@@ -43,7 +43,7 @@ def test_a_failed_write_names_the_file_and_leaves_no_temporary(tmp_path, monkeyp
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(np, "savez", full)
-    with pytest.raises(OSError, match=r"cannot write .*chunk\.npz: No space left on device"):
+    with pytest.raises(OSError, match=r"cannot write it: No space left on device: .*chunk\.npz"):
         io.write_npz(target, {"a": np.ones(3)})
     assert sorted(f.name for f in tmp_path.iterdir()) == ["chunk.npz"]
     np.testing.assert_array_equal(io.read_npz(target)["a"], np.zeros(3))
@@ -140,3 +140,14 @@ def test_differences_lists_every_changed_key_once():
     new = {"a": {"x": [1, 2, 4], "y": 1}, "c": 3}
     assert io.differences(old, new) == [("a.x", [1, 2, 3], [1, 2, 4]), ("b", 2, "(absent)"), ("c", "(absent)", 3)]
     assert io.differences(old, old) == []
+
+
+def test_written_files_have_the_permissions_of_a_plain_open_and_a_missing_folder_is_named(tmp_path):
+    target = tmp_path / "summary.json"
+    io.write_json(target, {"n": 1})
+    with open(tmp_path / "plain", "w"):
+        pass
+    assert target.stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
+    with pytest.raises(OSError, match=r"cannot write it: No such file or directory") as e:
+        io.write_text(tmp_path / "missing" / "x.toml", "")
+    assert e.value.filename == str(tmp_path / "missing" / "x.toml")

@@ -94,3 +94,20 @@ def test_falsify_refuses_a_file_as_its_folder_before_the_search(tmp_path, capsys
     err = capsys.readouterr().err
     assert "is a file, not a folder" in err and "Traceback" not in err
     assert (tmp_path / "f").read_text() == "x"
+
+
+def test_taking_the_lock_removes_a_killed_writers_temporaries_and_a_refusal_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    (out / "chunks").mkdir(parents=True)
+    left = [out / ".summary.json.abc123.tmp", out / "chunks" / ".chunk_000001.npz.x9.tmp"]
+    for p in left:
+        p.write_bytes(b"half a write")
+    (out / "keep.txt").write_text("a result")
+    with lock.held(out):
+        pass
+    assert not any(p.exists() for p in left) and (out / "keep.txt").exists()
+    assert "removed 2 temporary file(s) of an interrupted write" in capsys.readouterr().err
+    fresh = tmp_path / "fresh"
+    with pytest.raises(ConfigError), lock.held(fresh):
+        raise ConfigError("refused before any write")
+    assert not fresh.exists()

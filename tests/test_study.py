@@ -192,6 +192,41 @@ def test_a_rerun_resumes_without_recomputing(tiny_run):
     assert cli.main(["study", "--config", str(cfg), "--out", str(out), "--scale", "0.25", "--quiet"]) == 2
 
 
+@pytest.mark.slow
+def test_a_study_part_killed_between_any_two_writes_resumes_to_the_same_result(tmp_path, monkeypatch):
+    """Fault injection on the study's unit, a part (here the paper's scenario): its result.json is
+    written after every file of the part, so a kill anywhere leaves either a finished part or one the
+    rerun computes again, with the uninterrupted run's numbers. (The Monte Carlo chunks and the
+    tuner's checkpoint inside other parts have their own fault tests.) Figures are written as a
+    placeholder PNG here: each is still one atomic write, without the seconds of rendering."""
+    import matplotlib.pyplot as plt
+
+    def placeholder(fig, path, dpi=110):
+        plt.close(fig)
+        io.write_bytes(path, PNG)
+        return Path(path)
+
+    monkeypatch.setattr(io, "save_figure", placeholder)
+    tiny = study.from_dict(_tiny(), 0.25)
+    folders = []
+
+    def run(out):
+        folders.append(out)
+        return study_run.run(tiny, out, only=["paper"], progress=False)
+
+    def same(resumed, reference):
+        drop = ("wall_s", "load_average_at_start")
+        assert {k: v for k, v in resumed["paper"].items() if k not in drop} == {
+            k: v for k, v in reference["paper"].items() if k not in drop
+        }
+        assert list(resumed) == ["paper"] and (folders[-1] / "report.md").exists()
+
+    written = H.kill_between_every_write(monkeypatch, run, lambda k: tmp_path / str(k), same)
+    names = [w.rsplit("/", 1)[-1] for w in written]
+    assert names.index("trajectory.npz") < names.index("result.json") < names.index("report.md")
+    assert len(names) >= 15
+
+
 def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
     d = _tiny()
     d["study"]["n_mc"] = 0

@@ -11,6 +11,7 @@ import pytest
 
 from omnijax import config as OC
 from omnijax.schema import ConfigError
+from tests import helpers as H
 from tuning import io
 from tuning.tune import cost as C
 from tuning.tune import tuner as T
@@ -210,6 +211,39 @@ def test_a_killed_run_resumes_to_the_same_gains(tmp_path, method):
         _one_gain(method=method, budget=600, population=4, validations=4, n_train_max=16).run(
             tmp_path / "full", progress=False
         )
+
+
+@pytest.mark.slow
+def test_a_run_killed_between_any_two_writes_resumes_to_the_same_gains(tmp_path, monkeypatch):
+    """Fault injection: the checkpoint is one file, so a kill at any write leaves the state of the
+    last finished iteration, and the resumed run replays its log to the uninterrupted result."""
+    folders = []
+
+    def run(out):
+        folders.append(out)
+        return _one_gain(method="lbfgs", budget=120, validations=2).run(out, progress=False, evaluate_test=False)
+
+    def same(resumed, full):
+        for key in (
+            "finished",
+            "best_gains",
+            "last_gains",
+            "validation",
+            "forward_rows",
+            "gradient_rows",
+            "iterations",
+        ):
+            assert resumed[key] == full[key], key
+        assert (folders[-1] / "gains.toml").read_text() == (tmp_path / "reference" / "gains.toml").read_text()
+        drop = ("wall_s",)
+        assert [{k: v for k, v in r.items() if k not in drop} for r in _log(folders[-1])] == [
+            {k: v for k, v in r.items() if k not in drop} for r in _log(tmp_path / "reference")
+        ]
+
+    written = H.kill_between_every_write(monkeypatch, run, lambda k: tmp_path / str(k), same)
+    names = [w.rsplit("/", 1)[-1] for w in written]
+    assert names[0] == "tune_state.json" and names.count("checkpoint.npz") >= 3
+    assert names[-4:] == ["log.csv", "gains.toml", "summary.json", "manifest.json"]
 
 
 def _log(folder):

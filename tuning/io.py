@@ -45,6 +45,15 @@ from omnijax.schema import ConfigError, abridged
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file
+
+
 # ----------------------------------------------------------------------------------------------------
 # Atomic writes.
 
@@ -52,8 +61,12 @@ _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 @contextlib.contextmanager
 def _atomic(path: Path, mode: str) -> Iterator[Any]:
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write it: {e.strerror}", str(path)) from None
+    try:
+        os.fchmod(fd, _FILE_MODE)  # mkstemp's 0600 would make every output private to its writer
         text: dict[str, Any] = {} if "b" in mode else {"encoding": "utf-8", "newline": ""}
         with os.fdopen(fd, mode, **text) as f:
             yield f
@@ -64,7 +77,7 @@ def _atomic(path: Path, mode: str) -> Iterator[Any]:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(e, OSError) and e.filename is None:
-            raise OSError(e.errno, f"cannot write {path}: {e.strerror}", str(path)) from None
+            raise OSError(e.errno, f"cannot write it: {e.strerror}", str(path)) from None
         raise
 
 

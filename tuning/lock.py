@@ -8,7 +8,9 @@ ends (a SIGKILL included): a lock file whose holder is gone is stale by construc
 process takes it over with a one-line note naming the process that left it. The file records who
 holds it (pid, host, since when) for the refusal message, and is emptied when the holder ends
 normally. Within one process the lock is re-entrant (a study holds its folder while its parts hold
-theirs; a test may resume a run in the process that interrupted it).
+theirs; a test may resume a run in the process that interrupted it). Taking the lock also removes
+the temporary files of writes that a killed process left half done (they are never read), and a
+run that fails before writing anything into a folder it created leaves no folder behind.
 
 flock is local to one machine: on a network file system shared by several hosts it may not exclude
 a process on another host (the file's host field says who wrote it). Where `fcntl` is missing (not a
@@ -43,14 +45,38 @@ def _holder() -> str:
     return f"pid {os.getpid()} on {socket.gethostname()} since {since}"
 
 
+def _remove_temporaries(folder: Path) -> None:
+    """Delete the temporary files (`.<name>.<random>.tmp`, `tuning.io`'s atomic writes) that a killed
+    writer left in `folder`: with the lock held, no write of another process is in flight."""
+    left = [p for p in folder.rglob(".*.tmp") if p.is_file()]
+    for p in left:
+        p.unlink(missing_ok=True)
+    if left:
+        print(f"note: {folder}: removed {len(left)} temporary file(s) of an interrupted write", file=sys.stderr)
+
+
 @contextlib.contextmanager
 def held(folder) -> Iterator[None]:
     """Hold the run folder's lock for the duration of the block (see the module)."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise ConfigError(f"--out {folder} is a file, not a folder: use another --out")
+    created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     path = (folder / LOCK_FILE).resolve()
+    try:
+        with _locked(folder, path):
+            yield
+    except BaseException:
+        if created and [p.name for p in folder.iterdir()] == [LOCK_FILE]:  # refused before any write
+            path.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise
+
+
+@contextlib.contextmanager
+def _locked(folder: Path, path: Path) -> Iterator[None]:
     if path in _HELD or fcntl is None:
         _HELD[path] = _HELD.get(path, 0) + 1
         try:
@@ -74,6 +100,7 @@ def held(folder) -> Iterator[None]:
         print(f"note: {folder}: taking over the lock left by {left}, which is no longer running", file=sys.stderr)
     os.ftruncate(fd, 0)
     os.pwrite(fd, _holder().encode(), 0)
+    _remove_temporaries(folder)
     _HELD[path] = 1
     try:
         yield

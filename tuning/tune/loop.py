@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from omnijax.schema import ConfigError
 from tuning import io, lock
 from tuning.tune import methods as _methods
 from tuning.tune import report as _report
@@ -46,6 +47,7 @@ class _Run:
         self.last = np.asarray(tuner.theta0(), np.float64)  # the latest iterate
         self.stopped_by = "converged"  # or "budget", "patience", "interrupted"
         self.t0 = time.perf_counter()
+        self.fingerprint = io.fingerprint(tuner.guard_config())
 
     def validate(self, theta) -> float:
         val = self.oracle.validate(theta)
@@ -79,7 +81,8 @@ class _Run:
             raise Stop
 
     def save(self) -> None:
-        meta = {"log": self.oracle.log, "wall_s": self.wall_s(), "mode": self.mode, "mode_times": self.mode_times}
+        meta = {"log": self.oracle.log, "wall_s": self.wall_s(), "mode": self.mode, "mode_times": self.mode_times,
+                "fingerprint": self.fingerprint}  # fmt: skip
         io.save_checkpoint(self.out / CHECKPOINT, [], meta)
 
     def wall_s(self) -> float:
@@ -100,6 +103,10 @@ def _run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test
     path = out / CHECKPOINT
     io.claim(out, "tune", tuner.guard_config(), empty=not path.exists())
     loaded = io.load_checkpoint(path, [])
+    fp = io.fingerprint(tuner.guard_config())
+    if loaded and loaded[1].get("fingerprint", fp) != fp:  # the state file replaced by hand, say
+        raise ConfigError(f"{path} was written by another config than this run's (and than {out}/tune_state.json's): "
+                          f"delete it to start the run afresh")  # fmt: skip
     s = tuner.settings
     theta0 = np.asarray(tuner.theta0(), np.float64)
     if loaded:
