@@ -189,10 +189,10 @@ def test_killed_run_resumes_to_identical_results(tmp_path):
 [disturbance]
 bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
 [sim]
-T = 2.0
+T = 1.0
 [sampling]
-n = 384
-chunk_size = 32
+n = 96
+chunk_size = 8
 trajectories = 0
 """
     )

@@ -71,10 +71,12 @@ def test_gradients_finite_for_crossing_sample_and_its_batch_neighbours(dtype):
     (costs, sums) = jax.vmap(per_sample, in_axes=(None, 0))(gains, bias)
     assert list(np.asarray(sums.violated)) == [False, True, True]
     assert np.all(np.isfinite(np.asarray(costs)))
-    grads = jax.vmap(jax.grad(lambda g, b: per_sample(g, b)[0]), in_axes=(None, 0))(gains, bias)
+    # Each sample's gradient through the batched rollout (one reverse pass per row of the batch's
+    # Jacobian): finite for the crossing samples, and their sum (the gradient of the batch's total,
+    # what a tuner takes) finite too.
+    grads = jax.jacrev(lambda g: jax.vmap(per_sample, in_axes=(None, 0))(g, bias)[0])(gains)
     assert _all_finite(grads)
-    total = jax.grad(lambda g: jnp.sum(jax.vmap(per_sample, in_axes=(None, 0))(g, bias)[0]))(gains)
-    assert _all_finite(total)
+    assert _all_finite(jtu.tree_map(lambda a: a.sum(axis=0), grads))
     # The healthy sample's gradient is untouched by its crossing neighbours.
     alone = jax.grad(lambda g: per_sample(g, bias[0])[0])(gains)
     tol = 1e-10 if dtype == "float64" else 1e-4
