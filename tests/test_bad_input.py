@@ -55,6 +55,12 @@ CASES = {
         ["mc"],
         "sampling.trajectories = 16: 16 saved trajectories of sim.T / sim.dt = 5000000 steps",
     ),
+    "--pwc-intervals past the steps": (
+        MC,
+        ["falsify", "--d-max", "1", "--pwc-intervals", "1000000000"],
+        "--pwc-intervals = 1000000000 must be <= sim.T / sim.dt = 100",
+    ),
+    "--starts larger than memory": (MC, ["falsify", "--starts", "1000000000"], "--starts = 1000000000 needs about"),
     "--tune-rounds -1": (MC, ["falsify", "--tune-rounds", "-1"], "--tune-rounds = -1 must be >= 1"),
     "--cpu-devices -1": (SIM, ["simulate", "--cpu-devices", "-1"], "argument --cpu-devices: -1 must be >= 1"),
     "--cpu-devices 0": (SIM, ["simulate", "--cpu-devices", "0"], "argument --cpu-devices: 0 must be >= 1"),
@@ -92,6 +98,7 @@ def test_bad_input_is_refused_with_the_field_named_and_nothing_written(name, tmp
 @pytest.mark.parametrize(
     "argv, expected",
     [
+        (["study", "--scale", "1e9", "--out", "{out}"], "--scale = 1000000000.0 gives study.n_mc x scale = "),
         (["simulate", "--config", "/dev/zero"], "/dev/zero: larger than 16 MiB, the most a config file may hold"),
         (["simulate", "--config", "."], ".: cannot read: Is a directory"),
         (["export-sample", "{run}", "3"], "samples.npz: cannot read it as .npz"),
@@ -112,7 +119,7 @@ def test_bad_files_are_refused_with_the_file_named(argv, expected, tmp_path, cap
     sim = tmp_path / "sim.toml"
     sim.write_text(SIM)
     before = _files(tmp_path)
-    fill = {"cfg": str(cfg), "sim": str(sim), "file": str(existing), "run": str(run)}
+    fill = {"cfg": str(cfg), "sim": str(sim), "file": str(existing), "run": str(run), "out": str(tmp_path / "o")}
     rc, err = _main([a.format(**fill) for a in argv], capsys)
     assert rc == 2, err
     assert expected in err and "Traceback" not in err, err

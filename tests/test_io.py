@@ -77,6 +77,11 @@ def test_unreadable_files_are_refused_naming_them(tmp_path):
     bad.write_text('{"fingerprint": ')  # a state file cut by a kill
     with pytest.raises(ConfigError, match=r"mc_state\.json: cannot read it as JSON"):
         io.read_json(bad)
+    # A folder whose state is unreadable while it holds results is refused; without results it is claimed afresh.
+    with pytest.raises(ConfigError, match=r"mc_state\.json: cannot read it as JSON .*; delete .* to start afresh"):
+        io.claim(tmp_path, "mc", {"a": 1})
+    io.claim(tmp_path, "mc", {"a": 1}, empty=True)
+    assert io.read_json(bad)["config"] == {"a": 1}
     chunk = tmp_path / "chunk_000000.npz"
     chunk.write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(ConfigError, match=r"chunk_000000\.npz: cannot read it as \.npz"):

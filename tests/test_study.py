@@ -227,6 +227,19 @@ def test_a_study_part_killed_between_any_two_writes_resumes_to_the_same_result(t
     assert len(names) >= 15
 
 
+def test_a_damaged_part_result_is_computed_again_with_a_note(tmp_path, monkeypatch, capsys):
+    calls = []
+    monkeypatch.setitem(study_run.PART_FUNCTIONS, "paper", lambda s, folder, progress: calls.append(1) or {"x": 1})
+    tiny = study.from_dict(_tiny(), 0.25)
+    (tmp_path / "paper").mkdir()
+    (tmp_path / "paper" / "result.json").write_text('{"x": ')  # cut short outside the project
+    study_run._run_part(tiny, tmp_path, "paper", progress=False)
+    assert calls == [1] and io.read_json(tmp_path / "paper" / "result.json")["x"] == 1
+    assert "result.json: cannot read it as JSON" in capsys.readouterr().err
+    study_run._run_part(tiny, tmp_path, "paper", progress=False)  # whole now: not computed again
+    assert calls == [1]
+
+
 def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
     d = _tiny()
     d["study"]["n_mc"] = 0

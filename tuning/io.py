@@ -155,7 +155,7 @@ def read_json(path) -> Any:
     try:
         return _decode(json.loads(Path(path).read_text(encoding="utf-8")))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ConfigError(f"{path}: cannot read it as JSON ({e}); delete it to start that run afresh") from None
+        raise ConfigError(f"{path}: cannot read it as JSON ({e})") from None
 
 
 def write_npz(path, arrays: dict) -> None:
@@ -295,7 +295,10 @@ def claim(folder, kind: str, config: Any, *, empty: bool = False) -> None:
     config = jsonable(config)
     fp = fingerprint(config)
     if state.exists() and not empty:
-        old = read_json(state)
+        try:
+            old = read_json(state)
+        except ConfigError as e:  # what the folder's results belong to is unknown: refuse, naming it
+            raise ConfigError(f"{e}; delete {folder} to start afresh") from None
         if old.get("fingerprint") != fp:
             diff = differences(old["config"], config) if "config" in old else []
             shown = [f"{k} = {abridged(a)} there, {abridged(b)} now" for k, a, b in diff[:4]]

@@ -42,6 +42,7 @@ from omnijax.schema import ConfigError
 from tuning import mc as _mc
 from tuning.falsify import objective as _objective
 from tuning.falsify.objective import FalsifySettings, check_settings
+from tuning.mc import memory
 from tuning.mc import scenarios as _scenarios
 from tuning.mc.sample import Problem
 
@@ -84,8 +85,17 @@ class Falsifier:
                 "nothing to search: the config has no distribution in [initial], [disturbance] or [plant] "
                 "and falsify.d_max = 0 (give distributions, or --d-max > 0)"
             )
+        if settings.d_max > 0 and settings.pwc_intervals > mc.cfg.settings.n_steps:
+            raise ConfigError(
+                f"--pwc-intervals = {settings.pwc_intervals} must be <= sim.T / sim.dt = {mc.cfg.settings.n_steps}: "
+                "an interval shorter than a step changes nothing"
+            )
         self.mc, self.settings = mc, settings
         self.ev = _mc.Evaluator(mc, devices)  # its mesh and shardings
+        n_pwc = settings.pwc_intervals if settings.d_max > 0 else 0
+        per_start = memory.gradient_bytes(mc.cfg.settings, mc.space.noise_terms, n_pwc, mc.space.dim)
+        memory.check_rows(f"--starts = {settings.starts}", settings.starts, per_start, self.ev.devices,
+                          "use --starts <= {fits}")  # fmt: skip
         self.dtype = self.ev.dtype
         self.problem = self.ev.problem
         cfg = mc.cfg

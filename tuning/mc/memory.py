@@ -25,11 +25,21 @@ import numpy as np
 from omnijax.schema import ConfigError
 from omnijax.settings import SimSettings
 
-__all__ = ["budget_bytes", "check_chunk", "check_trajectories", "chunk_rows", "sample_bytes", "trajectory_bytes"]
+__all__ = [
+    "budget_bytes",
+    "check_chunk",
+    "check_rows",
+    "check_trajectories",
+    "chunk_rows",
+    "gradient_bytes",
+    "sample_bytes",
+    "trajectory_bytes",
+]
 
 _SAMPLE_WORDS = 256  # carry, step temporaries, outputs: ~225 float64 words measured, rounded up
 _NOISE_WORDS = 18  # per Fourier term: ~17.7 measured
 _TRAJECTORY_WORDS = 80  # per saved time point: ~40 channels, and the host copy
+_GRADIENT_WORDS = 40  # per step of a checkpointed reverse-mode gradient: 29 measured
 
 
 def _itemsize(settings: SimSettings) -> int:
@@ -78,46 +88,49 @@ def _noise_terms(mc) -> int:
     return max(int(np.shape(mc.cfg.scenario.disturbance.noise_amp)[-1]), mc.space.noise_terms)
 
 
-def check_chunk(mc, devices=None) -> str:
-    """ConfigError if one chunk of the Monte Carlo config `mc` would not fit a device's memory
-    (`budget_bytes`), naming `sampling.chunk_size`, its estimate and the largest that fits; else a
-    one-line summary of the estimate (what `omnijax mc` prints before it starts)."""
+def gradient_bytes(settings: SimSettings, noise_terms: int = 0, pwc_intervals: int = 0, dim: int = 0) -> int:
+    """Estimated peak bytes of one sample's reverse-mode gradient with a checkpoint per step (what
+    `omnijax falsify` takes): a carry per step, above the 29 words per step that XLA's memory
+    analysis gave for 256 samples of 45 s (`docs/bench.json`), plus `sample_bytes`."""
+    per_step = _itemsize(settings) * _GRADIENT_WORDS * (settings.n_steps + 1)
+    return per_step + sample_bytes(settings, noise_terms, pwc_intervals, dim)
+
+
+def check_rows(what: str, rows: int, per_row: int, devices=None, advice: str = "") -> str:
+    """ConfigError if `rows` rows of `per_row` bytes, spread over `devices`, exceed a device's
+    `budget_bytes`: "<what> needs about X per device (Y per row, estimated), more than the Z ...".
+    Else the estimate, as "about X per device (estimated; Z allowed)"."""
     import jax
 
     devices = list(devices if devices is not None else jax.devices())
+    need = -(-rows // len(devices)) * per_row
+    budget = budget_bytes(devices)
+    if need > budget:
+        fits = max(1, budget // per_row) * len(devices)
+        raise ConfigError(
+            f"{what} needs about {_size(need)} per device ({_size(per_row)} each, estimated), more than the "
+            f"{_size(budget)} a batch may take here (half of a device's memory): {advice.format(fits=fits)}"
+        )
+    return f"about {_size(need)} per device (estimated; {_size(budget)} allowed)"
+
+
+def check_chunk(mc, devices=None) -> str:
+    """ConfigError if one chunk of the Monte Carlo config `mc`, or its saved trajectories, would
+    not fit a device's memory (`check_rows`), naming the field and the largest value that fits;
+    else a one-line summary of the estimate (what `omnijax mc` prints before it starts)."""
     s, settings = mc.sampling, mc.cfg.settings
     per = sample_bytes(settings, _noise_terms(mc), int(np.shape(mc.cfg.scenario.disturbance.pwc)[-1]), mc.space.dim)
     rows = chunk_rows(s.n, s.chunk_size)
-    need = -(-rows // len(devices)) * per
-    budget = budget_bytes(devices)
-    if need > budget:
-        fits = max(1, budget // per) * len(devices)
-        raise ConfigError(
-            f"sampling.chunk_size = {s.chunk_size} needs about {_size(need)} per device ({_size(per)} per sample, "
-            f"estimated), more than the {_size(budget)} a chunk may take here (half of a device's memory): "
-            f"use chunk_size <= {fits}"
-        )
+    line = check_rows(f"sampling.chunk_size = {s.chunk_size}", rows, per, devices, "use chunk_size <= {fits}")
     check_trajectories(settings, min(s.trajectories, s.n), devices, f"sampling.trajectories = {s.trajectories}")
     n_chunks = -(-s.n // s.chunk_size)
-    return (
-        f"{s.n} samples in {n_chunks} chunk{'s' * (n_chunks > 1)} of {rows}: about {_size(need)} per device "
-        f"and chunk (estimated; {_size(budget)} allowed)"
-    )
+    return f"{s.n} samples in {n_chunks} chunk{'s' * (n_chunks > 1)} of {rows}: {line}"
 
 
 def check_trajectories(settings: SimSettings, count: int, devices=None, field: str = "trajectories") -> None:
     """ConfigError naming `field` if `count` saved trajectories of `settings`' horizon would not fit
-    a device's memory (`budget_bytes`)."""
-    import jax
-
-    devices = list(devices if devices is not None else jax.devices())
-    per = trajectory_bytes(settings)
-    need = -(-count // len(devices)) * per
-    budget = budget_bytes(devices)
-    if count and need > budget:
+    a device's memory (`check_rows`)."""
+    if count:
         what = "1 saved trajectory" if count == 1 else f"{count} saved trajectories"
-        raise ConfigError(
-            f"{field}: {what} of sim.T / sim.dt = {settings.n_steps} steps need about {_size(need)} per "
-            f"device ({_size(per)} each, estimated), more than the {_size(budget)} allowed here: "
-            f"save fewer, or shorten sim.T"
-        )
+        what = f"{field}: {what} of sim.T / sim.dt = {settings.n_steps} steps"
+        check_rows(what, count, trajectory_bytes(settings), devices, "save fewer, or shorten sim.T")

@@ -20,7 +20,7 @@ from omnijax import schema
 from omnijax.schema import ConfigError, field
 from tuning import io
 from tuning import mc as _mc
-from tuning.tune.tuner import Tuner
+from tuning.tune.tuner import MAX_TEST, Tuner
 
 __all__ = [
     "DEFAULT",
@@ -194,6 +194,13 @@ def from_dict(d: dict, scale: float = 1.0) -> Study:
         raise ConfigError(f"a config must be a table of tables, got {type(d).__name__}")
     d = copy.deepcopy(dict(d))
     settings = schema.parse_into(StudySettings, "study", d.get("study", {}))
+    for name in ("n_mc", "n_test", "n_sweep", "n_baseline", "n_saturation"):
+        limit = MAX_TEST if name == "n_test" else schema.MAX_SAMPLES
+        if settings.scaled(name, scale) > limit:  # named here, not as the part's derived sampling.n
+            raise ConfigError(
+                f"--scale = {scale!r} gives study.{name} x scale = {settings.scaled(name, scale)} samples, more "
+                f"than the {limit} that sample indices allow: lower --scale or study.{name}"
+            )
     study = Study(d, settings, float(scale))
     _mc.from_dict(study.mc_tables)
     Tuner.from_dict(study.tune_tables)

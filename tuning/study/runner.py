@@ -15,6 +15,7 @@ Monte Carlo chunks and the tuner's checkpoint resume within a part.
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -66,12 +67,18 @@ def _run(study: Study, out: Path, only, progress: bool) -> dict:
 
 
 def _run_part(study: Study, out: Path, name: str, progress: bool) -> None:
-    """One part into out/<name>, unless its result.json is there already."""
+    """One part into out/<name>, unless its result.json is there already (one that cannot be read,
+    damaged outside the project, is set aside with a note and the part computed again)."""
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "result.json"
     if path.exists():
-        return
+        try:
+            io.read_json(path)
+            return
+        except ConfigError as e:
+            print(f"study: {e}: computing the part {name} again", file=sys.stderr)
+            path.unlink()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     t0 = time.perf_counter()
     r = PART_FUNCTIONS[name](study, folder, progress)

@@ -46,6 +46,7 @@ __all__ = ["METHODS", "TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "Tuner"]
 METHODS = ("lbfgs", "adam", "cma", "random")
 SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * SEED_BLOCK)
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
+MAX_TEST = schema.MAX_SAMPLES + 1 - TEST_OFFSET  # test indices [TEST_OFFSET, TEST_OFFSET + n_test) fit int32
 
 
 def best_seconds(fn, repeats: int) -> float:
@@ -88,7 +89,7 @@ class TuneSettings:
     alpha: float = field(0.9, schema.Real(lo=0.0, strict=False, hi=1.0))
     margin_weight: float = field(1.0, schema.NONNEGATIVE)  # of CVaR of -min margin (risk = "cvar_margin")
     gradient: str = field("forward", schema.Choice(("forward", "reverse", "auto")))
-    n_test: int = field(1000, schema.Integer(lo=1, hi=schema.MAX_SAMPLES + 1 - TEST_OFFSET))
+    n_test: int = field(1000, schema.Integer(lo=1, hi=MAX_TEST))
 
 
 @dataclasses.dataclass(frozen=True)
