@@ -7,7 +7,9 @@ scenario (its band-limited noise: 9 numbers per Fourier term and channel triple;
 waveform: 3 per interval) and its `Summary`. `sample_bytes` is a linear estimate of that, fitted
 from above to XLA's compiled memory analysis of `tuning.mc.evaluator.at_indices` on the CPU (float64:
 about 1.8 kB per sample without noise and 142 B more per noise term); `tests/test_memory.py` holds
-it above the compiled program's own figure, so the estimate cannot drift below the truth.
+it above the compiled program's own figure, so the estimate cannot drift below the truth. Saved
+trajectories (`trajectory_bytes`: every time point) and the reverse-mode gradients of a falsification
+(`gradient_bytes`: a carry per step) are checked the same way (`check_rows`).
 
 The budget of a chunk is half of one device's memory: `bytes_limit` of a GPU's memory statistics,
 or on the CPU the machine's physical memory shared by its JAX devices. A chunk that would not fit
