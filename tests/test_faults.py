@@ -151,17 +151,21 @@ def test_ctrl_c_exits_130_with_one_line_and_the_same_command_resumes(tmp_path, m
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-def _omnijax(args, **kw):
-    return subprocess.Popen(
-        [sys.executable, "-m", "tuning", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
-    )
+def _omnijax(argv: list, prelude: str = "") -> str:
+    """A `python -c` program that runs `prelude`, then the omnijax command line `argv`."""
+    run = "runpy.run_module('tuning', run_name='__main__')"
+    return f"import runpy, sys; {prelude}; sys.argv = {['omnijax', *argv]!r}; {run}"
 
 
 @pytest.mark.slow
 def test_sigint_in_a_real_process_prints_one_line_and_exits_130(tmp_path):
     out = tmp_path / "o"
     cfg = _config_file(tmp_path, n=4000, chunk_size=8)
-    p = _omnijax(["mc", "--config", cfg, "--out", str(out), "--quiet", "--no-plots", "--cpu-devices", "1"])
+    # Python's own handler, as at a terminal: a shell that starts a job in the background (nohup
+    # ... &, as CI may) makes it ignore SIGINT.
+    prelude = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)"
+    argv = ["mc", "--config", cfg, "--out", str(out), "--quiet", "--no-plots", "--cpu-devices", "1"]
+    p = subprocess.Popen([sys.executable, "-c", _omnijax(argv, prelude)], stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not list((out / "chunks").glob("chunk_*.npz")) and time.monotonic() < deadline and p.poll() is None:
         time.sleep(0.05)
@@ -175,13 +179,12 @@ def test_sigint_in_a_real_process_prints_one_line_and_exits_130(tmp_path):
 @pytest.mark.slow
 def test_a_file_size_limit_exits_2_naming_the_file_and_leaves_no_temporary(tmp_path):
     out = tmp_path / "o"
-    argv = ["omnijax", "mc", "--config", _config_file(tmp_path), "--out", str(out), "--quiet", "--no-plots"]
-    limited = (  # EFBIG on the write, not the SIGXFSZ signal; the state file fits, a chunk does not
-        "import resource, runpy, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
-        f"resource.setrlimit(resource.RLIMIT_FSIZE, (4000, 4000)); sys.argv = {argv!r}; "
-        "runpy.run_module('tuning', run_name='__main__')"
+    argv = ["mc", "--config", _config_file(tmp_path), "--out", str(out), "--quiet", "--no-plots"]
+    limit = (  # EFBIG on the write, not the SIGXFSZ signal; the state file fits, a chunk does not
+        "import resource, signal; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (4000, 4000))"
     )
-    p = subprocess.run([sys.executable, "-c", limited], capture_output=True, text=True, timeout=300)
+    p = subprocess.run([sys.executable, "-c", _omnijax(argv, limit)], capture_output=True, text=True, timeout=300)
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr
     assert p.stderr.strip().splitlines()[-1].endswith("chunk_000000.npz: cannot write it: File too large")
