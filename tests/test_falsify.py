@@ -158,9 +158,10 @@ def test_adversarial_waveform_respects_d_max_and_bisection_brackets_the_breaking
 @pytest.mark.parametrize(
     "args, text",
     [
-        (["--family", "speed"], "falsify.family = 'speed' must be one of"),
-        (["--starts", "0"], "falsify.starts = 0 must be >= 1"),
-        (["--temperature", "0"], "falsify.temperature = 0.0 must be > 0"),
+        (["--family", "speed"], "--family (falsify.family) = 'speed' must be one of"),
+        (["--starts", "0"], "--starts (falsify.starts) = 0 must be >= 1"),
+        (["--temperature", "0"], "--temperature (falsify.temperature) = 0.0 must be > 0"),
+        (["--lr", "nan"], "--lr (falsify.learning_rate) = nan must be finite"),
         (["--bisect", "3"], "--bisect needs --d-max > 0"),
     ],
 )

@@ -46,7 +46,7 @@ def command(args) -> int:
     from omnijax.schema import ConfigError, Integer
     from tuning import lock
     from tuning.falsify import counterexample, outputs
-    from tuning.falsify.objective import FalsifySettings, check_settings
+    from tuning.falsify.objective import OPTIONS, FalsifySettings, check_settings
     from tuning.falsify.search import Falsifier, load, smallest_breaking_d_max
 
     settings = FalsifySettings(
@@ -61,7 +61,7 @@ def command(args) -> int:
         pwc_intervals=args.pwc_intervals,
         grad_cost=args.grad_cost,
     )
-    check_settings(settings)
+    check_settings(settings, OPTIONS)
     if args.bisect and settings.d_max == 0:
         raise ConfigError("--bisect needs --d-max > 0 (the upper end of the bisection)")
     Integer(lo=0)("--bisect", args.bisect)

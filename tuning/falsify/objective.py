@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import operator
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -45,6 +46,7 @@ from tuning.mc.scenarios import ScenarioSpace
 __all__ = [
     "FAMILY_CHOICES",
     "M_FLOOR",
+    "OPTIONS",
     "Box",
     "FalsifySettings",
     "Objective",
@@ -93,9 +95,27 @@ _SPEC: dict[str, schema.Parser] = {
 }
 
 
-def check_settings(s: FalsifySettings) -> None:
-    """ConfigError naming the field if a setting is out of range (before anything is traced)."""
-    schema.parse_table("falsify", dataclasses.asdict(s), _SPEC)
+OPTIONS = {
+    "starts": "--starts",
+    "steps": "--steps",
+    "restarts": "--restarts",
+    "learning_rate": "--lr",
+    "temperature": "--temperature",
+    "family": "--family",
+    "seed": "--seed",
+    "d_max": "--d-max",
+    "pwc_intervals": "--pwc-intervals",
+    "grad_cost": "--grad-cost",
+}
+"""The `omnijax falsify` option of each setting."""
+
+
+def check_settings(s: FalsifySettings, options: Mapping[str, str] | None = None) -> None:
+    """ConfigError naming the field if a setting is out of range (before anything is traced): as
+    `falsify.<field>`, or as the command-line option `options[field]` that set it."""
+    options = options or {}
+    for key, value in dataclasses.asdict(s).items():
+        _SPEC[key](f"{options[key]} (falsify.{key})" if key in options else f"falsify.{key}", value)
 
 
 @dataclasses.dataclass(frozen=True)

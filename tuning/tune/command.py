@@ -31,7 +31,7 @@ def command(args) -> int:
         from tuning.falsify import counterexample, search
 
         settings = search.FalsifySettings(starts=args.falsify_starts, steps=args.falsify_steps)
-        search.check_settings(settings)
+        search.check_settings(settings, {"starts": "--falsify-starts", "steps": "--falsify-steps"})
         return counterexample.command_rounds(
             args.config, args.out, args.counterexample_rounds, settings, not args.quiet, "tune --counterexample-rounds"
         )
