@@ -3,6 +3,20 @@ same budget, bisection over an adversarial waveform's size, and counterexample-g
 
 from __future__ import annotations
 
+OPTIONS = {
+    "starts": "--starts",
+    "steps": "--steps",
+    "restarts": "--restarts",
+    "learning_rate": "--lr",
+    "temperature": "--temperature",
+    "family": "--family",
+    "seed": "--seed",
+    "d_max": "--d-max",
+    "pwc_intervals": "--pwc-intervals",
+    "grad_cost": "--grad-cost",
+}
+"""The `omnijax falsify` option of each setting."""
+
 
 def add_parser(sub) -> None:
     """The `falsify` subcommand's arguments (called by `tuning.cli`)."""
@@ -46,7 +60,7 @@ def command(args) -> int:
     from omnijax.schema import ConfigError, Integer
     from tuning import lock
     from tuning.falsify import counterexample, outputs
-    from tuning.falsify.objective import OPTIONS, FalsifySettings, check_settings
+    from tuning.falsify.objective import FalsifySettings, check_settings
     from tuning.falsify.search import Falsifier, load, smallest_breaking_d_max
 
     settings = FalsifySettings(

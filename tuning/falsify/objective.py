@@ -46,7 +46,6 @@ from tuning.mc.scenarios import ScenarioSpace
 __all__ = [
     "FAMILY_CHOICES",
     "M_FLOOR",
-    "OPTIONS",
     "Box",
     "FalsifySettings",
     "Objective",
@@ -95,24 +94,10 @@ _SPEC: dict[str, schema.Parser] = {
 }
 
 
-OPTIONS = {
-    "starts": "--starts",
-    "steps": "--steps",
-    "restarts": "--restarts",
-    "learning_rate": "--lr",
-    "temperature": "--temperature",
-    "family": "--family",
-    "seed": "--seed",
-    "d_max": "--d-max",
-    "pwc_intervals": "--pwc-intervals",
-    "grad_cost": "--grad-cost",
-}
-"""The `omnijax falsify` option of each setting."""
-
-
 def check_settings(s: FalsifySettings, options: Mapping[str, str] | None = None) -> None:
     """ConfigError naming the field if a setting is out of range (before anything is traced): as
-    `falsify.<field>`, or as the command-line option `options[field]` that set it."""
+    `falsify.<field>`, or as the command-line option `options[field]` that set it (see
+    `tuning.falsify.command.OPTIONS`)."""
     options = options or {}
     for key, value in dataclasses.asdict(s).items():
         _SPEC[key](f"{options[key]} (falsify.{key})" if key in options else f"falsify.{key}", value)

@@ -92,15 +92,14 @@ class Falsifier:
             )
         self.mc, self.settings = mc, settings
         self.ev = _mc.Evaluator(mc, devices)  # its mesh and shardings
-        n_pwc = settings.pwc_intervals if settings.d_max > 0 else 0
-        per_start = memory.gradient_bytes(mc.cfg.settings, mc.space.noise_terms, n_pwc, mc.space.dim)
-        memory.check_rows(f"--starts = {settings.starts}", settings.starts, per_start, self.ev.devices,
-                          "use --starts <= {fits}")  # fmt: skip
         self.dtype = self.ev.dtype
         self.problem = self.ev.problem
         cfg = mc.cfg
         self.families = FAMILIES if settings.family == "all" else (settings.family,)
         self.n_pwc = settings.pwc_intervals if settings.d_max > 0 else 0
+        per_start = memory.gradient_bytes(cfg.settings, **{**memory.sizes(mc), "pwc_intervals": self.n_pwc})
+        memory.check_rows(f"--starts = {settings.starts}", settings.starts, per_start, self.ev.devices,
+                          "use --starts <= {fits}")  # fmt: skip
         self.pwc_interval = cfg.settings.T / settings.pwc_intervals
         box = _objective.Box.of(mc.space, self.n_pwc, self.pwc_interval)
         self.objective = _objective.Objective(

@@ -35,6 +35,7 @@ __all__ = [
     "chunk_rows",
     "gradient_bytes",
     "sample_bytes",
+    "sizes",
     "trajectory_bytes",
 ]
 
@@ -86,8 +87,16 @@ def _size(b: float) -> str:
     raise AssertionError
 
 
-def _noise_terms(mc) -> int:
-    return max(int(np.shape(mc.cfg.scenario.disturbance.noise_amp)[-1]), mc.space.noise_terms)
+def sizes(mc) -> dict[str, int]:
+    """What a sample of the Monte Carlo config `mc` holds besides its carry, as keyword arguments of
+    `sample_bytes` and `gradient_bytes`: noise terms (the nominal ones or each sample's own),
+    waveform intervals, random components."""
+    d = mc.cfg.scenario.disturbance
+    return {
+        "noise_terms": max(int(np.shape(d.noise_amp)[-1]), mc.space.noise_terms),
+        "pwc_intervals": int(np.shape(d.pwc)[-1]),
+        "dim": mc.space.dim,
+    }
 
 
 def gradient_bytes(settings: SimSettings, noise_terms: int = 0, pwc_intervals: int = 0, dim: int = 0) -> int:
@@ -121,7 +130,7 @@ def check_chunk(mc, devices=None) -> str:
     not fit a device's memory (`check_rows`), naming the field and the largest value that fits;
     else a one-line summary of the estimate (what `omnijax mc` prints before it starts)."""
     s, settings = mc.sampling, mc.cfg.settings
-    per = sample_bytes(settings, _noise_terms(mc), int(np.shape(mc.cfg.scenario.disturbance.pwc)[-1]), mc.space.dim)
+    per = sample_bytes(settings, **sizes(mc))
     rows = chunk_rows(s.n, s.chunk_size)
     line = check_rows(f"sampling.chunk_size = {s.chunk_size}", rows, per, devices, "use chunk_size <= {fits}")
     check_trajectories(settings, min(s.trajectories, s.n), devices, f"sampling.trajectories = {s.trajectories}")

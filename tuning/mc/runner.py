@@ -120,7 +120,7 @@ def _run(mc: MonteCarlo, out: Path, devices, progress: bool, plots: bool) -> dic
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     ev = Evaluator(mc, devices)
-    samples = evaluate(mc, out, progress=progress, evaluator=ev)
+    samples = _evaluate(mc, out, devices, progress, ev)  # checked and locked by `run`
     t_eval = time.perf_counter() - t0
     t1 = time.perf_counter()
     s = mc.sampling

@@ -47,7 +47,7 @@ class _Run:
         self.last = np.asarray(tuner.theta0(), np.float64)  # the latest iterate
         self.stopped_by = "converged"  # or "budget", "patience", "interrupted"
         self.t0 = time.perf_counter()
-        self.fingerprint = io.fingerprint(tuner.guard_config())
+        self.fingerprint = meta["fingerprint"]  # of the run's config, checked against the checkpoint's
 
     def validate(self, theta) -> float:
         val = self.oracle.validate(theta)
@@ -110,11 +110,11 @@ def _run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test
     s = tuner.settings
     theta0 = np.asarray(tuner.theta0(), np.float64)
     if loaded:
-        meta = loaded[1]
+        meta = {**loaded[1], "fingerprint": fp}
     else:  # gradient = "auto": both modes timed on the first training batch, once; the choice is kept
         first = tuner.train_set() if s.method == "lbfgs" else tuner.train_indices(0)
         mode, times = tuner.choose_gradient_mode(theta0, first) if s.method in ("lbfgs", "adam") else (None, {})
-        meta = {"log": [], "wall_s": 0.0, "mode": mode, "mode_times": times}
+        meta = {"log": [], "wall_s": 0.0, "mode": mode, "mode_times": times, "fingerprint": fp}
     with tqdm(desc=f"tune ({s.method})", unit="it", disable=not progress) as bar:
         r = _Run(tuner, out, meta, stop_after, bar)
         r.validate(theta0)
