@@ -7,6 +7,10 @@
     omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
     omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
     omnijax bench [--out DIR] [--quick] [--sizes N ...] [--mc-config F] [--tune-config F] [--table BENCH_JSON]
+    omnijax launch --local P [--port N] -- COMMAND ...   (P processes of one run on this machine)
+
+Every command but launch also takes --cpu-devices and the multi-process options of `tuning.cluster`:
+--coordinator HOST:PORT --num-processes P --process-id I, or --cluster (JAX detects SLURM & co.).
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 The command modules import JAX's heavy parts only when they run, after `_init_jax` has chosen the
@@ -19,6 +23,7 @@ import argparse
 import importlib
 import os
 import sys
+import traceback
 
 # Each module has add_parser(subparsers), whose subparsers set `func` to their command.
 COMMANDS = (
@@ -28,17 +33,26 @@ COMMANDS = (
     "tuning.falsify.command",
     "tuning.study.command",
     "tuning.bench.command",
+    "tuning.launch",
 )
 
 
-def _init_jax(cpu_devices: int | None) -> None:
-    """Before any array exists: 64-bit JAX (float32 runs cast explicitly), and on the CPU one JAX
-    device per core, so that a sharded batch uses every core (a GPU backend ignores this)."""
+def _init_jax(args) -> None:
+    """Before any array exists: 64-bit JAX (float32 runs cast explicitly), on the CPU one JAX
+    device per core, so that a sharded batch uses every core (a GPU backend ignores this), and the
+    multi-process runtime where the options ask for it (`tuning.cluster.initialize`)."""
     import jax
+
+    from tuning import cluster
 
     jax.config.update("jax_enable_x64", True)
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        jax.config.update("jax_num_cpu_devices", cpu_devices or os.cpu_count() or 1)
+        jax.config.update("jax_num_cpu_devices", args.cpu_devices or os.cpu_count() or 1)
+    c = cluster.Cluster(args.coordinator, args.num_processes, args.process_id, args.cluster, args.cluster_timeout)
+    cluster.initialize(c)
+    if not cluster.writer():  # the first process prints results and progress; every process its errors
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - for the rest of the process
+        args.quiet = True
 
 
 def parser() -> argparse.ArgumentParser:
@@ -46,29 +60,61 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(name).add_parser(sub)
-    for sp in sub.choices.values():
-        sp.add_argument("--cpu-devices", type=_positive, help="JAX devices on the CPU (default: one per core)")
+    for name, sp in sub.choices.items():
+        if name != "launch":
+            _add_runtime_options(sp)
     return p
 
 
-def _positive(text: str) -> int:
+def _add_runtime_options(sp) -> None:
+    sp.add_argument("--cpu-devices", type=_positive, help="JAX devices on the CPU (default: one per core)")
+    g = sp.add_argument_group("several processes (docs/cluster.md)")
+    g.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address: starts JAX's multi-process runtime")
+    g.add_argument("--num-processes", type=_positive, metavar="P", help="processes of the run (with --coordinator)")
+    g.add_argument("--process-id", type=_nonnegative, metavar="I", help="this process, 0 ... P - 1")
+    g.add_argument("--cluster", action="store_true", help="let JAX detect the cluster (SLURM, Open MPI, Kubernetes)")
+    g.add_argument("--cluster-timeout", type=_positive, default=60, metavar="S",
+                   help="seconds to reach the coordinator and for every process to join (default 60)")  # fmt: skip
+
+
+def _integer(text: str, lo: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    if value < lo:
+        raise argparse.ArgumentTypeError(f"{value} must be >= {lo}")
     return value
+
+
+def _positive(text: str) -> int:
+    return _integer(text, 1)
+
+
+def _nonnegative(text: str) -> int:
+    return _integer(text, 0)
 
 
 def main(argv=None) -> int:
     """Run one command: 0 on success, 2 on bad input or a failed write (one line on stderr), 130 on
     Ctrl-C (one line saying that the same command resumes the run)."""
     args = parser().parse_args(argv)
-    _init_jax(args.cpu_devices)
+    rc = _main(args)
+    if rc and (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):
+        # One process of several failed: end now. JAX's exit handler would wait for the others at its
+        # shutdown barrier, and they wait for this one in their next collective.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+def _main(args) -> int:
     from omnijax.schema import ConfigError
 
     try:
+        if args.command != "launch":
+            _init_jax(args)
         return args.func(args)
     except (ConfigError, OSError) as e:
         what = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.filename and e.strerror else str(e)
@@ -83,6 +129,11 @@ def main(argv=None) -> int:
         )
         print(f"omnijax {args.command}: interrupted; {where}", file=sys.stderr)
         return 130
+    except Exception:
+        if not (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):
+            raise
+        traceback.print_exc()
+        return 1
 
 
 if __name__ == "__main__":

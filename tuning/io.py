@@ -41,6 +41,7 @@ import numpy as np
 
 import omnijax
 from omnijax.schema import ConfigError, abridged
+from tuning import cluster
 
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -60,7 +61,12 @@ _FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file
 
 @contextlib.contextmanager
 def _atomic(path: Path, mode: str) -> Iterator[Any]:
+    """A file to write `path` through: a temporary beside it, renamed over it once whole. In a run
+    of several processes only the first writes (`tuning.cluster.writer`); the others into memory."""
     path = Path(path)
+    if not cluster.writer():
+        yield _io.BytesIO() if "b" in mode else _io.StringIO()  # formatted (zip needs seek), not kept
+        return
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as e:
@@ -214,8 +220,9 @@ def write_toml(path, d: dict, header: str = "") -> None:
 
 
 def save_figure(fig, path, dpi: int = 110) -> Path:
-    """Save a matplotlib `Figure` as PNG atomically."""
-    write_with(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    """Save a matplotlib `Figure` as PNG atomically (only the writing process renders it)."""
+    if cluster.writer():
+        write_with(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
     return Path(path)
 
 

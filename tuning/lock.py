@@ -57,7 +57,33 @@ def _remove_temporaries(folder: Path) -> None:
 
 @contextlib.contextmanager
 def held(folder) -> Iterator[None]:
-    """Hold the run folder's lock for the duration of the block (see the module)."""
+    """Hold the run folder's lock for the duration of the block (see the module). In a run of
+    several processes (`tuning.cluster`) the first one holds it, and the others follow its verdict:
+    where it was refused, they end too."""
+    from tuning import cluster
+
+    if cluster.processes() > 1:
+        if not cluster.writer():
+            cluster.agree(True, f"{folder}: the first process of this run could not take the folder (see its error)")
+            yield
+            return
+        try:
+            lock = _held(folder)
+            lock.__enter__()
+        except BaseException:
+            cluster.agree(False, "")
+            raise
+        cluster.agree(True, "")
+        with contextlib.ExitStack() as stack:
+            stack.push(lock)
+            yield
+        return
+    with _held(folder):
+        yield
+
+
+@contextlib.contextmanager
+def _held(folder) -> Iterator[None]:
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise ConfigError(f"--out {folder} is a file, not a folder: use another --out")

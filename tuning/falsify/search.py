@@ -39,6 +39,7 @@ import omnijax
 from omnijax import config as _config
 from omnijax.constraints import FAMILIES
 from omnijax.schema import ConfigError
+from tuning import cluster
 from tuning import mc as _mc
 from tuning.falsify import objective as _objective
 from tuning.falsify.objective import FalsifySettings, check_settings
@@ -145,7 +146,7 @@ class Falsifier:
         problem = self.problem if problem is None else jax.device_put(problem, self.ev.replicated)
         state = _objective.init_search(self.objective, s, seeds)
         _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(self.objective, problem, state, d_max)
-        return tuple(np.asarray(a) for a in (soft, exact, violated, g))
+        return cluster.fetch((soft, exact, violated, g))
 
     def evaluate(self, s, d_max=None, noise_seed=None):
         """Exact margins of unit points s (n, P), padded to the devices: (margin (n,), violated (n,),
@@ -159,7 +160,7 @@ class Falsifier:
 
         d_max = jnp.asarray(self.settings.d_max if d_max is None else d_max, self.dtype)
         out = _objective.margins(self.objective, self.problem, self._put(pad(s)), d_max, self._put(pad(seeds)))
-        return tuple(np.asarray(a)[:n] for a in out)
+        return tuple(a[:n] for a in cluster.fetch(out))
 
     @property
     def budget(self) -> int:
@@ -185,12 +186,12 @@ class Falsifier:
             ever_violated = np.zeros(self.starts, bool)
             for _ in range(s.steps):
                 at = state
-                state, _, (exact, violated, x, pwc), finite, _ = _objective.pgd_step(self.objective, problem, at, d_max)
-                exact = np.asarray(exact)
-                all_finite &= bool(np.all(np.asarray(finite)))
-                ever_violated |= np.asarray(violated)
+                state, _, margins, finite, _ = _objective.pgd_step(self.objective, problem, at, d_max)
+                (exact, violated, x, pwc), finite, at_s = cluster.fetch((margins, finite, at.s))
+                all_finite &= bool(np.all(finite))
+                ever_violated |= violated
                 used += self.starts * s.grad_cost
-                best = _improved(best, exact, x, pwc, seeds, at.s)
+                best = _improved(best, exact, x, pwc, seeds, at_s)
                 curve.append((used, best["margin"]))
                 bar.set_postfix(best=f"{best['margin']:.4f}")
                 bar.update(1)
@@ -217,11 +218,10 @@ class Falsifier:
         t0 = time.perf_counter()
         for k in tqdm(range(s.steps * s.restarts), desc="falsify (random)", disable=not progress):
             u, seeds = self.uniform(chunk, 2 * k + 1)
-            exact, violated, x, pwc = _objective.margins(
-                self.objective, self.problem, self._put(u), d_max, self._put(seeds)
+            exact, violated, x, pwc = cluster.fetch(
+                _objective.margins(self.objective, self.problem, self._put(u), d_max, self._put(seeds))
             )
-            exact = np.asarray(exact)
-            violating += int(np.sum(np.asarray(violated)))
+            violating += int(np.sum(violated))
             used += chunk
             best = _improved(best, exact, x, pwc, seeds, u)
             curve.append((used, best["margin"]))

@@ -19,6 +19,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import omnijax
+from tuning import cluster
 from tuning.mc import sample as _sample
 from tuning.mc.config import MonteCarlo
 from tuning.mc.sample import Problem
@@ -69,12 +70,12 @@ def for_controllers(problem: Problem, controllers, indices, *, space, settings, 
 def flatten_summary(summary) -> dict[str, np.ndarray]:
     """A batched `Summary` as flat NumPy arrays: e.g. `min_margin_z1` (n, 3), `family_violated_pose` (n,)."""
     out = {}
-    for name, value in summary._asdict().items():
+    for name, value in cluster.fetch(summary)._asdict().items():
         if isinstance(value, tuple) and hasattr(value, "_fields"):
             for fam, v in cast(NamedTuple, value)._asdict().items():
-                out[f"{name}_{fam}"] = np.asarray(v)
+                out[f"{name}_{fam}"] = v
         else:
-            out[name] = np.asarray(value)
+            out[name] = value
     return out
 
 
@@ -90,8 +91,9 @@ def stack_controllers(controllers) -> omnijax.Controller:
 
 
 class Evaluator:
-    """The samples of one Monte Carlo config on a `Mesh` of `devices`: the sample axis sharded, the
-    `Problem` replicated; every method returns NumPy arrays."""
+    """The samples of one Monte Carlo config on a `Mesh` of `devices` (default: every device of every
+    process, `tuning.cluster`): the sample axis sharded, the `Problem` replicated; every method
+    returns NumPy arrays, the same on every process."""
 
     def __init__(self, mc: MonteCarlo, devices=None):
         self.mc = mc
@@ -112,17 +114,17 @@ class Evaluator:
         """`a` (leading axis a multiple of the device count) with its leading axis sharded."""
         return jax.device_put(a, self.sharding)
 
-    def indices(self, start: int, size: int):
-        """Sample indices [start, start + size) on the devices, padded to `padded(size)` by repeating
-        the last (so that no index passes start + size - 1, which may be the largest int32)."""
+    def indices(self, start: int, size: int) -> np.ndarray:
+        """Sample indices [start, start + size), padded to `padded(size)` by repeating the last (so
+        that no index passes start + size - 1, which may be the largest int32)."""
         idx = np.minimum(np.arange(start, start + self.padded(size), dtype=np.int64), start + size - 1)
-        return self.put(idx.astype(np.int32))
+        return idx.astype(np.int32)
 
     def summaries(self, start: int, size: int) -> dict[str, np.ndarray]:
         """Per-sample outcomes of samples [start, start + size): index, u, x, noise_seed, Summary."""
         idx = self.indices(start, size)
-        u, x, noise_seed, summary = at_indices(self.problem, idx, seed=self.mc.sampling.seed, **self.static)
-        out = {"index": np.asarray(idx), "u": np.asarray(u), "x": np.asarray(x), "noise_seed": np.asarray(noise_seed)}
+        u, x, noise_seed, summary = at_indices(self.problem, self.put(idx), seed=self.mc.sampling.seed, **self.static)
+        out = {"index": idx, **cluster.fetch({"u": u, "x": x, "noise_seed": noise_seed})}
         out.update(flatten_summary(summary))
         return {k: v[:size] for k, v in out.items()}
 
@@ -161,7 +163,7 @@ class Evaluator:
 
         seeds = pad(np.asarray(noise_seed, np.int32))
         summary = at_draws(self.problem, self.put(pad(u)), self.put(seeds), **self.static)
-        return jtu.tree_map(lambda a: np.asarray(a)[:size], summary)
+        return jtu.tree_map(lambda a: a[:size], cluster.fetch(summary))
 
     def trajectories(self, indices) -> omnijax.Trajectory:
         """Full trajectories of the given samples (a small subset: memory grows with the horizon)."""
@@ -170,4 +172,4 @@ class Evaluator:
         fill = indices[-1] if len(indices) else 0
         idx = np.concatenate([indices, np.full(n - len(indices), fill, np.int32)])
         traj = at_indices(self.problem, self.put(idx), seed=self.mc.sampling.seed, save=True, **self.static)
-        return jtu.tree_map(lambda a: np.asarray(a)[: len(indices)], traj)
+        return jtu.tree_map(lambda a: a[: len(indices)], cluster.fetch(traj))

@@ -62,10 +62,12 @@ def trajectory_bytes(settings: SimSettings) -> int:
 
 def budget_bytes(devices=None) -> int:
     """Memory one batch may take on each device: half of what the device (a GPU's `bytes_limit`)
-    or, on the CPU, the machine's physical memory divided among the JAX devices holds."""
+    or, on the CPU, the machine's physical memory divided among the JAX devices holds. Only this
+    process's devices count (the others' are on other hosts, or share this one's memory alike)."""
     import jax
 
     devices = list(devices if devices is not None else jax.devices())
+    devices = [d for d in devices if d.process_index == jax.process_index()] or devices
     stats = devices[0].memory_stats() if devices and hasattr(devices[0], "memory_stats") else None
     if stats and stats.get("bytes_limit"):
         return int(stats["bytes_limit"]) // 2

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from omnijax.schema import ConfigError
-from tuning import io, lock
+from tuning import cluster, io, lock
 from tuning.mc import memory
 from tuning.mc import outcomes as _outcomes
 from tuning.mc import scenarios as _scenarios
@@ -75,8 +75,9 @@ def _stored_chunk(out: Path, k: int, start: int, rows: int, fp: str) -> dict[str
             return chunk
         else:
             why = f"holds {len(index)} samples from {index[0] if len(index) else '-'}, not [{start}, {start + rows})"
-    print(f"mc: {path} {why}: computing it again", file=sys.stderr)
-    path.unlink(missing_ok=True)
+    if cluster.writer():
+        print(f"mc: {path} {why}: computing it again", file=sys.stderr)
+        path.unlink(missing_ok=True)
     return None
 
 

@@ -10,6 +10,13 @@ scenarios (counterexamples of `tuning.falsify`) that every minibatch is averaged
 Per sample: `tuning.mc.sample.rollout` with the cost's running integrand (`tuning.tune.cost`);
 the batch value is the mean of the weighted totals, or a CVaR of them, or the mean plus a CVaR of
 the negated worst margins (`risk`).
+
+With a `mesh` of several devices (of one process or of several, `tuning.cluster`) the minibatch is
+split over the devices by `shard_map`: each device rolls out its share of the samples, and one
+`all_gather` of the per-sample results (n x 6 numbers; their tangents too in forward mode, the
+transpose, a `psum_scatter`, in reverse mode) gives every device the whole batch, which it reduces
+exactly as one device would. No collective runs inside the scan, and every risk measure, CVaR's
+sort included, sees the whole batch.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh, PartitionSpec
 
 from omnijax.settings import SimSettings
 from tuning.mc import sample as _sample
@@ -71,6 +79,7 @@ class Objective:
     risk: str = "mean"
     alpha: float = 0.9
     margin_weight: float = 1.0
+    mesh: Mesh | None = None  # the devices a minibatch is split over (None or one device: not split)
 
     def _one(self, problem, gains, x, noise_seed, pwc=None, pwc_interval=None):
         controller = problem.controller._replace(gains=gains)
@@ -92,10 +101,28 @@ class Objective:
         u, noise_seed = _sample.draw(self.seed, index, self.space.dim, jnp.dtype(self.settings.dtype))
         return self._one(problem, gains, _sample.values(self.space, u), noise_seed)
 
+    def rows(self, problem, gains, indices):
+        """(cost integrals (n, 4), violated (n,), worst margin (n,)) of the minibatch `indices` (n,),
+        split over the mesh's devices (see the module)."""
+        local = jax.vmap(self.per_sample, in_axes=(None, None, 0))
+        k = 1 if self.mesh is None else self.mesh.size
+        if k == 1:
+            return local(problem, gains, indices)
+        n = indices.shape[0]
+        padded = jnp.concatenate([indices, jnp.repeat(indices[-1:], -(-n // k) * k - n)])  # the last repeated
+
+        def gathered(problem, gains, indices):
+            return jax.tree.map(lambda a: jax.lax.all_gather(a, "samples", tiled=True), local(problem, gains, indices))
+
+        replicated, split = PartitionSpec(), PartitionSpec("samples")
+        out = jax.shard_map(gathered, mesh=self.mesh, in_specs=(replicated, replicated, split),
+                            out_specs=replicated, check_vma=False)(problem, gains, padded)  # fmt: skip
+        return jax.tree.map(lambda a: a[:n], out)
+
     def value(self, theta, problem, indices, extra: Fixed | None = None):
         """(loss (), aux dict) of the minibatch `indices` (n,) (and the fixed scenarios `extra`)."""
         gains = self.param.to_gains(theta)
-        integrals, violated, margin = jax.vmap(self.per_sample, in_axes=(None, None, 0))(problem, gains, indices)
+        integrals, violated, margin = self.rows(problem, gains, indices)
         terms = _cost.combine(integrals, self.weights)
         if self.risk == "cvar_cost":
             value = _cost.cvar(terms.total, self.alpha)
@@ -138,7 +165,7 @@ def sample_costs(objective: Objective, thetas, problem, indices):
 
     def one(theta):
         gains = objective.param.to_gains(theta)
-        integrals, _, _ = jax.vmap(objective.per_sample, in_axes=(None, None, 0))(problem, gains, indices)
+        integrals, _, _ = objective.rows(problem, gains, indices)
         return _cost.combine(integrals, objective.weights).total
 
     return jax.vmap(one)(thetas)

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh
 
 from omnijax import config as _config
 from omnijax import schema
@@ -165,8 +166,9 @@ class Tuner:
     def objective(self) -> _objective.Objective:
         s, cfg = self.settings, self.mc.cfg
         sim = self.sim if self.sim is not None else dataclasses.replace(cfg.settings, checkpoint=True)
+        mesh = Mesh(np.array(jax.devices()), ("samples",))  # every device of every process
         return _objective.Objective(
-            self.mc.space, sim, self.weights, self.param, self.mc.sampling.seed, s.risk, s.alpha, s.margin_weight
+            self.mc.space, sim, self.weights, self.param, self.mc.sampling.seed, s.risk, s.alpha, s.margin_weight, mesh
         )
 
     @functools.cached_property

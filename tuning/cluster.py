@@ -1,0 +1,164 @@
+"""Several processes, one run: JAX's multi-controller runtime, and what the application layer needs of it.
+
+    omnijax mc --config c.toml --coordinator HOST:PORT --num-processes P --process-id I
+    omnijax mc --config c.toml --cluster                # SLURM, Open MPI, Kubernetes: JAX detects them
+    omnijax launch --local 2 -- mc --config c.toml      # P processes on this machine (127.0.0.1)
+
+Every process runs the same command on the same inputs (SPMD): each one builds the same global
+batch, `jax.device_put` keeps only its devices' slices, the jitted program runs on the global mesh
+of every process's devices, and `fetch` gathers a result onto every host (one collective). So every
+process holds the same results and takes the same decisions; only the first (`writer()`) writes
+files, prints results and shows progress, and `lock.held` makes the others follow its lock's verdict.
+
+What starts the runtime (`initialize`): `--coordinator` (with `--num-processes` and `--process-id`),
+or `--cluster`, which lets JAX detect the cluster (`jax.distributed.initialize()` without arguments:
+SLURM, Open MPI, Kubernetes, cloud TPUs). Values given on the command line win; JAX fills in only
+what was left out. Without either, one process runs alone and nothing here costs anything.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from omnijax.schema import ConfigError
+
+__all__ = ["Cluster", "agree", "barrier", "check_reachable", "fetch", "initialize", "parse_address", "writer"]
+
+
+class Cluster(NamedTuple):
+    """How a process joins a run: all None (and auto False) for one process alone."""
+
+    coordinator: str | None = None  # HOST:PORT of process 0's coordination service
+    num_processes: int | None = None
+    process_id: int | None = None
+    auto: bool = False  # --cluster: JAX detects what is not given
+    timeout_s: int = 60  # to reach the coordinator, and for every process to join
+
+    @property
+    def enabled(self) -> bool:
+        return self.auto or self.coordinator is not None
+
+
+def parse_address(text: str, what: str = "--coordinator") -> tuple[str, int]:
+    """(host, port) of HOST:PORT ([v6]:PORT for an IPv6 address); ConfigError naming `what`."""
+    host, sep, port = text.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"{what} = {text!r} must be HOST:PORT with a port in 1 ... 65535")
+    return host, int(port)
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+def check_reachable(c: Cluster) -> None:
+    """Before JAX is started: process 0 must be able to bind the coordinator's port, every other
+    process must reach it within `timeout_s` (JAX itself would abort the process after its own
+    timeout, with a C++ stack trace and no word of the address)."""
+    if c.coordinator is None:
+        return
+    host, port = parse_address(c.coordinator)
+    if c.process_id == 0:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((host, port))
+            except OSError as e:
+                raise ConfigError(
+                    f"--coordinator {c.coordinator}: process 0 cannot serve it from this host ({e.strerror})"
+                ) from None
+        return
+    deadline = time.monotonic() + c.timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=max(0.1, min(2.0, deadline - time.monotonic()))):
+                return
+        except OSError as e:
+            if time.monotonic() >= deadline:
+                raise ConfigError(
+                    f"cannot reach the coordinator {c.coordinator} (--coordinator) within {c.timeout_s} s "
+                    f"(--cluster-timeout): {e.strerror or e}; is process 0 running there?"
+                ) from None
+            time.sleep(0.2)
+
+
+def initialize(c: Cluster) -> None:
+    """Join the run (before any JAX array exists): CPU collectives over gloo, the coordinator checked
+    first (`check_reachable`); a coordinator on a loopback address binds only that address."""
+    if not c.enabled:
+        return
+    import jax
+
+    if c.coordinator is not None and (c.num_processes is None or c.process_id is None) and not c.auto:
+        raise ConfigError("--coordinator needs --num-processes and --process-id (or --cluster to detect them)")
+    if c.num_processes is not None and c.process_id is not None and not 0 <= c.process_id < c.num_processes:
+        raise ConfigError(f"--process-id = {c.process_id} must be in 0 ... {c.num_processes - 1} (--num-processes)")
+    check_reachable(c)
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    bind = None
+    if c.coordinator is not None and _is_loopback(parse_address(c.coordinator)[0]):
+        bind = c.coordinator
+    jax.distributed.initialize(
+        coordinator_address=c.coordinator,
+        num_processes=c.num_processes,
+        process_id=c.process_id,
+        initialization_timeout=c.timeout_s,
+        coordinator_bind_address=bind,
+    )
+
+
+def processes() -> int:
+    import jax
+
+    return jax.process_count()
+
+
+def writer() -> bool:
+    """Whether this process writes the run's files and prints its results (the first process)."""
+    import jax
+
+    return jax.process_index() == 0
+
+
+def fetch(tree):
+    """NumPy copies of a pytree of JAX arrays, on every process: an array that spans other processes'
+    devices is gathered (`multihost_utils.process_allgather`, one collective per leaf), the others
+    are copied from the local devices."""
+    import jax
+    from jax.experimental import multihost_utils
+
+    def one(a):
+        if not isinstance(a, jax.Array) or a.is_fully_addressable or a.sharding.is_fully_replicated:
+            return np.asarray(a)
+        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def barrier(name: str) -> None:
+    """Every process waits here until all have arrived (nothing with one process)."""
+    if processes() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
+def agree(ok: bool, what: str) -> None:
+    """The first process's verdict, on every process: the others raise ConfigError(what) when the
+    first one failed (it raised its own error), so that no process waits for a partner that left."""
+    if processes() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    verdict = bool(multihost_utils.broadcast_one_to_all(np.int32(ok)))
+    if not verdict and not writer():
+        raise ConfigError(what)

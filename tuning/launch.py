@@ -1,0 +1,115 @@
+"""`omnijax launch --local P -- COMMAND ...`: one run as P processes on this machine.
+
+Starts P copies of `omnijax COMMAND ...` with `--coordinator 127.0.0.1:PORT --num-processes P
+--process-id I` (a free port unless `--port`; the coordinator binds 127.0.0.1 only) and, unless the
+command says otherwise, `--cpu-devices` = cores / P each. Process 0 prints the results. When one
+process fails or is killed, the others are ended (SIGTERM, then SIGKILL) and launch exits with the
+first failure's status, so that a run never waits for a partner that is gone; the same command then
+resumes the run from its files. This is how a cluster's launcher (`srun`, `mpirun`) runs omnijax,
+on one host: for tests, and for measuring what the processes' collectives cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+__all__ = ["add_parser", "commands", "free_port", "launch"]
+
+_RUNTIME = ("--coordinator", "--num-processes", "--process-id", "--cluster")
+
+
+def add_parser(sub) -> None:
+    from tuning.cli import _positive
+
+    p = sub.add_parser("launch", help="run one command as P processes on this machine (tests, measurements)")
+    p.add_argument("--local", type=_positive, required=True, metavar="P", help="number of processes")
+    p.add_argument("--port", type=int, help="the coordinator's port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--grace", type=float, default=2.0, help="seconds between SIGTERM and SIGKILL (default 2)")
+    p.add_argument("rest", nargs=argparse.REMAINDER, metavar="-- COMMAND ...", help="the omnijax command to run")
+    p.set_defaults(func=launch_command)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def commands(rest: list[str], processes: int, port: int) -> list[list[str]]:
+    """The command line of each process (`python -m tuning ...`)."""
+    from omnijax.schema import ConfigError
+
+    rest = rest[1:] if rest and rest[0] == "--" else rest
+    if not rest or rest[0] == "launch":
+        raise ConfigError(
+            "launch needs the command to run after --, e.g. omnijax launch --local 2 -- mc --config c.toml"
+        )
+    given = [a for a in rest if a.split("=")[0] in _RUNTIME]
+    if given:
+        raise ConfigError(f"launch sets {', '.join(_RUNTIME[:3])} itself: remove {given[0]} from the command")
+    if not 0 < port < 65536:
+        raise ConfigError(f"--port = {port} must be in 1 ... 65535")
+    extra = (
+        []
+        if any(a.split("=")[0] == "--cpu-devices" for a in rest)
+        else ["--cpu-devices", str(max(1, (os.cpu_count() or 1) // processes))]
+    )
+    base = [
+        sys.executable,
+        "-m",
+        "tuning",
+        *rest,
+        *extra,
+        "--coordinator",
+        f"127.0.0.1:{port}",
+        "--num-processes",
+        str(processes),
+    ]
+    return [[*base, "--process-id", str(i)] for i in range(processes)]
+
+
+def _end(procs: list[subprocess.Popen], grace: float) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def launch(rest: list[str], processes: int, port: int | None = None, grace: float = 2.0) -> int:
+    """Run the processes to their end: 0 when all succeed, else the first failure's exit status
+    (128 + N for a process killed by signal N), the others ended."""
+    cmds = commands(rest, processes, port or free_port())
+    procs = [subprocess.Popen(c) for c in cmds]
+    try:
+        while True:
+            codes = [p.poll() for p in procs]
+            failed = [c for c in codes if c not in (None, 0)]
+            if failed:
+                _end(procs, grace)
+                return failed[0] if failed[0] > 0 else 128 - failed[0]
+            if all(c == 0 for c in codes):
+                return 0
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        _end(procs, grace)
+        raise
+
+
+def launch_command(args) -> int:
+    return launch(args.rest, args.local, args.port, args.grace)
