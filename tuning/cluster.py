@@ -18,6 +18,7 @@ what was left out. Without either, one process runs alone and nothing here costs
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import socket
 import time
@@ -98,6 +99,8 @@ def initialize(c: Cluster) -> None:
         return
     import jax
 
+    if c.coordinator is not None:
+        parse_address(c.coordinator)
     if c.coordinator is not None and (c.num_processes is None or c.process_id is None) and not c.auto:
         raise ConfigError("--coordinator needs --num-processes and --process-id (or --cluster to detect them)")
     if c.num_processes is not None and c.process_id is not None and not 0 <= c.process_id < c.num_processes:
@@ -129,19 +132,35 @@ def writer() -> bool:
     return jax.process_index() == 0
 
 
-def fetch(tree):
-    """NumPy copies of a pytree of JAX arrays, on every process: an array that spans other processes'
-    devices is gathered (`multihost_utils.process_allgather`, one collective per leaf), the others
-    are copied from the local devices."""
+def _spread(a) -> bool:
     import jax
-    from jax.experimental import multihost_utils
 
-    def one(a):
-        if not isinstance(a, jax.Array) or a.is_fully_addressable or a.sharding.is_fully_replicated:
-            return np.asarray(a)
-        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+    return isinstance(a, jax.Array) and not a.is_fully_addressable and not a.sharding.is_fully_replicated
 
-    return jax.tree_util.tree_map(one, tree)
+
+@functools.cache
+def _replicate(sharding):
+    import jax
+
+    return jax.jit(lambda leaves: leaves, out_shardings=sharding)
+
+
+def fetch(tree):
+    """NumPy copies of a pytree of JAX arrays, on every process. The arrays that span other
+    processes' devices are gathered in one compiled program (an identity whose outputs are
+    replicated: XLA's all-gathers, one dispatch for the whole tree; `process_allgather` would make
+    one per leaf), the others are copied from the local devices."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    spread = [i for i, a in enumerate(leaves) if _spread(a)]
+    if spread:
+        mesh = leaves[spread[0]].sharding.mesh
+        gathered = _replicate(NamedSharding(mesh, PartitionSpec()))([leaves[i] for i in spread])
+        for i, a in zip(spread, gathered):
+            leaves[i] = a
+    return jax.tree_util.tree_unflatten(treedef, [np.asarray(a) for a in leaves])
 
 
 def barrier(name: str) -> None:

@@ -353,7 +353,8 @@ def machine_info() -> dict:
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
         "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
-        "devices": [str(d) for d in jax.devices()],
+        "devices": [str(d) for d in jax.devices()],  # of every process of the run
+        "processes": jax.process_count(),
         "gpu": any(d.platform == "gpu" for d in jax.devices()),
         "versions": {
             "omnijax": omnijax.__version__,

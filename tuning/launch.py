@@ -90,13 +90,14 @@ def _end(procs: list[subprocess.Popen], grace: float) -> None:
 
 def launch(rest: list[str], processes: int, port: int | None = None, grace: float = 2.0) -> int:
     """Run the processes to their end: 0 when all succeed, else the first failure's exit status
-    (128 + N for a process killed by signal N), the others ended."""
+    (128 + N for a process killed by signal N: the cause, where others then failed for want of
+    it), the others ended."""
     cmds = commands(rest, processes, port or free_port())
     procs = [subprocess.Popen(c) for c in cmds]
     try:
         while True:
             codes = [p.poll() for p in procs]
-            failed = [c for c in codes if c not in (None, 0)]
+            failed = sorted((c for c in codes if c not in (None, 0)), key=lambda c: c > 0)  # a signal first
             if failed:
                 _end(procs, grace)
                 return failed[0] if failed[0] > 0 else 128 - failed[0]

@@ -30,10 +30,11 @@ def add_parser(sub) -> None:
     b.add_argument(
         "--sections",
         nargs="+",
-        choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc"],
+        choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes"],
         help="what to measure besides the forward rows (default: all)",
     )
     b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
+    b.add_argument("--process-n", type=int, help="N of the processes section's mc runs (default 32768)")
     b.add_argument(
         "--mc-config", metavar="FILE", help="Monte Carlo config of the mc section (default: the built-in study's)"
     )
@@ -65,6 +66,7 @@ def settings(args):
         grad_batch=args.grad_batch,
         grad_T=args.grad_T,
         mc_sizes=_tuple(args.mc_sizes),
+        process_n=args.process_n,
         dtypes=_tuple(args.dtypes),
         modes=_tuple(args.modes),
         mc_config=args.mc_config,

@@ -24,7 +24,7 @@ def chunk_compile_s(d: dict, chunk: int) -> float:
     from tuning.mc.evaluator import at_indices
 
     ev = mc.Evaluator(mc.from_dict(d, n=chunk, chunk_size=chunk))
-    _, seconds = aot(at_indices, ev.problem, ev.indices(0, chunk), seed=ev.mc.sampling.seed, **ev.static)
+    _, seconds = aot(at_indices, ev.problem, ev.put(ev.indices(0, chunk)), seed=ev.mc.sampling.seed, **ev.static)
     return seconds
 
 

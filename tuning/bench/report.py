@@ -200,6 +200,27 @@ def _mc_table(mc: list | None) -> list:
     return lines
 
 
+def _processes_table(p: dict | None) -> list:
+    if not p:
+        return []
+    lines = [
+        "",
+        f"`omnijax mc` as one process and as one process per core (`omnijax launch --local`), N = {p['n']}, "
+        f"chunks of {p['chunk']}, T = {p['T']:g} s; steady = the chunks after the first (which compiles):",
+        "",
+        "| processes x devices | wall [s] | CPU [s] | first chunk [s] | steady sample-steps/s | over 1 process "
+        "| gather per chunk [ms] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in p["rows"]:
+        lines.append(
+            f"| {r['processes']} x {r['devices_per_process']} | {r['wall_s']:.3g} | {r['cpu_s']:.3g} "
+            f"| {r['first_chunk_s']:.3g} | {r['steady_sample_steps_per_s']:.3g} | {r['throughput_ratio']:.2f}x "
+            f"| {1e3 * r['gather_s_per_chunk']:.3g} |"
+        )
+    return lines
+
+
 def _forward_lever_lines(lv: dict) -> list:
     lines = [
         f"| scan unroll (forward float32, N={r['n']}) | {r['unroll']} | {r['run_s']:.3g} | {r['compile_s']:.3g} "
@@ -273,6 +294,7 @@ def markdown(result: dict) -> str:
     lines += _side_by_side(result)
     lines += _gradient_table(result["gradient"])
     lines += _mc_table(result["mc"])
+    lines += _processes_table(result.get("processes"))
     lines += _levers_table(result.get("levers"))
     lines += _scaling_lines(result["scaling"], result["recompiles"])
     lines += _goals_table(result["goals"])

@@ -15,6 +15,7 @@ from tuning.bench.batch import draw_batch, sub_batch
 from tuning.bench.compilation import compile_times, recompiles
 from tuning.bench.gradient import gradient, levers
 from tuning.bench.monte_carlo import monte_carlo
+from tuning.bench.processes import processes
 from tuning.bench.report import goals
 from tuning.bench.settings import BenchSettings
 from tuning.bench.timing import load_average
@@ -31,6 +32,7 @@ def _sections(bs: BenchSettings, batch: dict, forward: list, bar) -> dict:
         "scaling": lambda: _forward.scaling(bs, forward, batch),
         "levers": lambda: levers(bs, base_batch),
         "mc": lambda: monte_carlo(bs),
+        "processes": lambda: processes(bs),
     }
     on, out = set(bs.sections), {}
     for name, fn in plan.items():

@@ -13,7 +13,7 @@ from typing import Any
 
 import omnijax
 
-SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc")
+SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +36,7 @@ class BenchSettings:
     scaling_T: tuple = (0.25, 0.5, 1.0)  # fractions of T
     mc_sizes: tuple = (10_000,)
     mc_chunk: int = 4096
+    process_n: int = 32_768  # N of the processes section (1 process x all devices against 1 per core)
     mc_config: str | None = None
     tune_config: str | None = None
     seed: int = 0
@@ -55,6 +56,7 @@ class BenchSettings:
             scaling_n=16,
             mc_sizes=(64,),
             mc_chunk=64,
+            process_n=256,
         )
         q.update(overrides)
         return cls(**q)
@@ -103,7 +105,7 @@ def check(bs: BenchSettings) -> None:
     sections run on is not valid (before anything runs)."""
     from omnijax.config import ConfigError
 
-    for name in ("repeats", "baseline_n", "ivp_scenarios", "grad_batch", "scaling_n"):
+    for name in ("repeats", "baseline_n", "ivp_scenarios", "grad_batch", "scaling_n", "process_n"):
         if getattr(bs, name) < 1:
             raise ConfigError(f"bench {name} = {getattr(bs, name)!r} must be >= 1")
     if not bs.sizes or min(bs.sizes) < 1:
@@ -124,7 +126,7 @@ def check(bs: BenchSettings) -> None:
 def _check_configs(bs: BenchSettings) -> None:
     """Parse the configs of the sections that will run (parsing traces nothing)."""
     on = set(bs.sections)
-    if "mc" in on and bs.mc_sizes:
+    if ("mc" in on and bs.mc_sizes) or "processes" in on:
         from tuning import mc
 
         mc.from_dict(mc_tables(bs))

@@ -10,6 +10,7 @@ Evaluator of the same config shares one compiled program. `Evaluator` lays a bat
 from __future__ import annotations
 
 import functools
+import time
 from typing import NamedTuple, cast
 
 import jax
@@ -70,7 +71,7 @@ def for_controllers(problem: Problem, controllers, indices, *, space, settings, 
 def flatten_summary(summary) -> dict[str, np.ndarray]:
     """A batched `Summary` as flat NumPy arrays: e.g. `min_margin_z1` (n, 3), `family_violated_pose` (n,)."""
     out = {}
-    for name, value in cluster.fetch(summary)._asdict().items():
+    for name, value in cluster.fetch(summary)._asdict().items():  # NumPy already: a copy-free no-op
         if isinstance(value, tuple) and hasattr(value, "_fields"):
             for fam, v in cast(NamedTuple, value)._asdict().items():
                 out[f"{name}_{fam}"] = v
@@ -104,6 +105,8 @@ class Evaluator:
         self.dtype = jnp.dtype(mc.cfg.settings.dtype)
         self.problem = jax.device_put(Problem.of(mc.cfg), self.replicated)
         self.static = dict(space=mc.space, settings=mc.cfg.settings)
+        self.gather_s = 0.0  # seconds `summaries` spent bringing finished results to the host(s)
+        self.chunk_s: list[float] = []  # seconds of each chunk (`tuning.mc.runner` records them)
 
     def padded(self, size: int) -> int:
         """`size` rounded up to a multiple of the device count (every device gets equal work)."""
@@ -123,9 +126,13 @@ class Evaluator:
     def summaries(self, start: int, size: int) -> dict[str, np.ndarray]:
         """Per-sample outcomes of samples [start, start + size): index, u, x, noise_seed, Summary."""
         idx = self.indices(start, size)
-        u, x, noise_seed, summary = at_indices(self.problem, self.put(idx), seed=self.mc.sampling.seed, **self.static)
-        out = {"index": idx, **cluster.fetch({"u": u, "x": x, "noise_seed": noise_seed})}
-        out.update(flatten_summary(summary))
+        batch = jax.block_until_ready(
+            at_indices(self.problem, self.put(idx), seed=self.mc.sampling.seed, **self.static)
+        )
+        t0 = time.perf_counter()
+        u, x, noise_seed, summary = cluster.fetch(batch)
+        out = {"index": idx, "u": u, "x": x, "noise_seed": noise_seed, **flatten_summary(summary)}
+        self.gather_s += time.perf_counter() - t0
         return {k: v[:size] for k, v in out.items()}
 
     def summaries_for(self, controllers, start: int, size: int) -> dict[str, np.ndarray]:

@@ -59,7 +59,7 @@ def evaluate(mc: MonteCarlo, out, devices=None, progress: bool = True, evaluator
 
 def _stored_chunk(out: Path, k: int, start: int, rows: int, fp: str) -> dict[str, np.ndarray] | None:
     """Chunk k as stored, if it is whole, of this config (fingerprint `fp`) and holds samples
-    [start, start + rows); else None (and the file removed, with a note saying why)."""
+    [start, start + rows); else None, with a note saying why (`_evaluate` removes the file)."""
     path = _chunk_path(out, k)
     try:
         chunk = io.read_npz(path)
@@ -77,7 +77,6 @@ def _stored_chunk(out: Path, k: int, start: int, rows: int, fp: str) -> dict[str
             why = f"holds {len(index)} samples from {index[0] if len(index) else '-'}, not [{start}, {start + rows})"
     if cluster.writer():
         print(f"mc: {path} {why}: computing it again", file=sys.stderr)
-        path.unlink(missing_ok=True)
     return None
 
 
@@ -96,11 +95,19 @@ def _evaluate(mc: MonteCarlo, out: Path, devices, progress: bool, evaluator) -> 
     for k in range(n_chunks):
         if _chunk_path(out, k).name in stored and (c := _stored_chunk(out, k, k * size, rows, fp)) is not None:
             chunks[k] = c
+    cluster.barrier("mc: chunks read")  # every process has read them before the first one is replaced
+    if cluster.writer():
+        for k in range(n_chunks):
+            if k not in chunks:
+                _chunk_path(out, k).unlink(missing_ok=True)  # a damaged chunk: never read again
     ev = evaluator or Evaluator(mc, devices)
+    ev.chunk_s = []  # seconds of each chunk computed now (the first includes compilation)
     with tqdm(total=n, unit="sample", desc="mc", disable=not progress, initial=min(n, len(chunks) * size)) as bar:
         for k in range(n_chunks):
             if k not in chunks:
+                t0 = time.perf_counter()
                 chunks[k] = ev.summaries(k * size, rows)
+                ev.chunk_s.append(time.perf_counter() - t0)
                 io.write_npz(_chunk_path(out, k), {**chunks[k], "fingerprint": np.array(fp)})
                 bar.update(min(size, n - k * size))
     return {name: np.concatenate([chunks[k][name] for k in range(n_chunks)])[:n] for name in chunks[0]}
@@ -146,6 +153,10 @@ def _run(mc: MonteCarlo, out: Path, devices, progress: bool, plots: bool) -> dic
         "evaluate_s": t_eval,
         "statistics_s": t_stats,
         "sample_steps_per_s": s.n * mc.cfg.settings.n_steps / t_eval if t_eval > 0 else None,
+        "chunks_s": ev.chunk_s,
+        "gather_s": ev.gather_s,  # of the chunks: results to the host, and across processes
+        "processes": cluster.processes(),
+        "devices": len(ev.devices),
     }
     io.write_json(out / "summary.json", result)
     io.write_manifest(out, "mc", mc.resolved(), seed=s.seed)

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from omnijax.schema import ConfigError
-from tuning import io, lock
+from tuning import cluster, io, lock
 from tuning.study import report as _report
 from tuning.study.config import PARTS, Study, export_configs
 from tuning.study.parts import PART_FUNCTIONS
@@ -77,14 +77,16 @@ def _run_part(study: Study, out: Path, name: str, progress: bool) -> None:
             io.read_json(path)
             return
         except ConfigError as e:
-            print(f"study: {e}: computing the part {name} again", file=sys.stderr)
-            path.unlink()
+            if cluster.writer():
+                print(f"study: {e}: computing the part {name} again", file=sys.stderr)
+                path.unlink(missing_ok=True)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     t0 = time.perf_counter()
     r = PART_FUNCTIONS[name](study, folder, progress)
     r["wall_s"] = time.perf_counter() - t0
     r["load_average_at_start"] = load
     io.write_json(path, r)
+    cluster.barrier(f"study: {name} written")  # the other processes read it only once it is there
 
 
 README_BEGIN = "<!-- study:begin -->"

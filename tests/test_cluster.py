@@ -1,0 +1,200 @@
+"""Several processes, one run (`tuning.cluster`, `omnijax launch`): two processes on 127.0.0.1 give
+the single-process answers and write one set of outputs; a run whose process is killed resumes to
+the uninterrupted result; a coordinator that cannot be reached is named within the timeout.
+
+Each test starts real processes (`python -m tuning launch --local 2 -- ...`), each holding one CPU
+device, with a bounded time; every process started is ended by the test."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from omnijax.schema import ConfigError
+from tuning import cluster, io, launch
+from tuning import mc as M
+from tuning.tune import tuner as T
+
+MC = """
+[initial]
+pose = [{uniform = [-0.5, 0.5]}, -0.2, 0.1]
+[disturbance]
+bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
+[sim]
+T = 1.0
+[sampling]
+n = 20
+chunk_size = 8
+trajectories = 2
+"""
+
+TUNE = """
+[disturbance]
+bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
+[initial]
+pose = [{uniform = [-0.55, -0.45]}, 0.2, 0.1]
+[sim]
+T = 2.0
+[sampling]
+n = 10
+[cost]
+tracking = 1.0
+barrier = 0.05
+effort = 1e-3
+[tune]
+params = ["kb", "eps"]
+tie_axes = true
+budget = 160
+n_train = 4
+n_train_max = 4
+n_val = 8
+n_test = 16
+validations = 2
+"""
+
+
+def _env() -> dict:
+    """The children's environment: the suite's forced host devices removed (--cpu-devices decides)."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    return env
+
+
+def _launch(*command, timeout=240, processes=2) -> subprocess.CompletedProcess:
+    argv = [sys.executable, "-m", "tuning", "launch", "--local", str(processes), "--", *command]
+    argv += ["--cpu-devices", "1", "--quiet", "--cluster-timeout", "60"]
+    return subprocess.run(argv, env=_env(), capture_output=True, text=True, timeout=timeout)
+
+
+def _config(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    return path
+
+
+def _files(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
+
+
+def _without_timing(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k != "timing"}
+
+
+def test_two_processes_give_the_single_process_monte_carlo_and_write_it_once(tmp_path):
+    config = _config(tmp_path, MC)
+    r = _launch("mc", "--config", str(config), "--out", str(tmp_path / "two"))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("P(violation) <=") == 1  # process 0 prints the table, process 1 nothing
+    mc = M.load(config)
+    alone = M.run(mc, tmp_path / "one", progress=False, devices=jax.devices()[:1])  # 1 process x 1 device
+    both = M.run(mc, tmp_path / "local", progress=False)  # 1 process x 2 devices
+    two = io.read_json(tmp_path / "two" / "summary.json")
+    assert _without_timing(two) == _without_timing(alone) == _without_timing(both)
+    assert 0 < two["satisfaction"]["all"]["successes"] < 20  # a test of something: some samples violate
+    a, b = io.read_npz(tmp_path / "two" / "samples.npz"), io.read_npz(tmp_path / "one" / "samples.npz")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert _files(tmp_path / "two") == _files(tmp_path / "one")  # one set of outputs, no temporaries
+    manifest = io.read_json(tmp_path / "two" / "manifest.json")
+    assert manifest["machine"]["processes"] == 2 and len(manifest["devices"]) == 2
+
+
+@pytest.mark.slow
+def test_two_processes_tune_to_the_single_process_gains(tmp_path):
+    config = _config(tmp_path, TUNE)
+    r = _launch("tune", "--config", str(config), "--out", str(tmp_path / "two"))
+    assert r.returncode == 0, r.stderr
+    two = io.read_json(tmp_path / "two" / "summary.json")
+    one = T.Tuner.load(config).run(tmp_path / "one", progress=False)
+    assert two["iterations"] == one["iterations"] >= 2 and two["gradient_rows"] == one["gradient_rows"]
+    for name, value in one["best_gains"].items():
+        np.testing.assert_allclose(two["best_gains"][name], value, rtol=1e-9, err_msg=name)
+    np.testing.assert_allclose(two["validation"], one["validation"], rtol=1e-9)
+    assert two["best_validation_cost"] < two["initial_validation_cost"]  # it tuned something
+    assert _files(tmp_path / "two") == _files(tmp_path / "one")
+
+
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(p) for p in f.read().split()]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads the launcher's children from /proc")
+def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_path):
+    config = _config(tmp_path, MC.replace("n = 20", "n = 64").replace("T = 1.0", "T = 3.0"))
+    out = tmp_path / "cut"
+    argv = [sys.executable, "-m", "tuning", "launch", "--local", "2", "--", "mc", "--config", str(config)]
+    argv += ["--out", str(out), "--cpu-devices", "1", "--quiet", "--no-plots"]
+    with open(tmp_path / "stderr", "w") as err:
+        p = subprocess.Popen(argv, env=_env(), stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        deadline = time.monotonic() + 180
+        while not (out / "chunks" / "chunk_000000.npz").exists():
+            assert p.poll() is None and time.monotonic() < deadline, "the run ended before its first chunk"
+            time.sleep(0.02)
+        os.kill(_children(p.pid)[1], signal.SIGKILL)  # process 1, mid-run
+        rc = p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert rc == 128 + signal.SIGKILL, (tmp_path / "stderr").read_text()  # process 0 ended, the kill reported
+    assert not (out / "summary.json").exists()
+    done = len(list((out / "chunks").glob("chunk_*.npz")))
+    assert 1 <= done < 8
+    r = _launch("mc", "--config", str(config), "--out", str(out), "--no-plots")
+    assert r.returncode == 0, r.stderr
+    reference = M.run(M.load(config), tmp_path / "full", progress=False, plots=False)
+    assert _without_timing(io.read_json(out / "summary.json")) == _without_timing(reference)
+    a, b = io.read_npz(out / "samples.npz"), io.read_npz(tmp_path / "full" / "samples.npz")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_path):
+    config = _config(tmp_path, MC)
+    address = f"127.0.0.1:{launch.free_port()}"  # nothing listens there
+    argv = [sys.executable, "-m", "tuning", "mc", "--config", str(config), "--out", str(tmp_path / "o")]
+    argv += ["--coordinator", address, "--num-processes", "2", "--process-id", "1", "--cluster-timeout", "3"]
+    t0 = time.monotonic()
+    r = subprocess.run(argv, env=_env(), capture_output=True, text=True, timeout=120)
+    elapsed = time.monotonic() - t0
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"cannot reach the coordinator {address} (--coordinator) within 3 s" in r.stderr
+    assert elapsed >= 3  # it waited the stated timeout, and then it ended (not JAX's 300 s)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--coordinator", "127.0.0.1"], "--coordinator = '127.0.0.1' must be HOST:PORT"),
+        (["--coordinator", "127.0.0.1:5", "--num-processes", "2"], "--coordinator needs --num-processes and"),
+        (
+            ["--coordinator", "127.0.0.1:5", "--num-processes", "2", "--process-id", "2"],
+            "--process-id = 2 must be in 0 ... 1",
+        ),
+    ],
+)
+def test_bad_cluster_options_are_refused_before_jax_starts(argv, message):
+    from tuning import cli
+
+    args = cli.parser().parse_args(["simulate", *argv])
+    c = cluster.Cluster(args.coordinator, args.num_processes, args.process_id, args.cluster, args.cluster_timeout)
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        cluster.initialize(c)
+
+
+def test_launch_refuses_a_command_that_sets_the_runtime_itself():
+    with pytest.raises(ConfigError, match="remove --process-id"):
+        launch.commands(["--", "mc", "--config", "c.toml", "--process-id", "0"], 2, 1234)
+    with pytest.raises(ConfigError, match="needs the command to run"):
+        launch.commands(["--"], 2, 1234)
+    cmds = launch.commands(["--", "mc", "--config", "c.toml"], 2, 1234)
+    assert [c[-1] for c in cmds] == ["0", "1"] and all("127.0.0.1:1234" in c for c in cmds)
