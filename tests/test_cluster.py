@@ -7,6 +7,7 @@ device, with a bounded time; every process started is ended by the test."""
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -198,3 +199,49 @@ def test_launch_refuses_a_command_that_sets_the_runtime_itself():
         launch.commands(["--"], 2, 1234)
     cmds = launch.commands(["--", "mc", "--config", "c.toml"], 2, 1234)
     assert [c[-1] for c in cmds] == ["0", "1"] and all("127.0.0.1:1234" in c for c in cmds)
+
+
+def _slurm(i: int, port: int) -> dict:
+    """The variables JAX's SLURM detection reads, for task i of 2 on this host; the coordinator's
+    port is derived from the job id (61440 + id mod 4096)."""
+    return {**_env(), "SLURM_JOB_ID": str(port - 61440), "SLURM_STEP_NODELIST": "localhost", "SLURM_NTASKS": "2",
+            "SLURM_PROCID": str(i), "SLURM_LOCALID": str(i)}  # fmt: skip
+
+
+def _slurm_port() -> int:
+    """A free port of the range JAX's SLURM detection derives the coordinator's port from."""
+    for port in range(61440, 65536):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    pytest.skip("no free port in 61440 ... 65535")
+
+
+@pytest.mark.slow
+def test_cluster_detects_slurm_and_the_command_line_wins(tmp_path):
+    config = _config(tmp_path, MC)
+    base = [sys.executable, "-m", "tuning", "mc", "--config", str(config), "--cpu-devices", "1", "--quiet"]
+    base += ["--no-plots", "--cluster", "--cluster-timeout", "30"]
+    port = _slurm_port()
+    procs = [
+        subprocess.Popen([*base, "--out", str(tmp_path / "two")], env=_slurm(i, port), stdout=subprocess.DEVNULL)
+        for i in (0, 1)
+    ]
+    try:
+        codes = [p.wait(timeout=180) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    assert codes == [0, 0]
+    two = io.read_json(tmp_path / "two" / "summary.json")
+    assert io.read_json(tmp_path / "two" / "manifest.json")["machine"]["processes"] == 2
+    # --num-processes 1 wins over SLURM_NTASKS = 2: the process runs alone (else it would wait for a peer).
+    alone = [*base, "--out", str(tmp_path / "one"), "--num-processes", "1", "--process-id", "0"]
+    r = subprocess.run(alone, env=_slurm(0, _slurm_port()), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert io.read_json(tmp_path / "one" / "manifest.json")["machine"]["processes"] == 1
+    assert _without_timing(io.read_json(tmp_path / "one" / "summary.json")) == _without_timing(two)
