@@ -6,6 +6,7 @@ Each test starts real processes (`python -m tuning launch --local 2 -- ...`), ea
 device, with a bounded time; every process started is ended by the test."""
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -129,6 +130,7 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads the launcher's children from /proc")
 def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_path):
+    """Relaunched as two processes, or resumed by one process with one device: the same result."""
     config = _config(tmp_path, MC.replace("n = 20", "n = 64").replace("T = 1.0", "T = 3.0"))
     out = tmp_path / "cut"
     argv = [sys.executable, "-m", "tuning", "launch", "--local", "2", "--", "mc", "--config", str(config)]
@@ -149,13 +151,17 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
     assert not (out / "summary.json").exists()
     done = len(list((out / "chunks").glob("chunk_*.npz")))
     assert 1 <= done < 8
+    shutil.copytree(out, tmp_path / "cut_alone")  # to be resumed by one process instead
     r = _launch("mc", "--config", str(config), "--out", str(out), "--no-plots")
     assert r.returncode == 0, r.stderr
-    reference = M.run(M.load(config), tmp_path / "full", progress=False, plots=False)
-    assert _without_timing(io.read_json(out / "summary.json")) == _without_timing(reference)
-    a, b = io.read_npz(out / "samples.npz"), io.read_npz(tmp_path / "full" / "samples.npz")
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    mc = M.load(config)
+    reference = M.run(mc, tmp_path / "full", progress=False, plots=False)
+    alone = M.run(mc, tmp_path / "cut_alone", progress=False, plots=False, devices=jax.devices()[:1])
+    for folder, result in ((out, io.read_json(out / "summary.json")), (tmp_path / "cut_alone", alone)):
+        assert _without_timing(result) == _without_timing(reference), folder
+        a, b = io.read_npz(folder / "samples.npz"), io.read_npz(tmp_path / "full" / "samples.npz")
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{folder}: {k}")
 
 
 def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_path):
@@ -245,3 +251,15 @@ def test_cluster_detects_slurm_and_the_command_line_wins(tmp_path):
     assert r.returncode == 0, r.stderr
     assert io.read_json(tmp_path / "one" / "manifest.json")["machine"]["processes"] == 1
     assert _without_timing(io.read_json(tmp_path / "one" / "summary.json")) == _without_timing(two)
+
+
+def test_a_folder_in_use_ends_every_process_of_the_run(tmp_path):
+    """Process 0 is refused the lock; process 1 follows its verdict instead of waiting for it."""
+    from tuning import lock
+
+    config = _config(tmp_path, MC)
+    with lock.held(tmp_path / "busy"):
+        r = _launch("mc", "--config", str(config), "--out", str(tmp_path / "busy"), timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "is in use by another omnijax process" in r.stderr
+    assert "the first process of this run could not take the folder" in r.stderr

@@ -104,12 +104,12 @@ def launch(rest: list[str], processes: int, port: int | None = None, grace: floa
             if all(c == 0 for c in codes):
                 return 0
             time.sleep(0.05)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # each process says what it kept
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         _end(procs, grace)
-        raise
+        return 130
 
 
 def launch_command(args) -> int:
