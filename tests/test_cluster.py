@@ -5,12 +5,14 @@ the uninterrupted result; a coordinator that cannot be reached is named within t
 Each test starts real processes (`python -m tuning launch --local 2 -- ...`), each holding one CPU
 device, with a bounded time; every process started is ended by the test."""
 
+import atexit
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,7 +44,7 @@ bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
 [initial]
 pose = [{uniform = [-0.55, -0.45]}, 0.2, 0.1]
 [sim]
-T = 2.0
+T = 1.0
 [sampling]
 n = 10
 [cost]
@@ -55,16 +57,23 @@ tie_axes = true
 budget = 160
 n_train = 4
 n_train_max = 4
-n_val = 8
-n_test = 16
+n_val = 4
+n_test = 4
 validations = 2
-"""
+"""  # every set of 4 samples: one compiled shape per entry point
+
+
+_CACHE = tempfile.mkdtemp(prefix="omnijax_test_cluster_cache_")
+atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
 
 def _env() -> dict:
-    """The children's environment: the suite's forced host devices removed (--cpu-devices decides)."""
+    """The children's environment: the suite's forced host devices removed (--cpu-devices decides),
+    and one persistent compilation cache for every process these tests start (the same programs
+    are compiled by every launch; the cache is JAX's, keyed by program and devices)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
+    env["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     return env
 
 
@@ -131,7 +140,7 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads the launcher's children from /proc")
 def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_path):
     """Relaunched as two processes, or resumed by one process with one device: the same result."""
-    config = _config(tmp_path, MC.replace("n = 20", "n = 64").replace("T = 1.0", "T = 3.0"))
+    config = _config(tmp_path, MC.replace("n = 20", "n = 256"))  # 32 chunks: the kill lands mid-run
     out = tmp_path / "cut"
     argv = [sys.executable, "-m", "tuning", "launch", "--local", "2", "--", "mc", "--config", str(config)]
     argv += ["--out", str(out), "--cpu-devices", "1", "--quiet", "--no-plots"]
@@ -150,7 +159,7 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
     assert rc == 128 + signal.SIGKILL, (tmp_path / "stderr").read_text()  # process 0 ended, the kill reported
     assert not (out / "summary.json").exists()
     done = len(list((out / "chunks").glob("chunk_*.npz")))
-    assert 1 <= done < 8
+    assert 1 <= done < 32
     shutil.copytree(out, tmp_path / "cut_alone")  # to be resumed by one process instead
     r = _launch("mc", "--config", str(config), "--out", str(out), "--no-plots")
     assert r.returncode == 0, r.stderr
@@ -183,6 +192,7 @@ def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_pa
     [
         (["--coordinator", "127.0.0.1"], "--coordinator = '127.0.0.1' must be HOST:PORT"),
         (["--coordinator", "127.0.0.1:5", "--num-processes", "2"], "--coordinator needs --num-processes and"),
+        (["--num-processes", "2", "--process-id", "0"], "--num-processes and --process-id need --coordinator"),
         (
             ["--coordinator", "127.0.0.1:5", "--num-processes", "2", "--process-id", "2"],
             "--process-id = 2 must be in 0 ... 1",

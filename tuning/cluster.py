@@ -96,6 +96,8 @@ def initialize(c: Cluster) -> None:
     """Join the run (before any JAX array exists): CPU collectives over gloo, the coordinator checked
     first (`check_reachable`); a coordinator on a loopback address binds only that address."""
     if not c.enabled:
+        if c.num_processes is not None or c.process_id is not None:
+            raise ConfigError("--num-processes and --process-id need --coordinator HOST:PORT (or --cluster)")
         return
     import jax
 
