@@ -174,6 +174,7 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
 
 
 def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_path):
+    """Also: --cluster where JAX detects no cluster is refused, naming the option."""
     config = _config(tmp_path, MC)
     address = f"127.0.0.1:{launch.free_port()}"  # nothing listens there
     argv = [sys.executable, "-m", "tuning", "mc", "--config", str(config), "--out", str(tmp_path / "o")]
@@ -184,6 +185,12 @@ def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_pa
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert f"cannot reach the coordinator {address} (--coordinator) within 3 s" in r.stderr
     assert elapsed >= 3  # it waited the stated timeout, and then it ended (not JAX's 300 s)
+    assert not (tmp_path / "o").exists()
+    # --cluster where there is none (no SLURM, Open MPI, ... variables): refused, naming the option.
+    argv = [sys.executable, "-m", "tuning", "mc", "--config", str(config), "--out", str(tmp_path / "o"), "--cluster"]
+    env = {k: v for k, v in _env().items() if not k.startswith(("SLURM_", "OMPI_", "JAX_COORDINATOR"))}
+    r = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "--cluster: JAX detected no cluster" in r.stderr
     assert not (tmp_path / "o").exists()
 
 

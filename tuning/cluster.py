@@ -108,17 +108,23 @@ def initialize(c: Cluster) -> None:
     if c.num_processes is not None and c.process_id is not None and not 0 <= c.process_id < c.num_processes:
         raise ConfigError(f"--process-id = {c.process_id} must be in 0 ... {c.num_processes - 1} (--num-processes)")
     check_reachable(c)
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     bind = None
     if c.coordinator is not None and _is_loopback(parse_address(c.coordinator)[0]):
         bind = c.coordinator
-    jax.distributed.initialize(
-        coordinator_address=c.coordinator,
-        num_processes=c.num_processes,
-        process_id=c.process_id,
-        initialization_timeout=c.timeout_s,
-        coordinator_bind_address=bind,
-    )
+    try:
+        jax.distributed.initialize(
+            coordinator_address=c.coordinator,
+            num_processes=c.num_processes,
+            process_id=c.process_id,
+            initialization_timeout=c.timeout_s,
+            coordinator_bind_address=bind,
+        )
+    except ValueError as e:  # --cluster where JAX detects none
+        raise ConfigError(
+            f"--cluster: JAX detected no cluster to join (SLURM, Open MPI, Kubernetes, cloud TPU: {e}); "
+            "give --coordinator HOST:PORT --num-processes P --process-id I"
+        ) from None
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")  # before the CPU backend starts
 
 
 def processes() -> int:
