@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import jax
@@ -131,16 +132,23 @@ def test_two_processes_tune_to_the_single_process_gains(tmp_path):
     assert _files(tmp_path / "two") == _files(tmp_path / "one")
 
 
-def _children(pid: int) -> list[int]:
-    with open(f"/proc/{pid}/task/{pid}/children") as f:
-        return [int(p) for p in f.read().split()]
+def _process(launcher: int, process_id: int) -> int:
+    """The pid of the launcher's child that runs --process-id `process_id` (read from /proc)."""
+    with open(f"/proc/{launcher}/task/{launcher}/children") as f:
+        children = [int(p) for p in f.read().split()]
+    for pid in children:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            argv = f.read().split(b"\0")
+        if argv[argv.index(b"--process-id") + 1] == str(process_id).encode():
+            return pid
+    raise AssertionError(f"no process {process_id} among {children}")
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads the launcher's children from /proc")
 def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_path):
     """Relaunched as two processes, or resumed by one process with one device: the same result."""
-    config = _config(tmp_path, MC.replace("n = 20", "n = 256"))  # 32 chunks: the kill lands mid-run
+    config = _config(tmp_path, MC.replace("n = 20", "n = 512"))  # 64 chunks: the kill lands mid-run
     out = tmp_path / "cut"
     argv = [sys.executable, "-m", "tuning", "launch", "--local", "2", "--", "mc", "--config", str(config)]
     argv += ["--out", str(out), "--cpu-devices", "1", "--quiet", "--no-plots"]
@@ -151,7 +159,7 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
         while not (out / "chunks" / "chunk_000000.npz").exists():
             assert p.poll() is None and time.monotonic() < deadline, "the run ended before its first chunk"
             time.sleep(0.02)
-        os.kill(_children(p.pid)[1], signal.SIGKILL)  # process 1, mid-run
+        os.kill(_process(p.pid, 1), signal.SIGKILL)  # mid-run
         rc = p.wait(timeout=60)
     finally:
         if p.poll() is None:
@@ -159,7 +167,7 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
     assert rc == 128 + signal.SIGKILL, (tmp_path / "stderr").read_text()  # process 0 ended, the kill reported
     assert not (out / "summary.json").exists()
     done = len(list((out / "chunks").glob("chunk_*.npz")))
-    assert 1 <= done < 32
+    assert 1 <= done < 64
     shutil.copytree(out, tmp_path / "cut_alone")  # to be resumed by one process instead
     r = _launch("mc", "--config", str(config), "--out", str(out), "--no-plots")
     assert r.returncode == 0, r.stderr
@@ -279,4 +287,42 @@ def test_a_folder_in_use_ends_every_process_of_the_run(tmp_path):
         r = _launch("mc", "--config", str(config), "--out", str(tmp_path / "busy"), timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "is in use by another omnijax process" in r.stderr
-    assert "the first process of this run could not take the folder" in r.stderr
+    assert "another process of this run could not take the folder" in r.stderr
+
+
+def test_a_process_that_is_not_the_writer_writes_nothing(tmp_path, monkeypatch):
+    """What every process but the first does with a run's files: nothing (no file, no temporary),
+    and the run still ends with its result (it never reads back what it would have written)."""
+    mc = M.load(_config(tmp_path, MC))
+    reference = M.run(mc, tmp_path / "writer", progress=False)
+    monkeypatch.setattr(cluster, "writer", lambda: False)
+    result = M.run(mc, tmp_path / "other", progress=False)
+    assert _without_timing(result) == _without_timing(reference)
+    assert _files(tmp_path / "other") == {".lock"}  # the folder's lock: one process alone holds its own
+    assert len(_files(tmp_path / "writer")) > 5
+
+
+@pytest.mark.slow
+def test_a_minibatch_split_over_the_devices_is_the_unsplit_one(tmp_path):
+    """The tuning objective on a mesh of 2 devices against the same objective on one: CVaR (which
+    needs the whole batch), value and gradient in both modes, a population, and a batch of 5 (not a
+    multiple of the device count: padded, the padding dropped)."""
+    import dataclasses
+
+    from tuning.tune import objective as O
+
+    d = tomllib.loads(TUNE)
+    d["sim"]["T"] = 0.5
+    tuner = T.Tuner.from_dict({**d, "tune": {**d["tune"], "risk": "cvar_cost", "alpha": 0.6}})
+    split = tuner.objective
+    assert split.mesh is not None and split.mesh.size == 2
+    alone = dataclasses.replace(split, mesh=None)
+    theta, idx = tuner.theta0(), jax.numpy.arange(5, dtype=np.int32)
+    for fn in (O.value_and_grad, O.value_and_grad_forward):
+        (v1, aux1, g1), (v2, aux2, g2) = (fn(o, theta, tuner.problem, idx) for o in (split, alone))
+        np.testing.assert_allclose(v1, v2, rtol=1e-12)
+        np.testing.assert_allclose(g1, g2, rtol=1e-10, atol=1e-14)
+        assert int(aux1["violating"]) == int(aux2["violating"]) and 0 < int(aux1["violating"]) < 5
+    thetas = np.stack([np.asarray(theta), np.asarray(theta) + 0.1])
+    p1, p2 = (O.population_loss(o, thetas, tuner.problem, idx) for o in (split, alone))
+    np.testing.assert_allclose(p1, p2, rtol=1e-12)

@@ -67,13 +67,13 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _add_runtime_options(sp) -> None:
-    sp.add_argument("--cpu-devices", type=_positive, help="JAX devices on the CPU (default: one per core)")
+    sp.add_argument("--cpu-devices", type=positive, help="JAX devices on the CPU (default: one per core)")
     g = sp.add_argument_group("several processes (docs/cluster.md)")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address: starts JAX's multi-process runtime")
-    g.add_argument("--num-processes", type=_positive, metavar="P", help="processes of the run (with --coordinator)")
-    g.add_argument("--process-id", type=_nonnegative, metavar="I", help="this process, 0 ... P - 1")
+    g.add_argument("--num-processes", type=positive, metavar="P", help="processes of the run (with --coordinator)")
+    g.add_argument("--process-id", type=nonnegative, metavar="I", help="this process, 0 ... P - 1")
     g.add_argument("--cluster", action="store_true", help="let JAX detect the cluster (SLURM, Open MPI, Kubernetes)")
-    g.add_argument("--cluster-timeout", type=_positive, default=60, metavar="S",
+    g.add_argument("--cluster-timeout", type=positive, default=60, metavar="S",
                    help="seconds to reach the coordinator and for every process to join (default 60)")  # fmt: skip
 
 
@@ -87,11 +87,13 @@ def _integer(text: str, lo: int) -> int:
     return value
 
 
-def _positive(text: str) -> int:
+def positive(text: str) -> int:
+    """An argparse type: an integer >= 1 (argparse names the option and the value when it is not)."""
     return _integer(text, 1)
 
 
-def _nonnegative(text: str) -> int:
+def nonnegative(text: str) -> int:
+    """An argparse type: an integer >= 0."""
     return _integer(text, 0)
 
 

@@ -5,10 +5,13 @@
     omnijax launch --local 2 -- mc --config c.toml      # P processes on this machine (127.0.0.1)
 
 Every process runs the same command on the same inputs (SPMD): each one builds the same global
-batch, `jax.device_put` keeps only its devices' slices, the jitted program runs on the global mesh
-of every process's devices, and `fetch` gathers a result onto every host (one collective). So every
-process holds the same results and takes the same decisions; only the first (`writer()`) writes
-files, prints results and shows progress, and `lock.held` makes the others follow its lock's verdict.
+batch, `put` hands each process's devices their slices (no collective), the jitted program runs on
+the global mesh of every process's devices, and `fetch` gathers a result onto every host (one
+compiled program). So every process holds the same results and takes the same decisions; a decision
+that rests on a measurement (a timing) is process 0's, sent to the others (`same`). Only the first
+process (`writer()`) writes files, prints results and shows progress; `lock.held` makes every
+process share the lock's verdict, and waits for every process at the end of a run's block, so that a
+file written in it is there for every process after it.
 
 What starts the runtime (`initialize`): `--coordinator` (with `--num-processes` and `--process-id`),
 or `--cluster`, which lets JAX detect the cluster (`jax.distributed.initialize()` without arguments:
@@ -28,7 +31,19 @@ import numpy as np
 
 from omnijax.schema import ConfigError
 
-__all__ = ["Cluster", "agree", "barrier", "check_reachable", "fetch", "initialize", "parse_address", "writer"]
+__all__ = [
+    "Cluster",
+    "agree",
+    "barrier",
+    "check_reachable",
+    "fetch",
+    "initialize",
+    "parse_address",
+    "processes",
+    "put",
+    "same",
+    "writer",
+]
 
 
 class Cluster(NamedTuple):
@@ -65,7 +80,7 @@ def check_reachable(c: Cluster) -> None:
     """Before JAX is started: process 0 must be able to bind the coordinator's port, every other
     process must reach it within `timeout_s` (JAX itself would abort the process after its own
     timeout, with a C++ stack trace and no word of the address)."""
-    if c.coordinator is None:
+    if c.coordinator is None or c.process_id is None:  # JAX detects which process this is: it checks
         return
     host, port = parse_address(c.coordinator)
     if c.process_id == 0:
@@ -119,15 +134,18 @@ def initialize(c: Cluster) -> None:
             initialization_timeout=c.timeout_s,
             coordinator_bind_address=bind,
         )
-    except ValueError as e:  # --cluster where JAX detects none
-        raise ConfigError(
-            f"--cluster: JAX detected no cluster to join (SLURM, Open MPI, Kubernetes, cloud TPU: {e}); "
-            "give --coordinator HOST:PORT --num-processes P --process-id I"
-        ) from None
+    except ValueError as e:
+        if c.coordinator is None:  # --cluster where JAX detects none
+            raise ConfigError(
+                f"--cluster: JAX detected no cluster to join (SLURM, Open MPI, Kubernetes, cloud TPU: {e}); "
+                "give --coordinator HOST:PORT --num-processes P --process-id I"
+            ) from None
+        raise ConfigError(f"--coordinator {c.coordinator}: {e}") from None
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # before the CPU backend starts
 
 
 def processes() -> int:
+    """The number of processes of the run (1 alone)."""
     import jax
 
     return jax.process_count()
@@ -171,6 +189,33 @@ def fetch(tree):
     return jax.tree_util.tree_unflatten(treedef, [np.asarray(a) for a in leaves])
 
 
+def put(tree, sharding):
+    """A pytree of NumPy arrays (the same on every process) laid out by `sharding`: alone, a
+    `device_put`; across processes, each process hands its own devices their slices
+    (`jax.make_array_from_callback`), without the collective by which `device_put` would first
+    check that every process passed the same values."""
+    import jax
+
+    if processes() == 1:
+        return jax.device_put(tree, sharding)
+
+    def one(a):
+        a = np.asarray(a)
+        return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def same(value: int) -> int:
+    """Process 0's `value` on every process (alone: `value`): for a choice that rests on a
+    measurement, which two processes may take differently."""
+    if processes() == 1:
+        return value
+    from jax.experimental import multihost_utils
+
+    return int(multihost_utils.broadcast_one_to_all(np.int64(value)))
+
+
 def barrier(name: str) -> None:
     """Every process waits here until all have arrived (nothing with one process)."""
     if processes() > 1:
@@ -180,12 +225,13 @@ def barrier(name: str) -> None:
 
 
 def agree(ok: bool, what: str) -> None:
-    """The first process's verdict, on every process: the others raise ConfigError(what) when the
-    first one failed (it raised its own error), so that no process waits for a partner that left."""
+    """Every process's verdict, on every process: where another process failed (and raised its own
+    error), this one raises ConfigError(what) instead of going on to wait for a partner that left.
+    Nothing with one process."""
     if processes() == 1:
         return
     from jax.experimental import multihost_utils
 
-    verdict = bool(multihost_utils.broadcast_one_to_all(np.int32(ok)))
-    if not verdict and not writer():
+    verdicts = np.asarray(multihost_utils.process_allgather(np.int32(ok)))
+    if ok and not verdicts.all():
         raise ConfigError(what)

@@ -61,12 +61,8 @@ _FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file
 
 @contextlib.contextmanager
 def _atomic(path: Path, mode: str) -> Iterator[Any]:
-    """A file to write `path` through: a temporary beside it, renamed over it once whole. In a run
-    of several processes only the first writes (`tuning.cluster.writer`); the others into memory."""
+    """A file to write `path` through: a temporary beside it, renamed over it once whole."""
     path = Path(path)
-    if not cluster.writer():
-        yield _io.BytesIO() if "b" in mode else _io.StringIO()  # formatted (zip needs seek), not kept
-        return
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as e:
@@ -88,20 +84,28 @@ def _atomic(path: Path, mode: str) -> Iterator[Any]:
 
 
 def write_bytes(path, data: bytes) -> None:
-    """Write `data` to `path` atomically (temporary file, fsync, rename)."""
+    """Write `data` to `path` atomically (temporary file, fsync, rename). Like every writer here,
+    only the writing process of a run of several writes (`tuning.cluster.writer`); the others
+    return at once."""
+    if not cluster.writer():
+        return
     with _atomic(Path(path), "wb") as f:
         f.write(data)
 
 
 def write_text(path, text: str) -> None:
     """Write `text` (UTF-8) to `path` atomically."""
+    if not cluster.writer():
+        return
     with _atomic(Path(path), "w") as f:
         f.write(text)
 
 
 def write_with(path, write: Callable[[Any], None], binary: bool = True) -> None:
     """Atomically write what `write(file)` writes into an open file (for writers that take a file,
-    such as `Figure.savefig` or `np.savez`)."""
+    such as `Figure.savefig` or `np.savez`); other processes than the writer do not call `write`."""
+    if not cluster.writer():
+        return
     with _atomic(Path(path), "wb" if binary else "w") as f:
         write(f)
 
@@ -221,8 +225,7 @@ def write_toml(path, d: dict, header: str = "") -> None:
 
 def save_figure(fig, path, dpi: int = 110) -> Path:
     """Save a matplotlib `Figure` as PNG atomically (only the writing process renders it)."""
-    if cluster.writer():
-        write_with(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    write_with(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
     return Path(path)
 
 

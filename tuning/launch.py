@@ -12,6 +12,7 @@ on one host: for tests, and for measuring what the processes' collectives cost.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import socket
@@ -25,14 +26,24 @@ _RUNTIME = ("--coordinator", "--num-processes", "--process-id", "--cluster")
 
 
 def add_parser(sub) -> None:
-    from tuning.cli import _positive
+    from tuning.cli import positive
 
     p = sub.add_parser("launch", help="run one command as P processes on this machine (tests, measurements)")
-    p.add_argument("--local", type=_positive, required=True, metavar="P", help="number of processes")
-    p.add_argument("--port", type=int, help="the coordinator's port on 127.0.0.1 (default: a free one)")
-    p.add_argument("--grace", type=float, default=2.0, help="seconds between SIGTERM and SIGKILL (default 2)")
+    p.add_argument("--local", type=positive, required=True, metavar="P", help="number of processes")
+    p.add_argument("--port", type=positive, help="the coordinator's port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--grace", type=_seconds, default=2.0, help="seconds between SIGTERM and SIGKILL (default 2)")
     p.add_argument("rest", nargs=argparse.REMAINDER, metavar="-- COMMAND ...", help="the omnijax command to run")
     p.set_defaults(func=launch_command)
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"{value} must be a finite number of seconds >= 0")
+    return value
 
 
 def free_port() -> int:
@@ -92,7 +103,7 @@ def launch(rest: list[str], processes: int, port: int | None = None, grace: floa
     """Run the processes to their end: 0 when all succeed, else the first failure's exit status
     (128 + N for a process killed by signal N: the cause, where others then failed for want of
     it), the others ended."""
-    cmds = commands(rest, processes, port or free_port())
+    cmds = commands(rest, processes, free_port() if port is None else port)
     procs = [subprocess.Popen(c) for c in cmds]
     try:
         while True:

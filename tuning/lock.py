@@ -58,28 +58,26 @@ def _remove_temporaries(folder: Path) -> None:
 @contextlib.contextmanager
 def held(folder) -> Iterator[None]:
     """Hold the run folder's lock for the duration of the block (see the module). In a run of
-    several processes (`tuning.cluster`) the first one holds it, and the others follow its verdict:
-    where it was refused, they end too."""
+    several processes (`tuning.cluster`) the first one holds it and every process shares its
+    verdict (where it was refused, they all end), and at the end of the block every process waits
+    for the others, so that what the first one wrote is there for all."""
     from tuning import cluster
 
-    if cluster.processes() > 1:
-        if not cluster.writer():
-            cluster.agree(True, f"{folder}: the first process of this run could not take the folder (see its error)")
-            yield
-            return
-        try:
-            lock = _held(folder)
-            lock.__enter__()
-        except BaseException:
-            cluster.agree(False, "")
-            raise
-        cluster.agree(True, "")
-        with contextlib.ExitStack() as stack:
-            stack.push(lock)
+    if cluster.processes() == 1:
+        with _held(folder):
             yield
         return
-    with _held(folder):
+    refused = f"{folder}: another process of this run could not take the folder (see its error)"
+    with contextlib.ExitStack() as stack:
+        try:
+            if cluster.writer():
+                stack.enter_context(_held(folder))
+        except BaseException:
+            cluster.agree(False, refused)
+            raise
+        cluster.agree(True, refused)
         yield
+    cluster.barrier(f"{folder}: written")
 
 
 @contextlib.contextmanager

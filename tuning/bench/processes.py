@@ -5,9 +5,10 @@ config, same N, one after the other in this run.
 
 Each layout is a fresh command (its own compilation), so the row reports the whole command's wall
 and CPU seconds, and the steady throughput of the chunks after the first (the first compiles). The
-gather seconds are what `tuning.mc.evaluator.Evaluator.summaries` spends bringing a finished chunk
-to the host: a device-to-host copy in one process, plus the collective (`process_allgather`) that
-gives every process the whole chunk in several.
+gather seconds (of the chunks after the first, whose gather compiles) are what
+`tuning.mc.evaluator.Evaluator.summaries` spends bringing a finished chunk to the host: a
+device-to-host copy in one process; in several, the compiled all-gather (`tuning.cluster.fetch`)
+that gives every process the whole chunk.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def _row(config: Path, out: Path, procs: int, devices: int, n_steps: int) -> dic
         chunks=len(chunks),
         first_chunk_s=chunks[0],
         steady_sample_steps_per_s=rows * n_steps * len(steady) / sum(steady),
-        gather_s_per_chunk=timing["gather_s"] / len(chunks),
+        gather_s_per_chunk=sum(timing["gathers_s"][1:] or timing["gathers_s"]) / max(1, len(chunks) - 1),
         load=load_average(),
     )
 

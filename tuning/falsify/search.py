@@ -116,7 +116,7 @@ class Falsifier:
     def with_controller(self, controller) -> Problem:
         """The problem with another controller (the run's dtype and shapes), on the devices."""
         controller = omnijax.as_arrays(controller, self.dtype)
-        return jax.device_put(self.problem._replace(controller=controller), self.ev.replicated)
+        return cluster.put(self.problem._replace(controller=controller), self.ev.replicated)
 
     def decode(self, s, d_max):
         """Unit coordinates s (P,) -> (x (dim,), pwc (3, M)) (`tuning.falsify.objective.Box.decode`)."""
@@ -143,7 +143,7 @@ class Falsifier:
         s = self._put(np.asarray(s, self.dtype))
         seeds = self._put(np.zeros(len(s), np.int32) if noise_seed is None else np.asarray(noise_seed, np.int32))
         d_max = jnp.asarray(self.settings.d_max if d_max is None else d_max, self.dtype)
-        problem = self.problem if problem is None else jax.device_put(problem, self.ev.replicated)
+        problem = self.problem if problem is None else cluster.put(problem, self.ev.replicated)
         state = _objective.init_search(self.objective, s, seeds)
         _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(self.objective, problem, state, d_max)
         return cluster.fetch((soft, exact, violated, g))

@@ -103,9 +103,9 @@ class Evaluator:
         self.sharding = NamedSharding(self.mesh, PartitionSpec("samples"))
         self.replicated = NamedSharding(self.mesh, PartitionSpec())
         self.dtype = jnp.dtype(mc.cfg.settings.dtype)
-        self.problem = jax.device_put(Problem.of(mc.cfg), self.replicated)
+        self.problem = cluster.put(Problem.of(mc.cfg), self.replicated)
         self.static = dict(space=mc.space, settings=mc.cfg.settings)
-        self.gather_s = 0.0  # seconds `summaries` spent bringing finished results to the host(s)
+        self.gathers_s: list[float] = []  # seconds each `summaries` spent bringing its results to the host(s)
         self.chunk_s: list[float] = []  # seconds of each chunk (`tuning.mc.runner` records them)
 
     def padded(self, size: int) -> int:
@@ -115,7 +115,7 @@ class Evaluator:
 
     def put(self, a):
         """`a` (leading axis a multiple of the device count) with its leading axis sharded."""
-        return jax.device_put(a, self.sharding)
+        return cluster.put(a, self.sharding)
 
     def indices(self, start: int, size: int) -> np.ndarray:
         """Sample indices [start, start + size), padded to `padded(size)` by repeating the last (so
@@ -132,7 +132,7 @@ class Evaluator:
         t0 = time.perf_counter()
         u, x, noise_seed, summary = cluster.fetch(batch)
         out = {"index": idx, "u": u, "x": x, "noise_seed": noise_seed, **flatten_summary(summary)}
-        self.gather_s += time.perf_counter() - t0
+        self.gathers_s.append(time.perf_counter() - t0)
         return {k: v[:size] for k, v in out.items()}
 
     def summaries_for(self, controllers, start: int, size: int) -> dict[str, np.ndarray]:

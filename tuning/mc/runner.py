@@ -101,7 +101,7 @@ def _evaluate(mc: MonteCarlo, out: Path, devices, progress: bool, evaluator) -> 
             if k not in chunks:
                 _chunk_path(out, k).unlink(missing_ok=True)  # a damaged chunk: never read again
     ev = evaluator or Evaluator(mc, devices)
-    ev.chunk_s = []  # seconds of each chunk computed now (the first includes compilation)
+    ev.chunk_s, ev.gathers_s = [], []  # seconds of each chunk computed now (the first compiles), of its gather
     with tqdm(total=n, unit="sample", desc="mc", disable=not progress, initial=min(n, len(chunks) * size)) as bar:
         for k in range(n_chunks):
             if k not in chunks:
@@ -154,7 +154,7 @@ def _run(mc: MonteCarlo, out: Path, devices, progress: bool, plots: bool) -> dic
         "statistics_s": t_stats,
         "sample_steps_per_s": s.n * mc.cfg.settings.n_steps / t_eval if t_eval > 0 else None,
         "chunks_s": ev.chunk_s,
-        "gather_s": ev.gather_s,  # of the chunks: results to the host, and across processes
+        "gathers_s": ev.gathers_s,  # of each chunk: its results to the host, and across processes
         "processes": cluster.processes(),
         "devices": len(ev.devices),
     }

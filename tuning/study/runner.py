@@ -72,6 +72,7 @@ def _run_part(study: Study, out: Path, name: str, progress: bool) -> None:
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "result.json"
+    cluster.barrier(f"study: {name}")  # every process decides on the same files
     if path.exists():
         try:
             io.read_json(path)

@@ -32,7 +32,7 @@ from omnijax import config as _config
 from omnijax import schema
 from omnijax.schema import field
 from omnijax.settings import SimSettings
-from tuning import io
+from tuning import cluster, io
 from tuning import mc as _mc
 from tuning.mc import start as _start
 from tuning.mc.runner import chunk_config
@@ -260,8 +260,12 @@ class Tuner:
         faster, with the seconds of each."""
         if self.settings.gradient != "auto":
             return self.settings.gradient, {}
-        times = {m: best_seconds(lambda m=m: self.value_and_grad(theta, indices, m), 1) for m in _objective.GRADIENTS}
-        return min(times, key=times.__getitem__), times
+        modes = list(_objective.GRADIENTS)
+        times = {m: best_seconds(lambda m=m: self.value_and_grad(theta, indices, m), 1) for m in modes}
+        faster = cluster.same(
+            modes.index(min(times, key=times.__getitem__))
+        )  # process 0's: the same program everywhere
+        return modes[faster], times
 
     def resolved(self) -> dict:
         r = self.mc.resolved()
