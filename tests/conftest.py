@@ -10,6 +10,11 @@ import os
 
 import pytest
 
+# The command line's persistent compilation cache (`tuning.compile_cache`) stays off for the commands
+# the tests run in this process: they must not write into the user's ~/.cache. The tests of the
+# cache give their processes a folder of their own.
+os.environ.setdefault("OMNIJAX_COMPILE_CACHE", "off")
+
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 

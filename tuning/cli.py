@@ -43,11 +43,12 @@ def _init_jax(args) -> None:
     multi-process runtime where the options ask for it (`tuning.cluster.initialize`)."""
     import jax
 
-    from tuning import cluster
+    from tuning import cluster, compile_cache
 
     jax.config.update("jax_enable_x64", True)
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         jax.config.update("jax_num_cpu_devices", args.cpu_devices or os.cpu_count() or 1)
+    compile_cache.configure(args.compile_cache, args.no_compile_cache)
     c = cluster.Cluster(args.coordinator, args.num_processes, args.process_id, args.cluster, args.cluster_timeout)
     cluster.initialize(c)
     if not cluster.writer():  # the first process prints results and progress; every process its errors
@@ -68,6 +69,8 @@ def parser() -> argparse.ArgumentParser:
 
 def _add_runtime_options(sp) -> None:
     sp.add_argument("--cpu-devices", type=positive, help="JAX devices on the CPU (default: one per core)")
+    sp.add_argument("--compile-cache", metavar="DIR", help="folder of compiled programs (default ~/.cache/omnijax/jax)")
+    sp.add_argument("--no-compile-cache", action="store_true", help="compile every program anew")
     g = sp.add_argument_group("several processes (docs/cluster.md)")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address: starts JAX's multi-process runtime")
     g.add_argument("--num-processes", type=positive, metavar="P", help="processes of the run (with --coordinator)")

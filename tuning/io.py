@@ -41,7 +41,7 @@ import numpy as np
 
 import omnijax
 from omnijax.schema import ConfigError, abridged
-from tuning import cluster
+from tuning import cluster, compile_cache
 
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -387,6 +387,7 @@ def manifest(command: str, config: Any, seed: Any, argv: list | None = None) -> 
         "platform": machine["platform"],
         "machine": machine,
         "x64": bool(jax.config.read("jax_enable_x64")),
+        "compile_cache": compile_cache.counts(),
     }
 
 

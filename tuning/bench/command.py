@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
     b.add_argument(
         "--sections",
         nargs="+",
-        choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes"],
+        choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes", "cache"],
         help="what to measure besides the forward rows (default: all)",
     )
     b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")

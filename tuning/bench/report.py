@@ -221,6 +221,26 @@ def _processes_table(p: dict | None) -> list:
     return lines
 
 
+def _cache_table(rows: list | None) -> list:
+    if not rows:
+        return []
+    lines = [
+        "",
+        "Each command run twice as a fresh process on one new persistent compilation cache (compile = "
+        "XLA's seconds to compile or load from the cache; tracing and lowering are paid on every run):",
+        "",
+        "| command | first run [s] | first compile [s] | second run [s] | second compile [s] | second run's hits / misses |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        a, b = r["first"], r["second"]
+        lines.append(
+            f"| `omnijax {r['command']}` | {a['wall_s']:.3g} | {a['compile_s']:.3g} | {b['wall_s']:.3g} "
+            f"| {b['compile_s']:.3g} | {b['hits']} / {b['misses']} |"
+        )
+    return lines
+
+
 def _forward_lever_lines(lv: dict) -> list:
     lines = [
         f"| scan unroll (forward float32, N={r['n']}) | {r['unroll']} | {r['run_s']:.3g} | {r['compile_s']:.3g} "
@@ -295,6 +315,7 @@ def markdown(result: dict) -> str:
     lines += _gradient_table(result["gradient"])
     lines += _mc_table(result["mc"])
     lines += _processes_table(result.get("processes"))
+    lines += _cache_table(result.get("cache"))
     lines += _levers_table(result.get("levers"))
     lines += _scaling_lines(result["scaling"], result["recompiles"])
     lines += _goals_table(result["goals"])

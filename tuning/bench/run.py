@@ -12,6 +12,7 @@ from tuning import io
 from tuning.bench import forward as _forward
 from tuning.bench.baselines import baselines
 from tuning.bench.batch import draw_batch, sub_batch
+from tuning.bench.cache import second_runs
 from tuning.bench.compilation import compile_times, recompiles
 from tuning.bench.gradient import gradient, levers
 from tuning.bench.monte_carlo import monte_carlo
@@ -33,6 +34,7 @@ def _sections(bs: BenchSettings, batch: dict, forward: list, bar) -> dict:
         "levers": lambda: levers(bs, base_batch),
         "mc": lambda: monte_carlo(bs),
         "processes": lambda: processes(bs),
+        "cache": lambda: second_runs(bs),
     }
     on, out = set(bs.sections), {}
     for name, fn in plan.items():

@@ -13,7 +13,7 @@ from typing import Any
 
 import omnijax
 
-SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes")
+SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes", "cache")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,11 +126,11 @@ def check(bs: BenchSettings) -> None:
 def _check_configs(bs: BenchSettings) -> None:
     """Parse the configs of the sections that will run (parsing traces nothing)."""
     on = set(bs.sections)
-    if ("mc" in on and bs.mc_sizes) or "processes" in on:
+    if ("mc" in on and bs.mc_sizes) or on & {"processes", "cache"}:
         from tuning import mc
 
         mc.from_dict(mc_tables(bs))
-    if on & {"gradient", "levers"}:
+    if on & {"gradient", "levers", "cache"}:
         from tuning.tune.tuner import Tuner
 
         Tuner.from_dict(tune_tables(bs))
