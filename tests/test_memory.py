@@ -53,3 +53,27 @@ def test_a_chunk_too_large_is_refused_with_a_size_that_is_accepted():
     line = memory.check_chunk(M.from_dict({**BASE, "sampling": {"n": 10**9, "chunk_size": fits}}))
     assert f"chunks of {fits}: about" in line
     assert memory.budget_bytes() > 0
+
+
+def test_the_largest_chunk_that_fits_is_accepted_and_one_more_row_per_device_is_not():
+    """What `omnijax bench --gpu` chooses its Monte Carlo chunk by (`mc_chunk = 0`)."""
+    from tuning.bench import command
+    from tuning.bench.settings import check, mc_chunk, mc_tables
+    from tuning.cli import parser
+
+    settings = M.from_dict(BASE).cfg.settings
+    per = memory.sample_bytes(settings)
+    rows = memory.largest_rows(per)
+    assert rows % len(jax.devices()) == 0
+    memory.check_rows("chunk", rows, per)
+    with pytest.raises(ConfigError, match="use <= " + str(rows)):
+        memory.check_rows("chunk", rows + len(jax.devices()), per, advice="use <= {fits}")
+    bs = command.settings(parser().parse_args(["bench", "--gpu"]))
+    check(bs)
+    assert max(bs.sizes) == 10**6 and bs.mc_sizes == (10**6,) and bs.mc_chunk == 0
+    d = mc_tables(bs)
+    per_sample = memory.sample_bytes(M.from_dict(d).cfg.settings, **memory.sizes(M.from_dict(d)))
+    assert mc_chunk(bs, d, 10**6) == min(10**6, memory.largest_rows(per_sample))
+    assert mc_chunk(bs, d, 10) == 10
+    with pytest.raises(ConfigError, match="two presets"):
+        command.settings(parser().parse_args(["bench", "--gpu", "--quick"]))

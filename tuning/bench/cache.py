@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from tuning import io
-from tuning.bench.settings import BenchSettings, mc_tables, tune_tables
+from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables, tune_tables
 
 __all__ = ["COMMANDS", "second_runs"]
 
@@ -29,7 +29,8 @@ def _configs(bs: BenchSettings, folder: Path) -> dict[str, list[str]]:
     over the bench's T; the mc config on one chunk; the tuning config on one training set of
     `grad_batch` scenarios, three gradient evaluations of budget."""
     mc = mc_tables(bs)
-    mc["sampling"] = {**mc.get("sampling", {}), "n": bs.mc_chunk, "chunk_size": bs.mc_chunk, "trajectories": 0}
+    chunk = mc_chunk(bs, mc, bs.mc_chunk or 4096)
+    mc["sampling"] = {**mc.get("sampling", {}), "n": chunk, "chunk_size": chunk, "trajectories": 0}
     tune = tune_tables(bs)
     b = bs.grad_batch
     tune["tune"] = {**tune.get("tune", {}), "method": "lbfgs", "n_train": b, "n_train_max": b, "n_val": b}

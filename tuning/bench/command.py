@@ -17,6 +17,9 @@ def add_parser(sub) -> None:
     b = sub.add_parser("bench", help="benchmark rollouts, gradients and Monte Carlo against NumPy and scipy baselines")
     b.add_argument("--out", default="runs/bench", help="output folder for bench.json, table.md, manifest.json")
     b.add_argument("--quick", action="store_true", help="tiny sizes and a 0.5 s horizon (a smoke run of every section)")
+    b.add_argument(
+        "--gpu", action="store_true", help="the GPU preset: forward rows to N = 10^6, a gradient row, mc at 10^6"
+    )
     b.add_argument("--sizes", type=int, nargs="+", help="batch sizes N of the forward rows (default 1 256 4096 65536)")
     b.add_argument("--T", type=float, help="horizon [s] of the forward rows and baselines (default 45)")
     b.add_argument("--repeats", type=int, help="timed runs per row, the best reported (default 3)")
@@ -74,6 +77,14 @@ def settings(args):
         sections=None if args.sections is None else ("forward",) + tuple(args.sections),
     )
     overrides = {k: v for k, v in overrides.items() if v is not None}
+    if args.quick and args.gpu:
+        from omnijax.schema import ConfigError
+
+        raise ConfigError("bench: --quick and --gpu are two presets; give one")
+    if args.gpu:
+        from tuning.bench.settings import gpu
+
+        return gpu(**overrides)
     return BenchSettings.quick(**overrides) if args.quick else BenchSettings(**overrides)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import jax
 
-from tuning.bench.settings import BenchSettings, mc_tables
+from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables
 from tuning.bench.timing import aot, load_average
 
 MC_EXTRAPOLATE_TO = 1_000_000
@@ -49,10 +49,10 @@ def monte_carlo(bs: BenchSettings) -> list:
     if not bs.mc_sizes:
         return []
     d = mc_tables(bs)
-    compile_s = chunk_compile_s(d, min(bs.mc_chunk, max(bs.mc_sizes)))
+    compile_s = chunk_compile_s(d, mc_chunk(bs, d, max(bs.mc_sizes)))
     rows = []
     for n in bs.mc_sizes:
-        config = mc.from_dict(d, n=n, chunk_size=min(bs.mc_chunk, n), trajectories=min(8, n))
+        config = mc.from_dict(d, n=n, chunk_size=mc_chunk(bs, d, n), trajectories=min(8, n))
         result, wall = _timed_run(config)
         t, s = result["timing"], config.cfg.settings
         rows.append(
@@ -67,7 +67,7 @@ def monte_carlo(bs: BenchSettings) -> list:
                 evaluate_s=t["evaluate_s"],
                 statistics_s=t["statistics_s"],
                 sample_steps_per_s=n * s.n_steps / t["evaluate_s"],
-                chunk=min(bs.mc_chunk, n),
+                chunk=mc_chunk(bs, d, n),
                 chunk_compile_s=compile_s,
                 load=load_average(),
             )

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from tuning import io
-from tuning.bench.settings import BenchSettings, mc_tables
+from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables
 from tuning.bench.timing import load_average
 
 __all__ = ["layouts", "processes"]
@@ -76,7 +76,7 @@ def processes(bs: BenchSettings) -> dict | None:
     if not todo or bs.process_n < 1:
         return None
     d = mc_tables(bs)
-    d["sampling"] = {**d.get("sampling", {}), "n": bs.process_n, "chunk_size": min(bs.mc_chunk, bs.process_n)}
+    d["sampling"] = {**d.get("sampling", {}), "n": bs.process_n, "chunk_size": mc_chunk(bs, d, bs.process_n)}
     d["sampling"]["trajectories"] = 0
     n_steps = mc.from_dict(d).cfg.settings.n_steps
     with tempfile.TemporaryDirectory(prefix="omnijax_bench_processes_") as tmp:

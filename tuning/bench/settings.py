@@ -35,7 +35,7 @@ class BenchSettings:
     scaling_n: int = 1024
     scaling_T: tuple = (0.25, 0.5, 1.0)  # fractions of T
     mc_sizes: tuple = (10_000,)
-    mc_chunk: int = 4096
+    mc_chunk: int = 4096  # 0: the largest chunk that fits a device's memory (`tuning.mc.memory`)
     process_n: int = 32_768  # N of the processes section (1 process x all devices against 1 per core)
     mc_config: str | None = None
     tune_config: str | None = None
@@ -60,6 +60,34 @@ class BenchSettings:
         )
         q.update(overrides)
         return cls(**q)
+
+
+def gpu(**overrides) -> BenchSettings:
+    """What `experiments/gpu_bench.sh` runs on a machine with a GPU, in under 5 minutes: the forward
+    rows in float32, sampled mode, up to N = 10^6; one gradient row; `omnijax mc` at N = 10^6 in the
+    largest chunk that fits the device's memory."""
+    g: dict[str, Any] = dict(
+        sizes=(4096, 65536, 1_000_000),
+        dtypes=("float32",),
+        modes=("sampled",),
+        mc_sizes=(1_000_000,),
+        mc_chunk=0,
+        sections=("forward", "gradient", "mc"),
+    )
+    g.update(overrides)
+    return BenchSettings(**g)
+
+
+def mc_chunk(bs: BenchSettings, d: dict, n: int) -> int:
+    """The chunk of an mc run of n samples of the config `d`: `mc_chunk`, or (0) the largest that
+    fits a device's memory; never more than n."""
+    if bs.mc_chunk:
+        return min(bs.mc_chunk, n)
+    from tuning import mc
+    from tuning.mc import memory
+
+    config = mc.from_dict(d, n=n)
+    return min(n, memory.largest_rows(memory.sample_bytes(config.cfg.settings, **memory.sizes(config))))
 
 
 def sim_settings(bs: BenchSettings, dtype: str, mode: str, T: float | None = None, **kw) -> omnijax.SimSettings:
@@ -105,6 +133,8 @@ def check(bs: BenchSettings) -> None:
     sections run on is not valid (before anything runs)."""
     from omnijax.config import ConfigError
 
+    if bs.mc_chunk < 0:
+        raise ConfigError(f"bench mc_chunk = {bs.mc_chunk!r} must be >= 0 (0: the largest that fits)")
     for name in ("repeats", "baseline_n", "ivp_scenarios", "grad_batch", "scaling_n", "process_n"):
         if getattr(bs, name) < 1:
             raise ConfigError(f"bench {name} = {getattr(bs, name)!r} must be >= 1")

@@ -34,6 +34,7 @@ __all__ = [
     "check_trajectories",
     "chunk_rows",
     "gradient_bytes",
+    "largest_rows",
     "sample_bytes",
     "sizes",
     "trajectory_bytes",
@@ -109,6 +110,15 @@ def gradient_bytes(settings: SimSettings, noise_terms: int = 0, pwc_intervals: i
     return per_step + sample_bytes(settings, noise_terms, pwc_intervals, dim)
 
 
+def largest_rows(per_row: int, devices=None) -> int:
+    """The most rows of `per_row` bytes that `check_rows` accepts on `devices`: a whole number per
+    device (what a chunk size chosen from the device's memory is)."""
+    import jax
+
+    devices = list(devices if devices is not None else jax.devices())
+    return max(1, budget_bytes(devices) // per_row) * len(devices)
+
+
 def check_rows(what: str, rows: int, per_row: int, devices=None, advice: str = "") -> str:
     """ConfigError if `rows` rows of `per_row` bytes, spread over `devices`, exceed a device's
     `budget_bytes`: "<what> needs about X per device (Y per row, estimated), more than the Z ...".
@@ -119,7 +129,7 @@ def check_rows(what: str, rows: int, per_row: int, devices=None, advice: str = "
     need = -(-rows // len(devices)) * per_row
     budget = budget_bytes(devices)
     if need > budget:
-        fits = max(1, budget // per_row) * len(devices)
+        fits = largest_rows(per_row, devices)
         raise ConfigError(
             f"{what} needs about {_size(need)} per device ({_size(per_row)} each, estimated), more than the "
             f"{_size(budget)} a batch may take here (half of a device's memory): {advice.format(fits=fits)}"
