@@ -4,8 +4,8 @@ Zheng & Jia (2017), for Monte Carlo evaluation and gradient-based gain tuning.
 The model library, one concept per module: `robot` (eqs. 1-4), `reference`, `disturbance`,
 `barrier` (the BLFs' widths and guarded terms), `controller` (10, 12), `integrators`, `constraints`
 (full-state bounds, signed margins), `scenario` (what the world chooses), `settings` (static
-`SimSettings`), `records` (what a rollout records, violations as data), `fusion` (an XLA CPU fusion
-workaround), `rollout` (`simulate`), `vec3` and `trig` (the time loop's layout and sin/cos), `schema`
+`SimSettings`), `records` (what a rollout records, violations as data), `fusion` (how XLA's CPU
+backend fuses the step), `rollout` (`simulate`), `vec3` and `trig` (the time loop's layout and sin/cos), `schema`
 (field parsers and `ConfigError`) and `config` (the TOML schema of a simulation, validation).
 It imports no optax, plotting or file output; the application layer (`tuning`) builds on it.
 """

@@ -89,7 +89,7 @@ class Accumulator(NamedTuple):
 
     violated: Families  # () bool each
     first_time: Families  # () each
-    min_margin: Families  # Vec3 each
+    min_margin: jnp.ndarray  # (12,): every family's components in one array (one kernel a step)
     failed: jnp.ndarray
     fail_time: jnp.ndarray
     sq_error: Vec3
@@ -120,18 +120,21 @@ def where_tree(pred, a, b):
 
 
 def all_finite(tree) -> jnp.ndarray:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jtu.tree_leaves(tree)]
-    return functools.reduce(jnp.logical_and, leaves)
+    """Whether every number of `tree` is finite, as one fused sum: x * 0 is 0 for a finite x and
+    NaN for an infinite or NaN one, so the sum of the zeros is finite exactly when every leaf is
+    (no overflow: the terms are all 0). One kernel, where a test per leaf made one each."""
+    zeros = [jnp.sum(x * jnp.zeros((), x.dtype)) for x in jtu.tree_leaves(tree)]
+    return jnp.isfinite(functools.reduce(jnp.add, zeros))
 
 
 def init_accumulator(obs: Record, loop: Grid) -> Accumulator:
     false, t_end = jnp.zeros((), bool), loop.T
-    big = vec3.map(lambda z: jnp.full_like(z, jnp.inf), obs.z1)
+    big = jnp.full((3 * len(Families._fields),), jnp.inf, obs.z1.x.dtype)
     zero3 = vec3.map(jnp.zeros_like, obs.z1)
     return Accumulator(
         violated=Families(false, false, false, false),
         first_time=Families(t_end, t_end, t_end, t_end),
-        min_margin=Families(big, big, big, big),
+        min_margin=big,
         failed=false,
         fail_time=t_end,
         sq_error=zero3,
@@ -164,7 +167,7 @@ def record(loop: Grid, t, frozen, held: Record, obs: Record, acc: Accumulator):
     acc = acc._replace(
         violated=Families(*(n | v for n, v in zip(now, acc.violated))),
         first_time=Families(*(jnp.where(n, t, ft) for n, ft in zip(newly, acc.first_time))),
-        min_margin=Families(*(vec3.map(jnp.minimum, a, b) for a, b in zip(acc.min_margin, m))),
+        min_margin=jnp.minimum(acc.min_margin, jnp.stack([c for f in m for c in f])),
         failed=acc.failed | (~frozen & ~finite),
         fail_time=jnp.where(~frozen & ~finite & ~acc.failed, t, acc.fail_time),
         sq_error=acc.sq_error + rec.z1**2,
@@ -204,14 +207,15 @@ def summarise(acc: Accumulator, n_points: int) -> Summary:
     any_family = functools.reduce(jnp.logical_or, acc.violated)
     first = functools.reduce(jnp.minimum, acc.first_time)
     first = jnp.minimum(first, acc.fail_time)
-    worst = functools.reduce(jnp.minimum, (m.min() for m in acc.min_margin))
+    worst = jnp.min(acc.min_margin)
+    min_margin = Families(*(acc.min_margin[3 * i : 3 * i + 3] for i in range(len(Families._fields))))
     summary = Summary(
         violated=any_family | acc.failed,
         first_violation_time=first,
         failed=acc.failed,
         family_violated=acc.violated,
         family_first_time=acc.first_time,
-        min_margin=acc.min_margin,
+        min_margin=min_margin,
         worst_margin=worst,
         rms_error=vec3.map(safe_sqrt, acc.sq_error / n_points).array(),
         final_error=acc.last_error.array(),

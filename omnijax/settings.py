@@ -33,8 +33,9 @@ class SimSettings:
     law: "blf" (the paper's) | "quadratic" | "no_adaptation" (ablations, see `omnijax.controller`);
     checkpoint: wrap each step in `jax.checkpoint` (reverse-mode memory O(horizon) carries, not
     O(horizon) stage intermediates); unroll: `lax.scan` unroll factor; fusion_boundaries: keep
-    XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs (see
-    `_fusion_boundaries`; no effect on other backends, no effect on results).
+    XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs: True,
+    False, or None (the default: where the backend runs without multi-output fusion; see
+    `omnijax.fusion`; no effect on other backends, no effect on results).
     """
 
     T: float = 45.0
@@ -47,7 +48,7 @@ class SimSettings:
     law: str = "blf"
     checkpoint: bool = False
     unroll: int = 1
-    fusion_boundaries: bool = True
+    fusion_boundaries: bool | None = None
 
     def __post_init__(self):
         check_settings(self)
@@ -101,7 +102,7 @@ def check_settings(s: SimSettings) -> None:
             raise ValueError(f"sim.control_period = {p!r} must be a whole multiple of sim.dt = {s.dt!r}")
         if s.mode == "sampled" and not is_multiple(s.T, p):
             raise ValueError(f"sim.control_period = {p!r} must divide sim.T = {s.T!r}")
-    if not isinstance(s.fusion_boundaries, bool):
-        raise ValueError(f"sim.fusion_boundaries = {s.fusion_boundaries!r} must be true or false")
+    if s.fusion_boundaries is not None and not isinstance(s.fusion_boundaries, bool):
+        raise ValueError(f"sim.fusion_boundaries = {s.fusion_boundaries!r} must be true, false or None (automatic)")
     if not isinstance(s.unroll, int) or s.unroll < 1:
         raise ValueError(f"sim.unroll = {s.unroll!r} must be an integer >= 1")

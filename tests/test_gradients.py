@@ -71,6 +71,35 @@ def test_checkpointed_gradient_equals_plain():
 
 
 @pytest.mark.slow
+def test_two_level_checkpointing_keeps_the_gradient_and_stores_square_root_many_carries():
+    """`SimSettings.checkpoint`: the sampled mode's gradient equals the plain one too, and the
+    reverse pass's memory grows like the square root of the horizon: 9x the steps took 1.6x the
+    temporaries (a checkpoint per step took 6.4x), on a cost of the summary alone (a saved
+    trajectory grows with the horizon whatever the checkpointing)."""
+    v = _flat(GAINS)
+
+    def grad_fn(settings):
+        return jax.jit(jax.grad(lambda v: gain_cost(_unflat(v), settings=settings)))
+
+    sampled = dict(mode="sampled", control_period=0.02)
+    plain = grad_fn(oj.SimSettings(T=3.0, **sampled))(v)
+    ckpt = grad_fn(oj.SimSettings(T=3.0, checkpoint=True, **sampled))(v)
+    np.testing.assert_allclose(ckpt, plain, rtol=1e-12)
+
+    def temp_bytes(T):
+        settings = oj.SimSettings(T=T, checkpoint=True)
+
+        def cost(v):
+            _, summary = oj.simulate(oj.Controller(gains=_unflat(v)), settings=settings, save_trajectory=False)
+            return jnp.sum(summary.rms_error)
+
+        return jax.jit(jax.grad(cost)).lower(v).compile().memory_analysis().temp_size_in_bytes
+
+    short, long = temp_bytes(4.0), temp_bytes(36.0)
+    assert long < 3.0 * short, (short, long)  # sqrt(9) = 3 at most; linear growth would be ~9
+
+
+@pytest.mark.slow
 def test_gradient_wrt_scenario_and_initial_state_matches_differences():
     def f(v):
         base = oj.as_arrays(oj.Scenario(), jnp.float64)

@@ -40,7 +40,11 @@ COMMANDS = (
 def _init_jax(args) -> None:
     """Before any array exists: 64-bit JAX (float32 runs cast explicitly), on the CPU one JAX
     device per core, so that a sharded batch uses every core (a GPU backend ignores this), and the
-    multi-process runtime where the options ask for it (`tuning.cluster.initialize`)."""
+    multi-process runtime where the options ask for it (`tuning.cluster.initialize`), and XLA's
+    multi-output fusion on the CPU (`omnijax.fusion`)."""
+    from omnijax import fusion
+
+    fusion.enable_multi_output_fusion()  # read when JAX starts its backend: before any array
     import jax
 
     from tuning import cluster, compile_cache

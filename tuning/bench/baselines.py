@@ -13,7 +13,7 @@ from tuning.bench import ivp as _ivp
 from tuning.bench.batch import size, sub_batch
 from tuning.bench.numpy_loop import numpy_rollout
 from tuning.bench.settings import BenchSettings
-from tuning.bench.timing import interleaved, load_average
+from tuning.bench.timing import load_average, rounds
 
 REFERENCE: dict[str, Any] = dict(method="DOP853", rtol=1e-10, atol=1e-12)  # the accuracy reference
 # solve_ivp rows: scipy's default tolerances, and tolerances near RK4's accuracy
@@ -54,7 +54,9 @@ def numpy_row(bs: BenchSettings, batch: dict, dtype: str, jax_row: dict) -> dict
     def numpy_call():
         out["result"] = numpy_rollout(batch, np.dtype(dtype), n_steps, bs.dt)
 
-    best = interleaved({"omnijax": jax_row["call"], "numpy": numpy_call}, bs.repeats)
+    timed = rounds({"omnijax": jax_row["call"], "numpy": numpy_call}, bs.repeats)
+    best = {k: v["best_s"] for k, v in timed.items()}
+    cpu = {k: v["cpu_s"] for k, v in timed.items()}
     n = size(batch)
     return dict(
         implementation="numpy (hand-vectorised RK4)",
@@ -68,6 +70,10 @@ def numpy_row(bs: BenchSettings, batch: dict, dtype: str, jax_row: dict) -> dict
         sample_steps_per_s=n * n_steps / best["numpy"],
         omnijax_run_s_same_rounds=best["omnijax"],
         omnijax_speedup_same_rounds=best["numpy"] / best["omnijax"],
+        # process CPU seconds of the best runs: XLA keeps every core busy, NumPy one
+        cpu_s=cpu["numpy"],
+        omnijax_cpu_s_same_rounds=cpu["omnijax"],
+        omnijax_speedup_per_cpu_second=cpu["numpy"] / cpu["omnijax"],
         rounds=bs.repeats,
         max_abs_diff_vs_omnijax=_max_abs_diffs(out["result"], jax_row["summary"]),
         load=load_average(),

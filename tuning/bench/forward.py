@@ -9,6 +9,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from tuning.bench import batch as _batch
+from tuning.bench import kernels as _kernels
 from tuning.bench.settings import BenchSettings, sim_settings
 from tuning.bench.timing import LONG_RUN_S, aot, best_of, interleaved, load_average
 
@@ -61,6 +62,7 @@ def forward_row(bs: BenchSettings, batch: dict, dtype: str, mode: str, devices, 
         cpu_per_wall=t["cpu_per_wall"],
         sample_steps_per_s=n * settings.n_steps / t["best_s"],
         violated=int(np.sum(np.asarray(summary.violated))),
+        per_step=_kernels.per_step(compiled.as_text()),  # kernels and element-ops of one scan step
         load=load_average(),
         **kw,
         summary=summary,

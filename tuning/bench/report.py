@@ -1,104 +1,9 @@
-"""The goals of `omnijax bench` against the measurement, and the result as Markdown tables
-(`table.md`, what README's Performance section shows). `markdown` reads a result of any version:
+"""The result of `omnijax bench` as Markdown tables (`table.md`, what README's Performance
+section shows; the goals are `tuning.bench.goals`). `markdown` reads a result of any version:
 the machine info of `tuning.io.machine_info` or the older bench's own keys (cpu_model, jax,
 jax_devices)."""
 
 from __future__ import annotations
-
-# --------------------------------------------------------------------------------------------------
-# goals
-# --------------------------------------------------------------------------------------------------
-
-
-def _goal(goal: str, value, target: str, met, note: str = "") -> dict:
-    return dict(goal=goal, value=value, target=target, met=bool(met), note=note)
-
-
-def _forward_goals(result: dict) -> list:
-    """omnijax float32 at N = baseline_n against the NumPy loop and each solve_ivp row."""
-    fwd, base = result["forward"], result["baselines"] or []
-    n = result["settings"]["baseline_n"]
-    jx = next(
-        (r for r in fwd if r["dtype"] == "float32" and r["mode"] == "continuous" and r["n"] == n and r["devices"] == 1),
-        None,
-    )
-    npy = next(
-        (r for r in base if r.get("implementation", "").startswith("numpy") and r.get("dtype") == "float32"), None
-    )
-    if not (jx and npy):
-        return []
-    ratio = npy["omnijax_speedup_same_rounds"]
-    out = [
-        _goal(
-            f"forward float32 N={n} vs hand-vectorised NumPy",
-            ratio,
-            ">= 20",
-            ratio >= 20,
-            f"timed in the same {npy['rounds']} rounds, best of each",
-        )
-    ]
-    for r in (r for r in base if r.get("implementation", "").startswith("solve_ivp RK45")):
-        # omnijax at its time in the NumPy rounds (the latest load)
-        ratio = (n * npy["n_steps"] / npy["omnijax_run_s_same_rounds"]) / r["sample_steps_per_s"]
-        out.append(
-            _goal(
-                f"forward float32 N={n} vs per-scenario solve_ivp RK45 rtol {r['rtol']:g}",
-                ratio,
-                ">= 1000",
-                ratio >= 1000,
-                "solve_ivp per-scenario cost extrapolated from a few scenarios",
-            )
-        )
-    return out
-
-
-def _gradient_goals(grad: dict | None) -> list:
-    """The best gradient mode against one forward evaluation, and the reverse mode's peak memory."""
-    if not grad:
-        return []
-    g = grad["results"]
-    best = min(g["reverse_value_and_grad"]["ratio_to_forward"], g["forward_mode_value_and_grad"]["ratio_to_forward"])
-    out = [_goal("one value-and-gradient / one forward (best mode)", best, "<= 3", best <= 3)]
-    mem = g["reverse_value_and_grad"]["peak_bytes"]
-    if mem is not None:
-        out.append(
-            _goal(
-                f"peak memory of a {grad['batch']} x {grad['T']:g} s reverse-mode gradient [bytes]",
-                mem,
-                "< 1e9",
-                mem < 1e9,
-            )
-        )
-    return out
-
-
-def goals(result: dict) -> list:
-    """Each goal of the benchmark issue: the measured value, the target, met or not (goals whose
-    section was not run are left out)."""
-    out = _forward_goals(result) + _gradient_goals(result["gradient"])
-    if result["mc"]:
-        last = result["mc"][-1]
-        ex = last["extrapolated_1e6_s"]
-        out.append(
-            _goal(
-                f"10^6 scenarios with omnijax mc [s], extrapolated from N={last['n']}",
-                ex,
-                "< 300",
-                ex < 300,
-                "wall time per scenario of the largest N times 10^6",
-            )
-        )
-    worst = max(result["compile_s"].values())
-    out.append(_goal("compile time of any entry point [s]", worst, "< 10", worst < 10))
-    if result["recompiles"]:
-        rc = result["recompiles"]["total_recompiles"]
-        out.append(_goal("recompiles when only gains, disturbances, initial states change", rc, "0", rc == 0))
-    return out
-
-
-# --------------------------------------------------------------------------------------------------
-# Markdown
-# --------------------------------------------------------------------------------------------------
 
 
 def _fmt(x, digits=3) -> str:
@@ -149,10 +54,16 @@ def _side_by_side(result: dict) -> list:
     lines = []
     for r in result["baselines"] or []:
         if "omnijax_run_s_same_rounds" in r:
+            cpu = (
+                f" (CPU {r['omnijax_cpu_s_same_rounds']:.3g} s against {r['cpu_s']:.3g} s: "
+                f"{r['omnijax_speedup_per_cpu_second']:.2f}x per CPU-second)"
+                if "cpu_s" in r
+                else ""
+            )
             lines.append(
                 f"- Side by side, {r['rounds']} rounds, {r['dtype']}, N = {r['n']}: omnijax "
                 f"{r['omnijax_run_s_same_rounds']:.3g} s, NumPy {r['run_s']:.3g} s: omnijax "
-                f"{r['omnijax_speedup_same_rounds']:.2f}x NumPy."
+                f"{r['omnijax_speedup_same_rounds']:.2f}x NumPy in wall time{cpu}."
             )
     for r in result["forward"]:
         if "speedup_vs_one_device_same_rounds" in r:
@@ -161,6 +72,30 @@ def _side_by_side(result: dict) -> list:
                 f"one device {r['one_device_run_same_rounds_s']:.3g} s: "
                 f"{r['speedup_vs_one_device_same_rounds']:.2f}x."
             )
+    return lines
+
+
+def _kernels_table(result: dict) -> list:
+    """Kernels and element-ops per scan step of the one-device forward rows at N = baseline_n
+    (`tuning.bench.kernels`)."""
+    n = result["settings"]["baseline_n"]
+    rows = [r for r in result["forward"] if "per_step" in r and r["n"] == n and r["devices"] == 1]
+    if not rows:
+        return []
+    lines = [
+        "",
+        f"One scan step of the forward rows at N = {n}, from the compiled HLO (a sampled-mode step is "
+        "one control period):",
+        "",
+        "| dtype | mode | kernels | fusions | copies | conditionals | element-ops per sample-step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        k = r["per_step"]
+        lines.append(
+            f"| {r['dtype']} | {r['mode']} | {k['kernels']} | {k['fusions']} | {k['copies']} | "
+            f"{k['conditionals']} | {k['element_ops']} |"
+        )
     return lines
 
 
@@ -312,6 +247,7 @@ def markdown(result: dict) -> str:
     lines = [machine_line(result["machine"], result["load_start"]), ""]
     lines += _rows_table(result)
     lines += _side_by_side(result)
+    lines += _kernels_table(result)
     lines += _gradient_table(result["gradient"])
     lines += _mc_table(result["mc"])
     lines += _processes_table(result.get("processes"))

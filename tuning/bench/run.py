@@ -14,10 +14,10 @@ from tuning.bench.baselines import baselines
 from tuning.bench.batch import draw_batch, sub_batch
 from tuning.bench.cache import second_runs
 from tuning.bench.compilation import compile_times, recompiles
+from tuning.bench.goals import goals
 from tuning.bench.gradient import gradient, levers
 from tuning.bench.monte_carlo import monte_carlo
 from tuning.bench.processes import processes
-from tuning.bench.report import goals
 from tuning.bench.settings import BenchSettings
 from tuning.bench.timing import load_average
 

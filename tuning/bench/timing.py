@@ -44,21 +44,31 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     return dict(result=out, best_s=min(times), times_s=times, cpu_per_wall=load)
 
 
-def interleaved(fns: dict, repeats: int) -> dict:
-    """Best wall time of each fn() over `repeats` rounds, the fns run in turn within each round, so
-    that a change of the machine's load hits every variant alike."""
-    best = dict.fromkeys(fns, math.inf)
+def rounds(fns: dict, repeats: int) -> dict:
+    """Each fn() run `repeats` times, the fns in turn within each round, so that a change of the
+    machine's load hits every variant alike. Returns {key: dict(best_s, cpu_s)}: the best wall
+    time of each, and the process CPU time (user + system, every thread) of that best run."""
+    best = {k: dict(best_s=math.inf, cpu_s=math.nan) for k in fns}
     gc.collect()
     gc.disable()
     try:
         for _ in range(repeats):
             for k, fn in fns.items():
-                t0 = time.perf_counter()
+                r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
                 fn()
-                best[k] = min(best[k], time.perf_counter() - t0)
+                wall = time.perf_counter() - t0
+                r1 = resource.getrusage(resource.RUSAGE_SELF)
+                if wall < best[k]["best_s"]:
+                    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+                    best[k] = dict(best_s=wall, cpu_s=cpu)
     finally:
         gc.enable()
     return best
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Best wall time of each fn() over `repeats` rounds (`rounds`)."""
+    return {k: v["best_s"] for k, v in rounds(fns, repeats).items()}
 
 
 def aot(fn, *args, **kwargs):
