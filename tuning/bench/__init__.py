@@ -20,6 +20,13 @@ Sections of the result (`run.run`; also `bench.json` and `table.md` in --out, wi
              solution (rtol 1e-10, atol 1e-12) of the same scenarios. The NumPy loop and the
              multi-device row are timed in the same rounds as the omnijax row they are compared
              with (`interleaved`); the goals use those ratios.
+  diffrax    opt-in (--sections diffrax; the optional extra, skipped rows without it): the same
+             closed loop on diffrax, on the baselines' batch (`diffrax_baseline`): RK4 and Tsit5 at
+             dt0 = dt, Tsit5 adaptive, float32 and float64, with compile and run time, CPU/wall,
+             steps taken and the accuracy against the DOP853 reference; and a plain tracking
+             cost's value-and-gradient with respect to the gains, diffrax RK4 against omnijax
+             (checkpoint on and off), each against its own forward evaluation in the same rounds,
+             with XLA's peak memory and the two gradients' agreement.
   gradient   on the tuning config (--tune-config, default the built-in study's): one forward
              evaluation of the tuning cost, one reverse-mode value-and-gradient (`jax.checkpoint`
              on each step) and one forward-mode one, timed in the same rounds; run and compile
@@ -51,6 +58,7 @@ Modules:
   ivp          solve_ivp and python-control, one scenario at a time
   forward      the forward rows, the multi-device row, scaling
   baselines    the baselines section: NumPy, solve_ivp and python-control rows with their accuracy
+  diffrax_baseline  the diffrax section: the closed loop as a diffrax vector field, its rows
   gradient     the gradient section and the levers
   compilation  compile times and the recompile check
   monte_carlo  the mc section

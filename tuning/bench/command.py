@@ -33,8 +33,8 @@ def add_parser(sub) -> None:
     b.add_argument(
         "--sections",
         nargs="+",
-        choices=["baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes", "cache"],
-        help="what to measure besides the forward rows (default: all)",
+        choices=["baselines", "diffrax", "gradient", "recompiles", "scaling", "levers", "mc", "processes", "cache"],
+        help="what to measure besides the forward rows (default: all but diffrax, which is opt-in)",
     )
     b.add_argument("--mc-sizes", type=int, nargs="*", help="N of the omnijax mc runs (default 10000; none: skip)")
     b.add_argument("--process-n", type=int, help="N of the processes section's mc runs (default 32768)")

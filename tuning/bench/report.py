@@ -182,6 +182,69 @@ def _gradient_table(g: dict | None) -> list:
     return lines
 
 
+def _diffrax_forward(d: dict, forward: list) -> list:
+    """The diffrax forward rows, with the omnijax forward row of the same dtype and N (its own run)."""
+    lines = [
+        "",
+        "diffrax on the same batch and vector field (continuous mode, final state only; omnijax: the forward row "
+        "of the same dtype and N, timed in its own runs):",
+        "",
+        "| solver | dtype | N | steps (max) | run [s] | compile [s] | CPU/wall | sample-steps/s | final-state error vs DOP853 | omnijax run [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in d["forward"]:
+        if r.get("skipped"):
+            lines.append(f"| {r['implementation']} | skipped: {r['note']} | | | | | | | | |")
+            continue
+        jx = next(
+            (
+                f
+                for f in forward
+                if (f["dtype"], f["mode"], f["n"], f["devices"]) == (r["dtype"], "continuous", r["n"], 1)
+            ),
+            None,
+        )
+        lines.append(
+            f"| {r['implementation']} | {r['dtype']} | {r['n']} | {r['steps_taken_max']} | {r['run_s']:.3g} "
+            f"| {r['compile_s']:.3g} | {r['cpu_per_wall']:.2f} | {r['sample_steps_per_s']:.3g} "
+            f"| {_fmt(r['final_state_error'], 2)} | {_fmt(jx['run_s'] if jx else None)} |"
+        )
+    return lines
+
+
+def _diffrax_gradient(g: dict | None) -> list:
+    if not g:
+        return []
+    agree = g["gradient_agreement"]["diffrax RK4 vs omnijax"]
+    lines = [
+        "",
+        f"Plain tracking cost (mean of the integral of |z1|^2 over [0, T]) of the gains, batch {g['batch']} x "
+        f"{g['T']:g} s, {g['dtype']}, diffrax RK4 (the integral as an 8th state, RecursiveCheckpointAdjoint) "
+        "against omnijax (running_cost, trapezoid rule on the grid); forward and value-and-gradient in the same rounds:",
+        "",
+        "| implementation | value | run [s] | compile [s] | peak memory [MiB] | vs forward |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in g["results"].items():
+        lines.append(
+            f"| {name} | {r['value']:.6g} | {r['run_s']:.3g} | {r['compile_s']:.3g} | {_mib(r['peak_bytes'])} "
+            f"| {r['ratio_to_forward']:.2f}x |"
+        )
+    lines += [
+        "",
+        f"Gradients, diffrax RK4 against omnijax: relative difference {agree['norm_relative']:.2g} (norm), "
+        f"{agree['max_relative']:.2g} (largest component; tolerance {_fmt(g.get('gradient_rtol'))}); "
+        f"values {g['value_relative_difference']:.2g}.",
+    ]
+    return lines
+
+
+def _diffrax_tables(d: dict | None, forward: list) -> list:
+    if not d:
+        return []
+    return _diffrax_forward(d, forward) + _diffrax_gradient(d.get("gradient"))
+
+
 def _mc_table(mc: list | None) -> list:
     if not mc:
         return []
@@ -313,6 +376,7 @@ def markdown(result: dict) -> str:
     lines += _rows_table(result)
     lines += _side_by_side(result)
     lines += _gradient_table(result["gradient"])
+    lines += _diffrax_tables(result.get("diffrax"), result["forward"])
     lines += _mc_table(result["mc"])
     lines += _processes_table(result.get("processes"))
     lines += _cache_table(result.get("cache"))

@@ -14,6 +14,7 @@ from tuning.bench.baselines import baselines
 from tuning.bench.batch import draw_batch, sub_batch
 from tuning.bench.cache import second_runs
 from tuning.bench.compilation import compile_times, recompiles
+from tuning.bench.diffrax_baseline import diffrax_section
 from tuning.bench.gradient import gradient, levers
 from tuning.bench.monte_carlo import monte_carlo
 from tuning.bench.processes import processes
@@ -26,8 +27,17 @@ def _sections(bs: BenchSettings, batch: dict, forward: list, bar) -> dict:
     """Every section after the forward rows, in order: its result, or None where it is not in
     `bs.sections`."""
     base_batch = sub_batch(batch, slice(0, bs.baseline_n))
+    ref: dict = {}  # the baselines' DOP853 reference, which the diffrax rows reuse
+
+    def _baselines():
+        rows, ref["final"] = baselines(bs, base_batch, forward, bar.set_postfix_str)
+        return rows
+
     plan = {
-        "baselines": lambda: baselines(bs, base_batch, forward, bar.set_postfix_str)[0],
+        "baselines": _baselines,
+        "diffrax": lambda: diffrax_section(
+            bs, base_batch, ref["final"]["final_state"] if ref else None, bar.set_postfix_str
+        ),
         "gradient": lambda: gradient(bs),
         "recompiles": lambda: recompiles(bs, sub_batch(batch, slice(0, min(bs.baseline_n, 64)))),
         "scaling": lambda: _forward.scaling(bs, forward, batch),

@@ -14,6 +14,10 @@ from typing import Any
 import omnijax
 
 SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes", "cache")
+# Sections run only when asked for (--sections): the diffrax section needs the optional extra and
+# took about 5 min at the default sizes (N = 4096 x 45 s, gradient 256 x 45 s) on the 2-core
+# machine, 40 % more than the default bench's 12 min (docs/performance.md).
+OPTIONAL_SECTIONS = ("diffrax",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +137,9 @@ def check(bs: BenchSettings) -> None:
     sections run on is not valid (before anything runs)."""
     from omnijax.config import ConfigError
 
+    unknown = set(bs.sections) - set(SECTIONS + OPTIONAL_SECTIONS)
+    if unknown:
+        raise ConfigError(f"bench sections {sorted(unknown)} unknown: choose from {SECTIONS + OPTIONAL_SECTIONS}")
     if bs.mc_chunk < 0:
         raise ConfigError(f"bench mc_chunk = {bs.mc_chunk!r} must be >= 0 (0: the largest that fits)")
     for name in ("repeats", "baseline_n", "ivp_scenarios", "grad_batch", "scaling_n", "process_n"):
