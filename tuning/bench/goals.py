@@ -74,12 +74,11 @@ def _gradient_goals(grad: dict | None) -> list:
 
 
 def _diffrax_goals(dx: dict | None) -> list:
-    """omnijax's value-and-gradient of the plain cost against diffrax's on the same cost: peak
-    memory within 2x, compile time no longer."""
-    if not dx or dx.get("skipped") or not dx.get("gradient"):
-        return []
-    rows = {r["implementation"]: r for r in dx["gradient"]}
-    ours, theirs = rows.get("omnijax"), rows.get("diffrax RK4")
+    """omnijax's value-and-gradient of the plain cost (its default, checkpointed) against
+    diffrax's RK4 on the same cost, batch and horizon: peak memory within 2x, compile time no
+    longer (`tuning.bench.diffrax_baseline`)."""
+    rows = ((dx or {}).get("gradient") or {}).get("results", {})
+    ours, theirs = rows.get("omnijax checkpoint=True value_and_grad"), rows.get("diffrax RK4 value_and_grad")
     if not (ours and theirs) or ours.get("peak_bytes") is None or theirs.get("peak_bytes") is None:
         return []
     mem = ours["peak_bytes"] / theirs["peak_bytes"]
