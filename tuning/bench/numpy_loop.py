@@ -1,10 +1,30 @@
 """The NumPy baseline of `omnijax bench`: the closed loop a user would otherwise write, on the same
 scenarios (`tuning.bench.batch`).
 
-`numpy_rollout` is the same RK4 loop on omnijax's grid, hand-vectorised in NumPy as a structure of
-arrays (every state component an (N,) array, the batch the minor axis, the only Python loop over
-time steps). `ClosedLoop` is its vector field; `tuning.bench.ivp` integrates the same field one
-scenario at a time with scipy and python-control.
+`numpy_rollout` is the same RK4 loop on omnijax's grid in plain single-threaded NumPy, vectorised
+over the batch as a structure of arrays: (7, N) states with contiguous rows, the batch the minor
+axis, the only Python loop over time steps. At N ~ 4096 a NumPy call costs ~1 us plus one pass over
+its rows at cache bandwidth, so the loop is written for few calls and few passes:
+
+  * buffers allocated once and written with `out=` (no temporaries in the loop), their views made
+    once; scalars as 0-d arrays of the dtype (float32 stays float32); same-shape operands, no (k, 1)
+    column or negative-stride ones (NumPy's slow broadcasting path), but for the clip's bounds;
+  * the time-only inputs tabulated up front: the reference at every stage time in one vectorised
+    call, as a (12, 4) matrix per stage time that gives z1, u = x1d' - Ka z1, w and q of the
+    controller as products with (1, x) stacks; the disturbance amp cos(freq t + phase) + bias for a
+    block of stage times (`BLOCK_BYTES`) in one chain of five calls;
+  * cos/sin of theta once per stage, as rows (c, c) and (s, -s): a planar rotation is four calls,
+    alpha1' = J^T (q + omega (w1, -w0, 0)) one rotation; z1, z2 through the barrier as one block;
+  * every linear combination with constant coefficients one matrix product: tau of (10) from the
+    stack of its 17 terms, the plant's x2' from 8, (12) from 4, the RK4 stage states and update
+    from the slots of one (6, 7, N) buffer (y, k1..k4, stage state). The products are split into
+    column chunks below OpenBLAS's threading threshold (`BLAS_MNK`; one chunk at N <= 7489): the
+    process stays on one thread.
+
+Elementwise operations keep omnijax's order (clip to the barrier, (k - |z|)(k + |z|), saturation);
+the products sum in BLAS's order, so the results agree with a term-by-term loop to round-off
+(~1e-15 in float64), not bit for bit. `ClosedLoop` is the vector field; `tuning.bench.ivp`
+integrates it one scenario at a time with scipy and python-control.
 """
 
 from __future__ import annotations
@@ -16,63 +36,93 @@ import numpy as np
 import omnijax
 from omnijax.barrier import MARGIN_FLOOR
 
+BLOCK_BYTES = 1 << 18  # the disturbance is computed for as many steps' stage times as fit (>= 1 step)
+BLAS_MNK = (1 << 18, 1 << 19)  # multiply-adds per product (one row, more): OpenBLAS threads from ~5e5
+_S = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # S(x2) = _S @ (omega v_y, -omega v_x)
+
 
 def _col(x, dtype):
-    """A (3,) parameter as a (3, 1) column that broadcasts against (3, N) blocks."""
-    return np.asarray(x, dtype=np.float64).reshape(3, 1).astype(dtype)
+    """A (k,) parameter as a (k, 1) column of dtype (converted from float64)."""
+    return np.asarray(x, dtype=np.float64).reshape(-1, 1).astype(dtype)
 
 
-def _coefs(params, dtype):
-    """A (3, 1), a2, B and B^-1 of eq. (3) ("printed" input matrix), computed in float64."""
+def _matmul_chunked(a, b, out):
+    """np.matmul(a, b, out=out) in column chunks of at most `BLAS_MNK` multiply-adds each."""
+    step = max(1, BLAS_MNK[a.shape[0] > 1] // a.size)
+    for j in range(0, b.shape[1], step):
+        np.matmul(a, b[:, j : j + step], out=out[:, j : j + step])
+
+
+def _matmul_for(shapes, columns: int):
+    """np.matmul if products of these (rows, inner) shapes over `columns` stay within `BLAS_MNK`."""
+    small = all(m * k * columns <= BLAS_MNK[m > 1] for m, k in shapes)
+    return np.matmul if small else _matmul_chunked
+
+
+def _coefs(params):
+    """A (3,), a2, B and B^-1 of eq. (3) ("printed" input matrix), in float64."""
     Iv, Iw, m, c, k, L, r = (float(v) for v in params)
     den_t, den_r = 3.0 * Iw + 2.0 * m * r**2, 3.0 * Iw * L**2 + Iv * r**2
     a1, a2, a3 = -3.0 * c / den_t, 2.0 * m * r**2 / den_t, -3.0 * c * L**2 / den_r
     b1, b2 = k * r / den_t, k * r * L / den_r
     B = np.array([[-b1, -b1, 2.0 * b2], [math.sqrt(3.0) * b1, -math.sqrt(3.0) * b1, 0.0], [b2, b2, b2]])
-    return _col([a1, a1, a3], dtype), np.dtype(dtype).type(a2), B.astype(dtype), np.linalg.inv(B)
+    return np.array([a1, a1, a3]), a2, B, np.linalg.inv(B)
+
+
+class Rows:
+    """Named views of a (7, N) state-shaped array (x, y, theta, v_x, v_y, omega, d_hat), made once."""
+
+    __slots__ = ("a", "dh", "dh_row", "om", "th", "v", "x1", "x2", "xy")
+
+    def __init__(self, a: np.ndarray):
+        self.a, self.x1, self.xy, self.th = a, a[0:3], a[0:2], a[2]
+        self.x2, self.v, self.om, self.dh, self.dh_row = a[3:6], a[3:5], a[5], a[6], a[6:7]
 
 
 class ClosedLoop:
-    """The closed loop of a batch as NumPy functions: `field`, `reference`, `disturbance`, and the
-    initial state `y0` (7, N).
+    """The closed loop of a batch as NumPy functions: `field`, `reference`, `disturbance` (and their
+    tabulated forms), and the initial state `y0` (7, N).
 
-    Layout: the state is one (7, N) array whose rows are x, y, theta, v_x, v_y, omega, d_hat; rows
-    are contiguous (N,) arrays, so per-component arithmetic (rotations) works on rows and
-    component-wise arithmetic on (3, N) blocks with (3, 1) coefficient columns, one NumPy call
-    each. Everything time-only -- the reference and its derivatives -- is a scalar per stage time,
-    shared by the whole batch, as under omnijax's vmap. Constants are hoisted out of the time loop.
+    Everything time-only -- the reference and its derivatives -- enters through one small matrix per
+    stage time (`reference_table`), shared by the batch, as under omnijax's vmap. The field writes
+    into scratch buffers owned by the loop (one stage at a time); its returned (z1, z2, tau) are
+    views, valid until the next call. The terms of (10), of the plant and of (12) are rows of one
+    stack `z` (29, N): 1, z1c, z2c (the errors clipped to the barriers), h, alpha1',
+    d_hat tanh(eps z2c), x2, S(x2)'s (x, y), tau, 0, z2c tanh(eps z2c) / gap2, d_hat.
     """
 
     def __init__(self, batch: dict, dtype):
-        self.dtype = dtype
-        self._controller(omnijax.Controller(), dtype)
-        self.A_p, self.a2_p, self.B_p, _ = _coefs(omnijax.Scenario().plant, dtype)  # the true plant (= nominal here)
+        self.dtype, n = dtype, len(batch["pose"])
+        self.mm = _matmul_for([(4, 17), (1, 4)], n)  # the largest products: tau's, (12)'s
+        self._controller(omnijax.Controller(), dtype, n)
+        a_p, a2_p, b_p, _ = _coefs(omnijax.Scenario().plant)  # the true plant (= nominal here)
+        self.m_plant = np.hstack([np.diag(a_p), a2_p * _S, b_p]).astype(dtype)  # @ (x2, S, tau)
         self._disturbance(batch, dtype)
         self._reference(omnijax.FigureEight())
+        self._scratch(n, dtype)
         init = omnijax.InitialState()
-        self.y0 = np.empty((7, len(batch["pose"])), dtype)
-        self.y0[0:3] = batch["pose"].T
-        self.y0[3:6] = _col(init.twist, dtype)
-        self.y0[6] = np.dtype(dtype).type(init.d_hat)
+        twist, d_hat = np.broadcast_to(_col(init.twist, np.float64), (3, n)), np.full((1, n), init.d_hat)
+        self.y0 = np.concatenate([batch["pose"].T, twist, d_hat]).astype(dtype)
 
-    # ---- constants --------------------------------------------------------------------------------
-
-    def _controller(self, ctrl, dtype):
-        dt_ = np.dtype(dtype).type
-        self.A_c, self.a2_c, _, Binv_c = _coefs(ctrl.model, dtype)  # the controller's nominal model
-        self.neg_Binv = (-Binv_c).astype(dtype)  # tau = -B^-1 v: the sign is folded in (exact)
-        self.ka, self.kb = _col(ctrl.gains.ka, dtype), _col(ctrl.gains.kb, dtype)
-        self.eps, self.gamma = dt_(ctrl.gains.eps), dt_(ctrl.gains.gamma_d)
-        self.k1, self.k2 = _col(ctrl.barrier.k1, dtype), _col(ctrl.barrier.k2, dtype)
-        self.hi1, self.hi2 = (1.0 - MARGIN_FLOOR) * self.k1, (1.0 - MARGIN_FLOOR) * self.k2  # clip_to_barrier's bounds
-        self.lo1, self.lo2 = -self.hi1, -self.hi2
+    def _controller(self, ctrl, dtype, n: int):
+        g, vec = ctrl.gains, lambda x: np.broadcast_to(np.asarray(x, np.float64), (3,))
+        a_c, a2_c, _, binv_c = _coefs(ctrl.model)  # the controller's nominal model
+        eye = np.eye(3)
+        # tau = -B^-1 v, v = kb z2c + h - alpha1' + d_hat tanh + A x2 + a2 S: one (3, 17) matrix.
+        m_tau = -binv_c @ np.hstack([np.diag(vec(g.kb)), eye, -eye, eye, np.diag(a_c), a2_c * _S])
+        self.m_tau = np.vstack([m_tau, np.zeros((1, 17))]).astype(dtype)  # 4 rows: OpenBLAS's fast kernel
+        self.m_dh = np.array([[1.0, 1.0, 1.0, -float(g.gamma_d)]], dtype)  # (12): sum(p) - gamma d_hat
+        self.ka, self.eps = vec(g.ka), np.array(g.eps, dtype)  # 0-d: NumPy's cheapest scalar operand
+        k = np.concatenate([_col(ctrl.barrier.k1, dtype), _col(ctrl.barrier.k2, dtype)])  # (6, 1)
+        self.k = np.ascontiguousarray(np.broadcast_to(k, (6, n)))  # the barriers of (z1, z2)
+        self.hi = (1.0 - MARGIN_FLOOR) * k  # clip_to_barrier's bounds
+        self.lo = -self.hi
         tmax = np.asarray(ctrl.torque_max, np.float64)
         self.saturate = bool(np.any(np.isfinite(tmax)))
-        self.tmax = _col(tmax, dtype)
+        self.tmax = _col(np.broadcast_to(tmax, (3,)), dtype)
 
     def _disturbance(self, batch, dtype):
-        """Per sample: (3, N) blocks. The step term is unbatched (a scalar test per stage time); the
-        default has step_size 0 and no noise terms, exactly zero in omnijax too."""
+        """Per sample (3, N) blocks; the step term is unbatched (the default's is 0, no noise terms)."""
         dist0 = omnijax.Disturbance()
         self.bias, self.amp, self.freq, self.phase = (
             np.ascontiguousarray(batch[k].T, dtype=dtype) for k in ("bias", "amp", "freq", "phase")
@@ -87,206 +137,253 @@ class ClosedLoop:
         self.w = tuple(2.0 * math.pi / float(p) for p in (fig8.x_period, fig8.y_period, fig8.theta_period))
         self.a = (float(fig8.x_amp), float(fig8.y_amp), float(fig8.theta_amp))
 
-    # ---- time-only inputs -----------------------------------------------------------------------
+    def _scratch(self, n: int, dtype):
+        """The field's buffers and their views (reused within a stage where lifetimes allow)."""
+        e = lambda *shape: np.empty(shape + (n,), dtype)  # noqa: E731
+        self.trig, self.nom = e(4), e(1)[0]  # (c, c, s, -s); -omega
+        self.c2, self.ss = self.trig[0:2], self.trig[2:4]
+        self.z = z = e(29)  # the stack of (10)'s, the plant's and (12)'s terms
+        z[0] = 1.0
+        self.ec, self.z2c, self.h, self.ad, self.dhtz = z[1:7], z[4:7], z[7:10], z[10:13], z[13:16]
+        self.x2c, self.sxy, self.tau, self.tau4 = z[16:19], z[19:21], z[21:24], z[21:25]  # z[24]: 0
+        self.p, self.dhc = z[25:28], z[28]
+        self.ones_x = e(4)  # (1, x1) and later (1, x1'): the operands of the stage's matrices
+        self.ones_x[0] = 1.0
+        self.ue = e(10)  # (u2, u0, u1, u0, z1, z2): u = x1d' - Ka z1; then w, then tanh(eps z2c)
+        self.e, self.wp, self.tz = self.ue[4:10], self.ue[0:2], self.ue[0:3]
+        self.ab, self.gap, self.t2a, self.t2b = e(6), e(6), e(2), e(2)  # |ec| (then scratch), k^2 - z^2
+
+    def reference_table(self, ts) -> np.ndarray:
+        """The reference at every time of ts (M,) as M (12, 4) matrices acting on (1, x) stacks:
+        rows 0:4 (u2, u0, u1, u0) of u = x1d' - Ka (x1 - x1d) and 4:7 z1 = x1 - x1d of (1, x1) (u0
+        twice: the rotation reads (u0, u1) and (u1, u0) as positive-stride views); rows 7:9 the
+        planar w = x1d' - Ka z1c of (1, z1c); rows 9:12 q = x1d'' - Ka (x1' - x1d') of (1, x1')."""
+        (wx, wy, wt), (xa, ya, ta), t = self.w, self.a, np.asarray(ts, np.float64)[:, None]
+        sx, cx, sy, cy = np.sin(wx * t), np.cos(wx * t), np.sin(wy * t), np.cos(wy * t)
+        st, ct = np.sin(wt * t), np.cos(wt * t)
+        pos = np.hstack([xa * sx, ya * sy, ta * ct])
+        vel = np.hstack([xa * wx * cx, ya * wy * cy, -ta * wt * st])
+        acc = np.hstack([-xa * wx * wx * sx, -ya * wy * wy * sy, -ta * wt * wt * ct])
+        i, ka = np.arange(3), self.ka
+        tab = np.zeros((len(pos), 12, 4))
+        u_rows = np.array([2, 0, 1, 0])
+        tab[:, 0:4, 0], tab[:, np.arange(4), 1 + u_rows] = (vel + ka * pos)[:, u_rows], -ka[u_rows]
+        tab[:, 4 + i, 0], tab[:, 4 + i, 1 + i] = -pos, 1.0
+        tab[:, 7 + i[:2], 0], tab[:, 7 + i[:2], 1 + i[:2]] = vel[:, :2], -ka[:2]
+        tab[:, 9 + i, 0], tab[:, 9 + i, 1 + i] = acc + ka * vel, -ka
+        return tab.astype(self.dtype)
 
     def reference(self, t):
-        """(pos, vel, acc) at scalar time t, as one (3, 3, 1) array: ref[0] = pos, etc."""
-        (wx, wy, wt), (xa, ya, ta), t = self.w, self.a, float(t)
-        sx, cx, sy, cy = math.sin(wx * t), math.cos(wx * t), math.sin(wy * t), math.cos(wy * t)
-        st, ct = math.sin(wt * t), math.cos(wt * t)
-        return np.array(
-            [
-                [[xa * sx], [ya * sy], [ta * ct]],
-                [[xa * wx * cx], [ya * wy * cy], [-ta * wt * st]],
-                [[-xa * wx * wx * sx], [-ya * wy * wy * sy], [-ta * wt * wt * ct]],
-            ],
-            dtype=self.dtype,
-        )
+        """The reference at scalar time t, one (12, 4) matrix (`reference_table`)."""
+        return self.reference_table(np.array([float(t)]))[0]
 
-    def disturbance(self, t, out):
-        """d(t) for every sample, into out (3, N)."""
-        np.multiply(self.freq, t, out=out)
+    def disturbance_table(self, ts, out):
+        """d(t) for every sample at every time of ts (M,) of dtype, into out (M, 3, N)."""
+        np.multiply(self.freq, ts[:, None, None], out=out)
         out += self.phase
         np.cos(out, out=out)
         out *= self.amp
         out += self.bias
-        if self.has_step and t >= self.step_time:
-            out += self.step_size
+        if self.has_step:
+            out += self.step_size * (ts >= self.step_time)[:, None, None]
         return out
 
-    # ---- the vector field -----------------------------------------------------------------------
+    def disturbance(self, t, out):
+        """d(t) for every sample at scalar time t, into out (3, N)."""
+        return self.disturbance_table(np.array([t], self.dtype), out[None])[0]
 
     def field(self, ref, dist, y, out):
-        """The closed-loop vector field at one stage: writes y' into out (7, N); returns
-        (z1, z2, tau), what the summary records at a grid point."""
-        pos, vel, acc = ref
-        th, om, dh = y[2], y[5], y[6]
-        c, s = np.cos(th), np.sin(th)  # shared by J, J^T and Jdot
-        z1, z2 = self._errors(pos, vel, y, c, s)
-        # Barrier terms at the errors clipped to the barrier (omnijax.barrier semantics).
-        z1c = np.clip(z1, self.lo1, self.hi1)
-        z2c = np.clip(z2, self.lo2, self.hi2)
-        a = np.abs(z1c)
-        gap1 = (self.k1 - a) * (self.k1 + a)
-        a = np.abs(z2c)
-        gap2 = (self.k2 - a) * (self.k2 + a)
-        self._kinematics(y, c, s, out)
-        ad = self._alpha1_dot(vel, acc, z1c, om, c, s, out[0:3])
-        tz = np.tanh(self.eps * z2c)
-        wvy, wvx = om * y[4], om * y[3]  # S(x2) = (omega v_y, -omega v_x, 0), shared with the plant
-        tau = self._torque(y[3:6], dh, c, s, z1c / gap1, z2c, gap2, tz, ad, wvy, wvx)
-        # Adaptive law (12).
-        p = z2c * tz
-        p /= gap2
-        np.add(p[0], p[1], out=out[6])
-        out[6] += p[2]
-        out[6] -= self.gamma * dh
-        self._plant(y[3:6], tau, dist, wvy, wvx, out[3:6])
-        return z1, z2, tau
+        """The closed-loop vector field at one stage: writes y' into out (7, N); returns (z1, z2,
+        tau), what the summary records at a grid point (views of scratch, valid until the next call)."""
+        self.field_rows(ref, dist, Rows(y), Rows(out))
+        return self.e[0:3], self.e[3:6], self.tau
 
-    def _errors(self, pos, vel, y, c, s):
-        """z1 = x1 - x1d, alpha1 = J^T (x1d' - Ka z1), z2 = x2 - alpha1 (unclipped)."""
-        z1 = y[0:3] - pos
-        u = vel - self.ka * z1
-        z2 = np.empty_like(z1)
-        np.subtract(y[3], c * u[0] + s * u[1], out=z2[0])
-        np.subtract(y[4], c * u[1] - s * u[0], out=z2[1])
-        np.subtract(y[5], u[2], out=z2[2])
-        return z1, z2
-
-    @staticmethod
-    def _kinematics(y, c, s, out):
-        """x1' = J x2, written straight into out[0:3]."""
-        vx, vy = y[3], y[4]
-        cvx, svx, cvy, svy = c * vx, s * vx, c * vy, s * vy
-        np.subtract(cvx, svy, out=out[0])
-        np.add(svx, cvy, out=out[1])
-        out[2] = y[5]
-
-    def _alpha1_dot(self, vel, acc, z1c, om, c, s, x1_dot):
-        """alpha1' = Jdot^T w + J^T (x1d'' - Ka z1'), w = x1d' - Ka z1 (clipped), Jdot = omega
-        dJ/dtheta, z1' = x1' - x1d'."""
-        w = vel - self.ka * z1c
-        q = acc - self.ka * (x1_dot - vel)
-        ad = np.empty_like(z1c)
-        np.add(om * (c * w[1] - s * w[0]), c * q[0] + s * q[1], out=ad[0])
-        np.subtract(c * q[1] - s * q[0], om * (c * w[0] + s * w[1]), out=ad[1])
-        ad[2] = q[2]
-        return ad
-
-    def _torque(self, x2, dh, c, s, r, z2c, gap2, tz, ad, wvy, wvx):
-        """tau of (10): h and the bracket v of (10), accumulated in omnijax's order (r = z1c / gap1)."""
-        v = self.kb * z2c
-        v += self.A_c * x2
-        v[0] += self.a2_c * wvy
-        v[1] -= self.a2_c * wvx
-        v += dh * tz
-        v[0] += gap2[0] * (c * r[0] + s * r[1])
-        v[1] += gap2[1] * (c * r[1] - s * r[0])
-        v[2] += gap2[2] * r[2]
-        v -= ad
-        tau = self.neg_Binv @ v  # (10)
+    def field_rows(self, ref, dist, y: Rows, out: Rows):
+        """`field` on the `Rows` of y and out; ref is the stage time's (12, 4) matrix."""
+        trig, e, ue = self.trig, self.e, self.ue
+        np.cos(y.th, out=trig[0])  # shared by J, J^T and Jdot
+        np.copyto(trig[1], trig[0])
+        np.sin(y.th, out=trig[2])
+        np.negative(trig[2], out=trig[3])
+        np.negative(y.om, out=self.nom)
+        np.multiply(y.om, y.v[1], out=self.sxy[0])  # S(x2) = (omega v_y, -omega v_x, 0)
+        np.multiply(self.nom, y.v[0], out=self.sxy[1])
+        np.copyto(self.x2c, y.x2)
+        np.copyto(self.dhc, y.dh)
+        # z1 = x1 - x1d, u = x1d' - Ka z1 (one product), alpha1 = J^T u, z2 = x2 - alpha1 (unclipped).
+        np.copyto(self.ones_x[1:4], y.x1)
+        self.mm(ref[0:7], self.ones_x, out=ue[0:7])
+        np.multiply(self.c2, ue[1:3], out=self.t2a)  # alpha1 = (c u0 + s u1, c u1 - s u0, u2)
+        np.multiply(self.ss, ue[2:4], out=self.t2b)
+        self.t2a += self.t2b
+        np.subtract(y.v, self.t2a, out=e[3:5])
+        np.subtract(y.om, ue[0], out=e[5])
+        # Barrier terms at the errors clipped to the barrier (omnijax.barrier semantics), both at once.
+        ec, ab, gap = self.ec, self.ab, self.gap
+        e.clip(self.lo, self.hi, out=ec)
+        np.abs(ec, out=ab)
+        np.subtract(self.k, ab, out=gap)
+        np.add(self.k, ab, out=ab)
+        gap *= ab
+        # x1' = J x2, straight into out[0:3].
+        np.multiply(self.c2, y.v, out=self.t2a)  # (c v_x, c v_y)
+        np.multiply(trig[2], y.v[1], out=out.xy[0])  # (s v_y, -s v_x)
+        np.multiply(trig[3], y.v[0], out=out.xy[1])
+        np.subtract(self.t2a, out.xy, out=out.xy)
+        np.copyto(out.th, y.om)
+        self._alpha1_dot(ref, y, out)
+        self._h_and_adaptive(out)
+        # tau of (10) and the plant (4): x2' = A x2 + a2 S(x2) + B tau + d.
+        self.mm(self.m_tau, self.z[4:21], out=self.tau4)
         if self.saturate:
-            np.clip(tau, -self.tmax, self.tmax, out=tau)
-        return tau
+            np.clip(self.tau, -self.tmax, self.tmax, out=self.tau)
+        self.mm(self.m_plant, self.z[16:24], out=out.x2)
+        out.x2 += dist
 
-    def _plant(self, x2, tau, dist, wvy, wvx, x2_dot):
-        """Plant (4): x2' = A x2 + a2 S(x2) + B tau + d, into x2_dot."""
-        np.multiply(self.A_p, x2, out=x2_dot)
-        x2_dot[0] += self.a2_p * wvy
-        x2_dot[1] -= self.a2_p * wvx
-        x2_dot += self.B_p @ tau
-        x2_dot += dist
+    def _rotate_t(self, a, out):
+        """out = J^T a for the planar part a = (a0, a1): (c a0 + s a1, c a1 - s a0). Row by row where
+        the rows swap: a (2, N) view with a negative stride would take NumPy's iterator."""
+        t2a, t2b, trig = self.t2a, self.t2b, self.trig
+        np.multiply(self.c2, a, out=t2a)
+        np.multiply(trig[2], a[1], out=t2b[0])
+        np.multiply(trig[3], a[0], out=t2b[1])
+        return np.add(t2a, t2b, out=out)
+
+    def _alpha1_dot(self, ref, y: Rows, out: Rows):
+        """alpha1' = Jdot^T w + J^T q = J^T (q + omega (w1, -w0, 0)) into the stack (Jdot = omega
+        dJ/dtheta), w = x1d' - Ka z1c, q = x1d'' - Ka z1', z1' = x1' - x1d'."""
+        w, q, t2b = self.wp, self.ad, self.t2b  # u is dead after the errors
+        self.mm(ref[7:9], self.z[0:4], out=w)
+        np.copyto(self.ones_x[1:4], out.x1)
+        self.mm(ref[9:12], self.ones_x, out=q)
+        np.multiply(y.om, w[1], out=t2b[0])
+        np.multiply(self.nom, w[0], out=t2b[1])
+        q[0:2] += t2b
+        self._rotate_t(q[0:2], q[0:2])
+
+    def _h_and_adaptive(self, out: Rows):
+        """h = gap2 J^T (z1c / gap1), d_hat tanh(eps z2c) and z2c tanh(eps z2c) / gap2 into the
+        stack; the adaptive law (12) into out."""
+        gap, h, tz, p, z2c = self.gap, self.h, self.tz, self.p, self.z2c
+        np.divide(self.ec[0:3], gap[0:3], out=h)
+        self._rotate_t(h[0:2], h[0:2])
+        h *= gap[3:6]
+        np.multiply(z2c, self.eps, out=tz)
+        np.tanh(tz, out=tz)
+        np.multiply(self.dhc, tz, out=self.dhtz)
+        np.multiply(z2c, tz, out=p)
+        p /= gap[3:6]
+        self.mm(self.m_dh, self.z[25:29], out=out.dh_row)
 
 
 def closed_loop(batch: dict, dtype):
-    """(field, reference, disturbance, y0) of the batch (`ClosedLoop`).
-
-    field(ref, dist, y, out) writes y' (7, N) into out and returns (z1, z2, tau) of that state;
-    reference(t) is (pos, vel, acc) as one (3, 3, 1) array; disturbance(t, out) writes d(t) (3, N);
-    y0 is the initial state (7, N).
-    """
+    """(field, reference, disturbance, y0) of the batch (`ClosedLoop`): field(ref, dist, y, out) writes
+    y' (7, N) into out and returns (z1, z2, tau); reference(t) is the (12, 4) matrix of time t;
+    disturbance(t, out) writes d(t) (3, N); y0 is the initial state (7, N)."""
     loop = ClosedLoop(batch, dtype)
     return loop.field, loop.reference, loop.disturbance, loop.y0
 
 
-# --------------------------------------------------------------------------------------------------
-# The rollout: RK4 on omnijax's grid, with omnijax's running summary
-# --------------------------------------------------------------------------------------------------
-
-
 class _Running:
-    """The running summary of a batch: minimum z1 and z2 margins 1 - |z| / k, the sum of z1^2 and
-    the peak |tau|, each (3, N)."""
+    """The running summary of a batch: minimum z1 and z2 margins 1 - |z| / k (one (6, N) block), the
+    sum of z1^2 and the peak |tau|, each (3, N). Its scratch is the loop's (dead between stages)."""
 
-    def __init__(self, k1, k2, n: int, dtype):
-        self.k1, self.k2 = k1, k2
-        self.min_m1 = np.full((3, n), np.inf, dtype)
-        self.min_m2 = np.full((3, n), np.inf, dtype)
+    def __init__(self, loop: ClosedLoop, n: int, dtype):
+        self.k, self.m, self.t3 = loop.k, loop.gap, loop.tz
+        self.min_m = np.full((6, n), np.inf, dtype)
         self.sq_err = np.zeros((3, n), dtype)
         self.peak_tau = np.zeros((3, n), dtype)
 
-    def record(self, z1, z2, tau):
-        m = np.abs(z1)
-        m /= self.k1
+    def record(self, e, tau):
+        """Record a grid point's errors e = (z1, z2) (6, N) and torque (3, N)."""
+        m, t3 = self.m, self.t3
+        np.abs(e, out=m)
+        m /= self.k
         np.subtract(1.0, m, out=m)
-        np.minimum(self.min_m1, m, out=self.min_m1)
-        m = np.abs(z2)
-        m /= self.k2
-        np.subtract(1.0, m, out=m)
-        np.minimum(self.min_m2, m, out=self.min_m2)
-        np.add(self.sq_err, z1 * z1, out=self.sq_err)
-        np.maximum(self.peak_tau, np.abs(tau), out=self.peak_tau)
+        np.minimum(self.min_m, m, out=self.min_m)
+        np.multiply(e[0:3], e[0:3], out=t3)
+        self.sq_err += t3
+        np.abs(tau, out=t3)
+        np.maximum(self.peak_tau, t3, out=self.peak_tau)
 
     def summary(self, points: int) -> dict:
         """The summary over `points` recorded grid points."""
-        return dict(
-            min_margin_z1=self.min_m1,
-            min_margin_z2=self.min_m2,
-            rms_error=np.sqrt(self.sq_err / points),
-            peak_torque=self.peak_tau,
-        )
+        m, rms = self.min_m, np.sqrt(self.sq_err / points)
+        return dict(min_margin_z1=m[0:3], min_margin_z2=m[3:6], rms_error=rms, peak_torque=self.peak_tau)
 
 
 class _RK4:
-    """RK4 steps of a `ClosedLoop` in place on its state, with preallocated stage buffers."""
+    """RK4 steps of a `ClosedLoop`, the time-only inputs tabulated at every stage time t_k, t_k + dt/2,
+    t_k + dt (and T). y, k1..k4 and the stage state are the slots of one (6, 7, N) buffer (y in slot
+    0 and the stage state in 5 on even steps, the other way round on odd ones): each stage state
+    y + c k_i and the update y + dt (k1 + 2 k2 + 2 k3 + k4) / 6 is one product of (strided) slots."""
 
-    def __init__(self, loop: ClosedLoop, dt: float):
-        self.loop, self.y = loop, loop.y0
-        self.k_1, self.k_2, self.k_3, self.k_4, self.ys, self.tmp = (np.empty_like(self.y) for _ in range(6))
-        self.d_buf = np.empty((3, self.y.shape[1]), self.y.dtype)
-        self.dt = np.dtype(loop.dtype).type(dt)
-        self.half = np.dtype(loop.dtype).type(0.5) * self.dt
+    def __init__(self, loop: ClosedLoop, dt: float, n_steps: int):
+        dtype, n = np.dtype(loop.dtype), loop.y0.shape[1]
+        self.loop, self.s = loop, np.empty((6, 7, n), dtype)
+        self.s[0] = loop.y0
+        self.rows = [Rows(a) for a in self.s]
+        self.dt = dtype.type(dt)
+        self.half = dtype.type(0.5) * self.dt
+        ts = np.arange(n_steps, dtype=dtype) * self.dt  # omnijax's grid, in the same dtype
+        stages = np.stack([ts, ts + self.half, ts + self.dt], axis=1).reshape(-1)
+        self.times = np.concatenate([stages, np.array([n_steps * dt], dtype)])  # ..., t_N = T
+        self.ref = loop.reference_table(self.times)
+        steps = BLOCK_BYTES // (9 * n * dtype.itemsize)  # a step's 3 stage times x (3, N)
+        self.block = 3 * max(1, min(steps, n_steps))  # stage times per disturbance block
+        self.d = np.empty((self.block, 3, n), dtype)
+        self.plans = {at: self._plan(at, dtype) for at in (0, 5)}
+        self.mm = _matmul_for([(1, 5)], 7 * n)
+        self.cur = 0  # the slot of y
 
-    def observe(self, t):
-        """(z1, z2, tau) of the state at time t (the field at t, into k_1)."""
+    def _plan(self, at: int, dtype):
+        """The matrix products of a step with y in slot `at` (0 or 5): (weights, slots) of the three
+        stage states and of the update, all written into slot 5 - at (flat (1, 7 N) views)."""
+        s, dt, half = self.s, float(self.dt), float(self.half)
+
+        def flat(a):
+            f = a.reshape(len(a), -1)
+            assert np.shares_memory(f, s), "a slot view must not be a copy"
+            return f
+
+        pairs = [s[0 : i + 1 : i] if at == 0 else s[i :: 5 - i] for i in (1, 2, 3)]  # (y, k_i) or (k_i, y)
+        ws = [[1.0, c] if at == 0 else [c, 1.0] for c in (half, half, dt)]
+        w_up = [dt / 6.0, dt / 3.0, dt / 3.0, dt / 6.0]
+        w_up = [1.0] + w_up if at == 0 else w_up + [1.0]
+        products = [(np.array([w], dtype), flat(p)) for w, p in zip(ws, pairs, strict=True)]
+        products.append((np.array([w_up], dtype), flat(s[0:5] if at == 0 else s[1:6])))
+        return products, flat(s[5 - at : 6 - at])
+
+    def step(self, k: int, record):
+        """One step from t_k; the first stage, at the grid point, is its observation: `record` gets
+        (z1, z2) (6, N) and tau (3, N) before the next stage overwrites them."""
+        loop, ref, field, rows, mm = self.loop, self.ref, self.loop.field_rows, self.rows, self.mm
+        (st1, st2, st3, up), free = self.plans[self.cur]
+        ys = rows[5 - self.cur]
+        j = 3 * k
+        i = j % self.block
+        if i == 0:  # the disturbance at this block of stage times
+            ts = self.times[j : j + self.block]
+            loop.disturbance_table(ts, self.d[: len(ts)])
+        d = self.d
+        field(ref[j], d[i], rows[self.cur], rows[1])
+        record(loop.e, loop.tau)
+        mm(st1[0], st1[1], out=free)
+        field(ref[j + 1], d[i + 1], ys, rows[2])
+        mm(st2[0], st2[1], out=free)
+        field(ref[j + 1], d[i + 1], ys, rows[3])
+        mm(st3[0], st3[1], out=free)
+        field(ref[j + 2], d[i + 2], ys, rows[4])
+        mm(up[0], up[1], out=free)  # the stage state is dead: the new y takes its slot
+        self.cur = 5 - self.cur
+
+    def observe_final(self, record):
+        """Record the last grid point, t_N = T; returns its |z1| (3, N)."""
         loop = self.loop
-        return loop.field(loop.reference(t), loop.disturbance(t, self.d_buf), self.y, self.k_1)
-
-    def step(self, t):
-        """One step from t; the first stage, at the grid point, doubles as its observation (returned)."""
-        loop, y, tmp, ys, half = self.loop, self.y, self.tmp, self.ys, self.half
-        t_half, t_full = t + half, t + self.dt
-        observed = self.observe(t)
-        ref_h, d_h = loop.reference(t_half), loop.disturbance(t_half, self.d_buf)  # shared by stages 2 and 3
-        np.multiply(self.k_1, half, out=tmp)
-        np.add(y, tmp, out=ys)
-        loop.field(ref_h, d_h, ys, self.k_2)
-        np.multiply(self.k_2, half, out=tmp)
-        np.add(y, tmp, out=ys)
-        loop.field(ref_h, d_h, ys, self.k_3)
-        np.multiply(self.k_3, self.dt, out=tmp)
-        np.add(y, tmp, out=ys)
-        loop.field(loop.reference(t_full), loop.disturbance(t_full, self.d_buf), ys, self.k_4)
-        # y += dt (k1 + 2 (k2 + k3) + k4) / 6, in omnijax's order of operations.
-        np.add(self.k_2, self.k_3, out=tmp)
-        tmp *= 2.0
-        tmp += self.k_1
-        tmp += self.k_4
-        tmp /= 6.0
-        tmp *= self.dt
-        y += tmp
-        return observed
+        d = loop.disturbance(self.times[-1], np.empty_like(self.d[0]))
+        loop.field_rows(self.ref[-1], d, self.rows[self.cur], self.rows[1])
+        record(loop.e, loop.tau)
+        return np.abs(loop.e[0:3])
 
 
 def numpy_rollout(batch: dict, dtype, n_steps: int, dt: float) -> dict:
@@ -294,11 +391,9 @@ def numpy_rollout(batch: dict, dtype, n_steps: int, dt: float) -> dict:
     per-sample summary (final |z1|, running minimum z1 and z2 margins, RMS error, peak |tau|) and
     the final state (7, N)."""
     loop = ClosedLoop(batch, dtype)
-    rk4 = _RK4(loop, dt)
-    running = _Running(loop.k1, loop.k2, loop.y0.shape[1], dtype)
-    ts = np.arange(n_steps, dtype=dtype) * rk4.dt  # omnijax's grid, in the same dtype
+    rk4 = _RK4(loop, dt, n_steps)
+    running = _Running(loop, loop.y0.shape[1], dtype)
     for k in range(n_steps):
-        running.record(*rk4.step(ts[k]))
-    z1, z2, tau = rk4.observe(np.dtype(dtype).type(n_steps * dt))  # the last grid point, t = T
-    running.record(z1, z2, tau)
-    return dict(final_state=rk4.y, final_error=np.abs(z1), **running.summary(n_steps + 1))
+        rk4.step(k, running.record)
+    final_error = rk4.observe_final(running.record)
+    return dict(final_state=rk4.s[rk4.cur].copy(), final_error=final_error, **running.summary(n_steps + 1))
