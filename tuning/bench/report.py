@@ -279,7 +279,7 @@ def _levers_table(lv: dict | None) -> list:
     lines += _reverse_lever_lines(
         lv.get("fusion_boundaries_reverse", []), "fusion_boundaries", "fusion boundaries", "on"
     )
-    lines += _reverse_lever_lines(lv["checkpoint"], "checkpoint", "jax.checkpoint per step", "checkpoint")
+    lines += _reverse_lever_lines(lv["checkpoint"], "checkpoint", "two-level jax.checkpoint", "checkpoint")
     return lines
 
 
