@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 
 from omnijax import config as _config  # noqa: E402
 from tuning import io  # noqa: E402
+from tuning import readme as readme_blocks  # noqa: E402
 from tuning.study import config as _study  # noqa: E402
 from tuning.tune import objective as _objective  # noqa: E402
 from tuning.tune import report as _report  # noqa: E402
@@ -332,14 +333,11 @@ def figure(result: dict):
     return fig
 
 
-README_BEGIN, README_END = "<!-- tune-benchmark:begin -->", "<!-- tune-benchmark:end -->"
+README_BEGIN, README_END = readme_blocks.markers("tune-benchmark")
 
 
 def update_readme(readme: Path, table: str) -> None:
-    text = readme.read_text(encoding="utf-8")
-    head, rest = text.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    io.write_text(readme, head + README_BEGIN + "\n\n" + table + "\n" + README_END + tail)
+    readme_blocks.replace_block(readme, "tune-benchmark", table)
 
 
 def main(argv=None) -> dict:

@@ -109,13 +109,27 @@ def test_loglog_slope_is_one_for_linear_growth():
     assert forward.loglog_slope([1], [1]) is None
 
 
-def test_table_prints_a_saved_bench_json_of_the_older_schema(capsys):
-    """docs/bench.json predates `tuning.io.machine_info` (cpu_model, jax, jax_devices): --table reads it."""
+def test_the_readmes_bench_block_is_what_the_saved_result_writes(tmp_path, capsys):
+    """README's Performance block is `omnijax bench --table docs/bench.json --readme README.md`'s
+    output, to the character: no number in it is typed by hand."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = tmp_path / "README.md"
+    readme.write_text((root / "README.md").read_text(encoding="utf-8"), encoding="utf-8")
+    assert cli.main(["bench", "--table", str(root / "docs" / "bench.json"), "--readme", str(readme)]) == 0
+    assert readme.read_text(encoding="utf-8") == (root / "README.md").read_text(encoding="utf-8")
+    text = capsys.readouterr().out
+    assert text.startswith("Machine: ") and "| goal | measured | target | met |" in text
+    assert "| kernels per scan step, forward float32 N=4096 |" in text  # the goals of issue 16
+
+
+def test_a_readme_without_the_block_is_refused(tmp_path, capsys):
     from pathlib import Path
 
     saved = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
-    assert cli.main(["bench", "--table", str(saved)]) == 0
-    text = capsys.readouterr().out
-    machine = json.loads(saved.read_text())["machine"]
-    assert text.startswith(f"Machine: {machine['cpu_model']}, {machine['cpu_count']} cores, JAX {machine['jax']}")
-    assert "| goal | measured | target | met |" in text
+    readme = tmp_path / "README.md"
+    readme.write_text("# no block here\n", encoding="utf-8")
+    assert cli.main(["bench", "--table", str(saved), "--readme", str(readme)]) == 2
+    assert "<!-- bench:begin -->" in capsys.readouterr().err
+    assert readme.read_text(encoding="utf-8") == "# no block here\n"

@@ -19,7 +19,7 @@ Sections of the result (`run.run`; also `bench.json` and `table.md` in --out, wi
              each with its accuracy: the max abs final-state error against a float64 DOP853
              solution (rtol 1e-10, atol 1e-12) of the same scenarios. The NumPy loop and the
              multi-device row are timed in the same rounds as the omnijax row they are compared
-             with (`interleaved`); the goals use those ratios.
+             with (`rounds`: wall time and the process's CPU time); the goals use those ratios.
   diffrax    opt-in (--sections diffrax; the optional extra, skipped rows without it): the same
              closed loop on diffrax, on the baselines' batch (`diffrax_baseline`): RK4 and Tsit5 at
              dt0 = dt, Tsit5 adaptive, float32 and float64, with compile and run time, CPU/wall,
@@ -28,8 +28,8 @@ Sections of the result (`run.run`; also `bench.json` and `table.md` in --out, wi
              (checkpoint on and off), each against its own forward evaluation in the same rounds,
              with XLA's peak memory and the two gradients' agreement.
   gradient   on the tuning config (--tune-config, default the built-in study's): one forward
-             evaluation of the tuning cost, one reverse-mode value-and-gradient (`jax.checkpoint`
-             on each step) and one forward-mode one, timed in the same rounds; run and compile
+             evaluation of the tuning cost, one reverse-mode value-and-gradient (two-level
+             checkpointing) and one forward-mode one, timed in the same rounds; run and compile
              time, and peak memory as XLA's compiled memory analysis reports it (arguments +
              outputs + temporaries of the program).
   compile    compile time of every entry point, and the recompile check: the compiled rollout is
@@ -40,11 +40,14 @@ Sections of the result (`run.run`; also `bench.json` and `table.md` in --out, wi
              scaling_n): the log-log slope, 1 for linear.
   levers     static settings against their defaults, run in turn in the same rounds: the scan's
              unroll (forward), XLA fusion boundaries (`SimSettings.fusion_boundaries`, forward
-             and reverse-mode gradient), jax.checkpoint on each step (reverse-mode gradient).
+             and reverse-mode gradient), two-level checkpointing (reverse-mode gradient).
   mc         `omnijax mc` end to end (`tuning.mc.run`, no plots) on the Monte Carlo config
              (--mc-config, default the built-in study's) at a few N, and the time 10^6 scenarios
              would take at the largest N's throughput.
-  goals      each goal of the benchmark issue against the measurement.
+  goals      each goal of the benchmark issues against the measurement (`goals`).
+
+Every forward row also holds `per_step`: the kernels and element-ops of one step of its compiled
+scan (`kernels`).
 
 Absolute timings on a shared CPU are disturbed by other processes: ratios are measured side by side
 in this one process and the load average is recorded with every section.
@@ -52,7 +55,8 @@ in this one process and the load average is recorded with every section.
 Modules:
 
   settings     `BenchSettings`, `check`, the configs the sections run on (`mc_tables`, `tune_tables`)
-  timing       `best_of`, `interleaved`, `aot`, `peak_bytes`, `CompileCounter`, `load_average`
+  timing       `best_of`, `rounds`, `interleaved`, `aot`, `peak_bytes`, `CompileCounter`, `load_average`
+  kernels      kernels and element-ops per scan step, from a compiled program's HLO
   batch        the scenarios every implementation rolls out (`draw_batch`), omnijax's batched rollout
   numpy_loop   the hand-vectorised NumPy RK4 loop (`ClosedLoop`, `numpy_rollout`)
   ivp          solve_ivp and python-control, one scenario at a time
@@ -62,7 +66,8 @@ Modules:
   gradient     the gradient section and the levers
   compilation  compile times and the recompile check
   monte_carlo  the mc section
-  report       the goals and the Markdown tables (`markdown`, also of an older saved bench.json)
+  goals        each goal against the measurement
+  report       the Markdown tables (`markdown`, also of an older saved bench.json)
   run          `run`: the sections in order
   command      `omnijax bench` (`add_parser`, `command`)
 """

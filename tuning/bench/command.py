@@ -2,6 +2,7 @@
 
     omnijax bench [--out runs/bench] [--quick] [--sizes 1 256 4096] [--T 45] [--repeats 3]
     omnijax bench --table docs/bench.json      # the tables of a saved result
+    omnijax bench ... --readme README.md       # also rewrite the README's Performance block
 
 Writes bench.json (`tuning.bench.run.run`), table.md (`tuning.bench.report.markdown`) and
 manifest.json into --out, and prints the tables.
@@ -49,6 +50,11 @@ def add_parser(sub) -> None:
     b.add_argument(
         "--table", metavar="BENCH_JSON", help="print the tables of a saved bench.json (e.g. docs/bench.json) and exit"
     )
+    b.add_argument(
+        "--readme",
+        metavar="FILE",
+        help="rewrite the bench block of this README from the result (`tuning.bench.headline`)",
+    )
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=command)
 
@@ -95,7 +101,9 @@ def command(args) -> int:
     from tuning.bench.report import markdown
 
     if args.table:
-        print(markdown(io.read_json(args.table)), end="")
+        result = io.read_json(args.table)
+        print(markdown(result), end="")
+        _readme(args.readme, result)
         return 0
     from tuning.bench.run import run
     from tuning.bench.settings import check
@@ -111,4 +119,15 @@ def command(args) -> int:
     io.write_text(out / "table.md", table)
     print(table)
     print(f"wrote {out}/bench.json, table.md, manifest.json")
+    _readme(args.readme, result)
     return 0
+
+
+def _readme(readme: str | None, result: dict) -> None:
+    """Rewrite the README's bench block from `result`, if asked."""
+    if readme:
+        from tuning import readme as _blocks
+        from tuning.bench.headline import headline
+
+        _blocks.replace_block(readme, "bench", headline(result))
+        print(f"wrote the bench block of {readme}")

@@ -75,6 +75,7 @@ def gradient(bs: BenchSettings) -> dict:
         dt=bs.dt,
         dtype="float32",
         parameters=int(theta.size),
+        devices=1 if tuner.objective.mesh is None else tuner.objective.mesh.size,  # the tuner's split
         memory="XLA compiled memory_analysis: argument + output + temp bytes of the program",
         results=rows,
     )

@@ -14,7 +14,7 @@ def _fmt(x, digits=3) -> str:
     return str(x)
 
 
-def _mib(b) -> str:
+def mib(b) -> str:
     return "-" if b is None else f"{b / 2**20:.1f}"
 
 
@@ -99,20 +99,26 @@ def _kernels_table(result: dict) -> list:
     return lines
 
 
-def _gradient_table(g: dict | None) -> list:
+def _devices(n: int | None) -> str:
+    if n is None:  # a result from before the field
+        return "devices not recorded"
+    return "one device" if n == 1 else f"the batch split over {n} devices"
+
+
+def gradient_table(g: dict | None) -> list:
     if not g or not g["results"]:
         return []
     lines = [
         "",
-        f"Tuning cost, batch {g['batch']} x {g['T']:g} s, {g['dtype']}, {g['parameters']} parameters, one device "
-        "(peak memory: XLA's compiled memory analysis):",
+        f"Tuning cost, batch {g['batch']} x {g['T']:g} s, {g['dtype']}, {g['parameters']} parameters, "
+        f"{_devices(g.get('devices'))} (peak memory: XLA's compiled memory analysis, per device):",
         "",
         "| | run [s] | vs forward | compile [s] | peak memory [MiB] |",
         "|---|---|---|---|---|",
     ]
     for name, r in g["results"].items():
         lines.append(
-            f"| {name} | {r['run_s']:.3g} | {r['ratio_to_forward']:.2f}x | {r['compile_s']:.3g} | {_mib(r['peak_bytes'])} |"
+            f"| {name} | {r['run_s']:.3g} | {r['ratio_to_forward']:.2f}x | {r['compile_s']:.3g} | {mib(r['peak_bytes'])} |"
         )
     return lines
 
@@ -162,7 +168,7 @@ def _diffrax_gradient(g: dict | None) -> list:
     ]
     for name, r in g["results"].items():
         lines.append(
-            f"| {name} | {r['value']:.6g} | {r['run_s']:.3g} | {r['compile_s']:.3g} | {_mib(r['peak_bytes'])} "
+            f"| {name} | {r['value']:.6g} | {r['run_s']:.3g} | {r['compile_s']:.3g} | {mib(r['peak_bytes'])} "
             f"| {r['ratio_to_forward']:.2f}x |"
         )
     lines += [
@@ -219,7 +225,7 @@ def _processes_table(p: dict | None) -> list:
     return lines
 
 
-def _cache_table(rows: list | None) -> list:
+def cache_table(rows: list | None) -> list:
     if not rows:
         return []
     lines = [
@@ -260,7 +266,7 @@ def _reverse_lever_lines(rows: list, key: str, label: str, base_name: str) -> li
     base = next(x for x in rows if x[key])
     return [
         f"| {label} (reverse gradient, batch {r['batch']} x {r['T']:g} s) | {r[key]} | {r['run_s']:.3g} "
-        f"| {r['compile_s']:.3g} | {base['run_s'] / r['run_s']:.2f}x vs {base_name} | {_mib(r['peak_bytes'])} |"
+        f"| {r['compile_s']:.3g} | {base['run_s'] / r['run_s']:.2f}x vs {base_name} | {mib(r['peak_bytes'])} |"
         for r in rows
     ]
 
@@ -298,7 +304,7 @@ def _scaling_lines(s: dict | None, rc: dict | None) -> list:
     return lines + [""]
 
 
-def _goals_table(goal_rows: list) -> list:
+def goals_table(goal_rows: list) -> list:
     lines = ["| goal | measured | target | met |", "|---|---|---|---|"]
     return lines + [
         f"| {r['goal']} | {_fmt(r['value'])} | {r['target']} | {'yes' if r['met'] else 'no'} |" for r in goal_rows
@@ -311,12 +317,12 @@ def markdown(result: dict) -> str:
     lines += _rows_table(result)
     lines += _side_by_side(result)
     lines += _kernels_table(result)
-    lines += _gradient_table(result["gradient"])
+    lines += gradient_table(result["gradient"])
     lines += _diffrax_tables(result.get("diffrax"), result["forward"])
     lines += _mc_table(result["mc"])
     lines += _processes_table(result.get("processes"))
-    lines += _cache_table(result.get("cache"))
+    lines += cache_table(result.get("cache"))
     lines += _levers_table(result.get("levers"))
     lines += _scaling_lines(result["scaling"], result["recompiles"])
-    lines += _goals_table(result["goals"])
+    lines += goals_table(result["goals"])
     return "\n".join(lines) + "\n"

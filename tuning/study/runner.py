@@ -21,6 +21,7 @@ from pathlib import Path
 
 from omnijax.schema import ConfigError
 from tuning import cluster, io, lock
+from tuning import readme as _readme
 from tuning.study import report as _report
 from tuning.study.config import PARTS, Study, export_configs
 from tuning.study.parts import PART_FUNCTIONS
@@ -90,8 +91,7 @@ def _run_part(study: Study, out: Path, name: str, progress: bool) -> None:
     cluster.barrier(f"study: {name} written")  # the other processes read it only once it is there
 
 
-README_BEGIN = "<!-- study:begin -->"
-README_END = "<!-- study:end -->"
+README_BEGIN, README_END = _readme.markers("study")
 README_FIGURES = (
     ("Fig. 2 regenerated", "paper/fig2_errors.png"),
     ("Monte Carlo envelopes of the paper's gains", "mc/envelopes.png"),
@@ -102,21 +102,19 @@ README_FIGURES = (
 )
 
 
+def _block_body(out: Path, relative_to: Path) -> str:
+    rel = Path(os.path.relpath(Path(out).resolve(), Path(relative_to).resolve())).as_posix()
+    lines = [(Path(out) / "headline.md").read_text().rstrip(), ""]
+    lines += [f"![{alt}]({rel}/{name})" for alt, name in README_FIGURES if (Path(out) / name).exists()]
+    lines += ["", f"The full report: [{rel}/report.md]({rel}/report.md)."]
+    return "\n".join(lines)
+
+
 def readme_block(out: Path, relative_to: Path) -> str:
     """The README's study block: the headline table and main figures of the study in `out`."""
-    rel = Path(os.path.relpath(Path(out).resolve(), Path(relative_to).resolve())).as_posix()
-    lines = [README_BEGIN, "", (Path(out) / "headline.md").read_text().rstrip(), ""]
-    lines += [f"![{alt}]({rel}/{name})" for alt, name in README_FIGURES if (Path(out) / name).exists()]
-    lines += ["", f"The full report: [{rel}/report.md]({rel}/report.md).", "", README_END]
-    return "\n".join(lines)
+    return f"{README_BEGIN}\n\n{_block_body(out, relative_to)}\n\n{README_END}"
 
 
 def update_readme(readme, out: Path) -> None:
     """Rewrite the block between README_BEGIN and README_END of `readme` from the study in `out`."""
-    readme = Path(readme)
-    text = readme.read_text(encoding="utf-8")
-    if README_BEGIN not in text or README_END not in text:
-        raise ConfigError(f"{readme} has no study block: add the lines {README_BEGIN} and {README_END}")
-    head, rest = text.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    io.write_text(readme, head + readme_block(out, readme.parent) + tail)
+    _readme.replace_block(readme, "study", _block_body(out, Path(readme).parent))

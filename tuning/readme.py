@@ -1,0 +1,28 @@
+"""The README's blocks that commands write: everything between a `<!-- NAME:begin -->` and a
+`<!-- NAME:end -->` line, replaced as a whole (`omnijax study --readme`, `omnijax bench --readme`,
+`experiments/tune_benchmark.py --readme`), so that no number in them is typed by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omnijax.schema import ConfigError
+from tuning import io
+
+
+def markers(name: str) -> tuple[str, str]:
+    """The begin and end lines of block `name`."""
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+def replace_block(readme, name: str, block: str) -> None:
+    """Rewrite block `name` of the file `readme` with `block` (a ConfigError naming the markers
+    if the file lacks them)."""
+    begin, end = markers(name)
+    readme = Path(readme)
+    text = readme.read_text(encoding="utf-8")
+    if begin not in text or end not in text:
+        raise ConfigError(f"{readme} has no {name} block: add the lines {begin} and {end}")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    io.write_text(readme, head + begin + "\n\n" + block.strip() + "\n\n" + end + tail)
