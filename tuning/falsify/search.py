@@ -98,14 +98,15 @@ class Falsifier:
         cfg = mc.cfg
         self.families = FAMILIES if settings.family == "all" else (settings.family,)
         self.n_pwc = settings.pwc_intervals if settings.d_max > 0 else 0
-        per_start = memory.gradient_bytes(cfg.settings, **{**memory.sizes(mc), "pwc_intervals": self.n_pwc})
+        checkpointed = dataclasses.replace(cfg.settings, checkpoint=True)  # what the gradients run
+        per_start = memory.gradient_bytes(checkpointed, **{**memory.sizes(mc), "pwc_intervals": self.n_pwc})
         memory.check_rows(f"--starts = {settings.starts}", settings.starts, per_start, self.ev.devices,
                           "use --starts <= {fits}")  # fmt: skip
         self.pwc_interval = cfg.settings.T / settings.pwc_intervals
         box = _objective.Box.of(mc.space, self.n_pwc, self.pwc_interval)
         self.objective = _objective.Objective(
             box,
-            dataclasses.replace(cfg.settings, checkpoint=True),
+            checkpointed,
             cfg.settings,
             _objective.SoftMin(settings.temperature, self.families),
             settings.learning_rate,

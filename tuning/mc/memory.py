@@ -9,7 +9,7 @@ from above to XLA's compiled memory analysis of `tuning.mc.evaluator.at_indices`
 about 1.8 kB per sample without noise and 142 B more per noise term); `tests/test_memory.py` holds
 it above the compiled program's own figure, so the estimate cannot drift below the truth. Saved
 trajectories (`trajectory_bytes`: every time point) and the reverse-mode gradients of a falsification
-(`gradient_bytes`: a carry per step) are checked the same way (`check_rows`).
+(`gradient_bytes`: the carries reverse mode stores) are checked the same way (`check_rows`).
 
 The budget of a chunk is half of one device's memory: `bytes_limit` of a GPU's memory statistics,
 or on the CPU the machine's physical memory shared by its JAX devices. A chunk that would not fit
@@ -24,6 +24,7 @@ import os
 
 import numpy as np
 
+from omnijax.rollout import segments
 from omnijax.schema import ConfigError
 from omnijax.settings import SimSettings
 
@@ -103,11 +104,15 @@ def sizes(mc) -> dict[str, int]:
 
 
 def gradient_bytes(settings: SimSettings, noise_terms: int = 0, pwc_intervals: int = 0, dim: int = 0) -> int:
-    """Estimated peak bytes of one sample's reverse-mode gradient with a checkpoint per step (what
-    `omnijax falsify` takes): a carry per step, above the 29 words per step that XLA's memory
-    analysis gave for 256 samples of 45 s (`docs/bench.json`), plus `sample_bytes`."""
-    per_step = _itemsize(settings) * _GRADIENT_WORDS * (settings.n_steps + 1)
-    return per_step + sample_bytes(settings, noise_terms, pwc_intervals, dim)
+    """Estimated peak bytes of one sample's reverse-mode gradient (what `omnijax falsify` takes):
+    the carries reverse mode stores, above the 29 words per carry that XLA's memory analysis gave
+    for 256 samples of 45 s, plus `sample_bytes`. With `settings.checkpoint` (two levels,
+    `omnijax.rollout.segments`) that is k + s carries for k segments of s steps, else one per step."""
+    n = settings.n_steps + 1
+    if settings.checkpoint:
+        k, s = segments(n)
+        n = k + s
+    return _itemsize(settings) * _GRADIENT_WORDS * n + sample_bytes(settings, noise_terms, pwc_intervals, dim)
 
 
 def largest_rows(per_row: int, devices=None) -> int:
