@@ -10,7 +10,7 @@ import numpy as np
 
 from tuning.bench import forward as _forward
 from tuning.bench import ivp as _ivp
-from tuning.bench.batch import size, sub_batch
+from tuning.bench.batch import row_head, size, sub_batch
 from tuning.bench.numpy_loop import numpy_rollout
 from tuning.bench.settings import BenchSettings
 from tuning.bench.timing import load_average, rounds
@@ -59,13 +59,7 @@ def numpy_row(bs: BenchSettings, batch: dict, dtype: str, jax_row: dict) -> dict
     cpu = {k: v["cpu_s"] for k, v in timed.items()}
     n = size(batch)
     return dict(
-        implementation="numpy (hand-vectorised RK4)",
-        dtype=dtype,
-        mode="continuous",
-        n=n,
-        T=bs.T,
-        n_steps=n_steps,
-        devices=1,
+        **row_head("numpy (hand-vectorised RK4)", dtype, n, bs.T, n_steps),
         run_s=best["numpy"],
         sample_steps_per_s=n * n_steps / best["numpy"],
         omnijax_run_s_same_rounds=best["omnijax"],

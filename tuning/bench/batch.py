@@ -91,6 +91,11 @@ def batched_simulate(settings: omnijax.SimSettings, save_trajectory: bool = Fals
     return jax.jit(jax.vmap(one, in_axes=(None, SCENARIO_AXES, None, None)))
 
 
+def row_head(implementation: str, dtype: str, n: int, T: float, n_steps: int, mode: str = "continuous") -> dict:
+    """The keys every forward and baseline row begins with (one device)."""
+    return dict(implementation=implementation, dtype=dtype, mode=mode, n=n, T=T, n_steps=n_steps, devices=1)
+
+
 def final_state(traj) -> np.ndarray:
     """The final state (7, n) of a batched `Trajectory`, in `numpy_loop`'s row order."""
     return np.concatenate(

@@ -191,15 +191,9 @@ def forward_row(bs: BenchSettings, batch: dict, name: str, dtype: str, ref: np.n
     final, steps, rejected = (np.asarray(a) for a in t["result"])
     n, n_steps, k = _batch.size(batch), round(bs.T / bs.dt), ref.shape[1]
     return dict(
-        implementation=LABELS[name],
+        **_batch.row_head(LABELS[name], dtype, n, bs.T, n_steps),
         solver=name,
         step_control="PIDController " + str(ADAPTIVE_TOL) if name == "tsit5_adaptive" else f"ConstantStepSize {bs.dt}",
-        dtype=dtype,
-        mode="continuous",
-        n=n,
-        T=bs.T,
-        n_steps=n_steps,
-        devices=1,
         compile_s=compile_s,
         run_s=t["best_s"],
         times_s=t["times_s"],

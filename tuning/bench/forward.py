@@ -49,12 +49,7 @@ def forward_row(bs: BenchSettings, batch: dict, dtype: str, mode: str, devices, 
     n = _batch.size(batch)
     _, summary = t["result"]
     return dict(
-        implementation="omnijax",
-        dtype=dtype,
-        mode=mode,
-        n=n,
-        T=settings.T,
-        n_steps=settings.n_steps,
+        _batch.row_head("omnijax", dtype, n, settings.T, settings.n_steps, mode),
         devices=len(devices),
         compile_s=compile_s,
         run_s=t["best_s"],
