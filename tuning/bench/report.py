@@ -78,7 +78,7 @@ def _side_by_side(result: dict) -> list:
 def _kernels_table(result: dict) -> list:
     """Kernels and element-ops per scan step of the one-device forward rows at N = baseline_n
     (`tuning.bench.kernels`)."""
-    n = result["settings"]["baseline_n"]
+    n = result.get("settings", {}).get("baseline_n")
     rows = [r for r in result["forward"] if "per_step" in r and r["n"] == n and r["devices"] == 1]
     if not rows:
         return []
