@@ -146,3 +146,55 @@ def test_fusion_boundaries_change_no_result_or_gradient():
     np.testing.assert_allclose(jax.grad(cost)(ka, True), jax.grad(cost)(ka, False), rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match=r"sim\.fusion_boundaries"):
         oj.SimSettings(fusion_boundaries=1)
+
+
+_PROGRAM = """
+import sys
+from omnijax import fusion
+if sys.argv[2] == "on":
+    fusion.enable_multi_output_fusion()
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import numpy as np
+import omnijax as oj
+
+assert fusion.multi_output_fusion() == (sys.argv[2] == "on")
+out = {}
+for mode, period in (("continuous", None), ("sampled", 0.02)):
+    s = oj.SimSettings(T=2.0, mode=mode, control_period=period)
+    traj, summ = oj.simulate(settings=s)
+    out[mode + "_pose"], out[mode + "_tau"] = np.asarray(traj.pose), np.asarray(traj.tau)
+    out[mode + "_margin"] = np.asarray(summ.worst_margin)
+
+def cost(ka):
+    s = oj.SimSettings(T=2.0, checkpoint=True)
+    _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), settings=s, save_trajectory=False)
+    return jnp.sum(summ.rms_error)
+
+out["grad"] = np.asarray(jax.grad(cost)(jnp.array([1.5, 1.4, 1.6])))
+np.savez(sys.argv[1], **out)
+"""
+
+
+@pytest.mark.slow
+def test_multi_output_fusion_changes_no_result_or_gradient(tmp_path):
+    """XLA's multi-output fusion (on for the command line and this suite) changes how the step is
+    fused, not what it computes: float64 trajectories, summaries and a checkpointed gradient are
+    those of a process without it, to 1e-10. Each run is its own process, the option being read
+    when JAX starts its backend."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "run.py"
+    script.write_text(_PROGRAM)
+    results = {}
+    for on in ("on", "off"):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # the script decides
+        path = tmp_path / f"{on}.npz"
+        subprocess.run([sys.executable, str(script), str(path), on], env=env, check=True, timeout=300)
+        results[on] = np.load(path)
+    assert set(results["on"].files) == set(results["off"].files)
+    for k in results["on"].files:
+        np.testing.assert_allclose(results["on"][k], results["off"][k], rtol=1e-10, atol=1e-12, err_msg=k)
