@@ -23,7 +23,7 @@ from scipy import stats  # noqa: E402
 
 from tuning import io  # noqa: E402
 from tuning import mc as M  # noqa: E402
-from tuning.mc import rare  # noqa: E402
+from tuning.mc import fmt, rare  # noqa: E402
 
 MEAN, STD = 1.0, 0.95
 CONFIG = {
@@ -74,7 +74,7 @@ def main(argv=None) -> dict:
     io.write_json(args.out, result)
     e = result["estimate"]
     print(
-        f"true P = {result['p_true']:.4g}; estimate {e['p_violation']:.4g} +- {e['std_error']:.2g} "
+        f"true P(violation) = {fmt.scientific(result['p_true'])}; estimate: {fmt.rare_event(e)} "
         f"({result['error_in_std_errors']:+.2f} std errors, relative error {e['relative_error']:.1%}) "
         f"with {e['n_rollouts']} rollouts; plain MC needs ~{result['plain_mc_rollouts_for_same_error']:.2g}"
     )

@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 
 from omnijax import config as _config  # noqa: E402
 from tuning import io  # noqa: E402
+from tuning.mc import fmt  # noqa: E402
 from tuning.study import config as _study  # noqa: E402
 from tuning.tune import objective as _objective  # noqa: E402
 from tuning.tune import report as _report  # noqa: E402
@@ -278,7 +279,7 @@ def _problem_table(name: str, b: dict) -> list:
         f"rollouts, measured; {b['n_test']} fresh test samples):",
         "",
         "| method | budget | fresh-test cost, mean over seeds (each seed: minus L-BFGS's, ± paired SE) "
-        "| mean RMS position error [m] | P(all hold), worst seed [Clopper-Pearson 95 %] "
+        "| mean RMS position error [m] | violations / n, P(violation) [Clopper-Pearson 95 %], worst seed "
         "| rollouts (measured) | wall [s] |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -303,7 +304,7 @@ def _problem_table(name: str, b: dict) -> list:
 
 def _p(row: dict) -> str:
     s = row["satisfaction"]
-    return f"{s['p_hat']:.4f} [{s['clopper_pearson'][0]:.4f}, {s['clopper_pearson'][1]:.4f}]"
+    return f"{fmt.count(s)}, {fmt.p_violation(s)}"
 
 
 def figure(result: dict):

@@ -20,28 +20,39 @@ def add_parser(sub) -> None:
     e.set_defaults(func=export_command)
 
 
-def satisfaction_table(result: dict, confidence: float) -> str:
-    """The terminal table of P(constraints hold) by family, the certificate and the rare-event line."""
-    lines = [f"{'family':8s} {'holds':>9s} {'n':>9s} {'p_hat':>8s}  Clopper-Pearson {confidence:.0%}   Wilson"]
+def satisfaction_table(result: dict, confidence: float, run: str = "RUN") -> str:
+    """The terminal table of violations and P(violation) by family (`tuning.mc.fmt`), the
+    certificate, the violating samples (`omnijax export-sample` reproduces each from `run`) and the
+    rare-event line."""
+    from tuning.mc import fmt
+
+    c = f"{100 * confidence:g} %"
+    rows = [("family", "violations", "n", f"P(violation) [{c} Clopper-Pearson]", f"[{c} Wilson]", "P(hold)")]
     for name, r in result["satisfaction"].items():
-        cp, wi = r["clopper_pearson"], r["wilson"]
-        lines.append(
-            f"{name:8s} {r['successes']:9d} {r['n']:9d} {r['p_hat']:8.4f}  [{cp[0]:.4f}, {cp[1]:.4f}]  "
-            f"[{wi[0]:.4f}, {wi[1]:.4f}]"
+        rows.append(
+            (name, str(r["n"] - r["successes"]), str(r["n"]), fmt.p_violation(r), fmt.p_violation(r, "wilson"))
+            + (fmt.number(r["p_hat"], *r["clopper_pearson"])[0],)
         )
+    widths = [max(len(row[k]) for row in rows) for k in range(len(rows[0]))]
+    lines = [
+        "  ".join(v.rjust(w) if k in (1, 2) else v.ljust(w) for k, (v, w) in enumerate(zip(row, widths))).rstrip()
+        for row in rows
+    ]
     cert = result["certificate"]
     verdict = "certified" if cert["certified"] else "NOT certified"
     lines.append(
         f"P(violation) <= {cert['eps']:g} at confidence {1 - cert['beta']:g}: {verdict} "
-        f"(upper bound {cert['violation_upper_bound']:.3g}; {cert['n_needed_with_zero_failures']} samples "
-        f"needed with zero failures); numerical failures: {result['numerical_failures']}"
+        f"({cert['failures']} violations in {cert['n']}; "
+        f"one-sided upper bound {fmt.bound(cert['violation_upper_bound'])}; "
+        f"{cert['n_needed_with_zero_failures']} samples needed with zero failures); "
+        f"numerical failures: {result['numerical_failures']}"
     )
+    listed = result.get("violating_samples", [])
+    lines += fmt.violating_lines(listed, cert["failures"], f"omnijax export-sample {run} INDEX")
     if "rare_event" in result:
         r = result["rare_event"]
-        lo, hi = r["interval"]
         lines.append(
-            f"rare event (cross-entropy IS, {r['n_rollouts']} rollouts): P(violation) = {r['p_violation']:.3g} "
-            f"+- {r['std_error']:.2g} (std error), {r['confidence']:.0%} interval [{lo:.3g}, {hi:.3g}]"
+            f"rare event (cross-entropy IS, {r['n_rollouts']} rollouts): {fmt.rare_event(r)}"
             + ("" if r["converged"] else "; NOT converged: no level reached the failure region")
         )
     return "\n".join(lines)
@@ -54,7 +65,7 @@ def mc_command(args) -> int:
 
     config = mc.load(args.config, n=args.n, chunk_size=args.chunk_size, seed=args.seed)
     result = mc.run(config, args.out, progress=not args.quiet, plots=not args.no_plots)
-    print(satisfaction_table(result, config.sampling.confidence))
+    print(satisfaction_table(result, config.sampling.confidence, args.out))
     rate = np.format_float_positional(result["timing"]["sample_steps_per_s"], precision=3)
     print(f"{rate} sample-steps/s; wrote {args.out}/summary.json, samples.npz, manifest.json")
     return 0

@@ -11,7 +11,9 @@ from scipy import stats
 from omnijax.constraints import FAMILIES
 from tuning.mc import stats as _stats
 
-__all__ = ["distributions", "outcome", "report", "satisfaction"]
+__all__ = ["distributions", "outcome", "report", "satisfaction", "violating_samples"]
+
+MAX_LISTED = 10  # violating samples named in a result (every one is in samples.npz)
 
 
 def satisfaction(samples: dict, confidence: float) -> dict:
@@ -26,6 +28,25 @@ def satisfaction(samples: dict, confidence: float) -> dict:
         ok = ~samples[f"family_violated_{fam}"].astype(bool) & ~failed
         out[fam] = _stats.proportion(int(np.sum(ok)), n, confidence)
     return out
+
+
+def violating_samples(samples: dict, first_index: int = 0, limit: int = MAX_LISTED) -> list[dict]:
+    """The first `limit` violating samples: each one's index (`samples["index"]` where there is one,
+    else `first_index` + its row), the time of its first violation, each violated family with the
+    time of its own first violation, and whether it was a numerical failure."""
+    rows = np.flatnonzero(samples["violated"].astype(bool))[:limit]
+    index = samples["index"] if "index" in samples else first_index + np.arange(len(samples["violated"]))
+    return [
+        {
+            "index": int(index[i]),
+            "first_violation_time": float(samples["first_violation_time"][i]),
+            "families": {
+                f: float(samples[f"family_first_time_{f}"][i]) for f in FAMILIES if samples[f"family_violated_{f}"][i]
+            },
+            "numerical_failure": bool(samples["failed"][i]),
+        }
+        for i in rows
+    ]
 
 
 def _describe(x: np.ndarray, confidence: float) -> dict:
@@ -69,14 +90,17 @@ def report(samples: dict, confidence: float, certify: tuple[float, float]) -> di
         "satisfaction": sat,
         "numerical_failures": int(np.sum(samples["failed"])),
         "certificate": _stats.certificate(violations, n, *certify),
+        "violating_samples": violating_samples(samples),
         "distributions": distributions(samples, confidence),
     }
 
 
-def outcome(samples: dict, confidence: float, certify=None) -> dict:
+def outcome(samples: dict, confidence: float, certify=None, first_index: int = 0) -> dict:
     """The statistics one row of a table needs, from `flatten_summary` arrays of one controller:
-    P(all constraints hold) with intervals, violations by family and at t = 0, tracking and torque
-    (position errors are the norm of the x, y components); certify = (eps, beta) adds a certificate."""
+    P(all constraints hold) with intervals, violations by family and at t = 0, the first violating
+    samples (`violating_samples`; row i is sample `first_index` + i unless `samples` has an index),
+    tracking and torque (position errors are the norm of the x, y components); certify = (eps,
+    beta) adds a certificate."""
     violated = samples["violated"].astype(bool)
     n = int(violated.size)
     pos_rms = np.hypot(samples["rms_error"][:, 0], samples["rms_error"][:, 1])
@@ -89,6 +113,7 @@ def outcome(samples: dict, confidence: float, certify=None) -> dict:
         "violations_at_start": int(np.sum(violated & (samples["first_violation_time"] <= 0.0))),
         "family_violations": {f: int(np.sum(samples[f"family_violated_{f}"])) for f in ("z1", "z2", "pose", "twist")},
         "numerical_failures": int(np.sum(samples["failed"])),
+        "violating_samples": violating_samples(samples, first_index),
         "rms_position_error_mean": float(pos_rms.mean()),
         "rms_position_error_p95": float(np.quantile(pos_rms, 0.95)),
         "final_position_error_mean": float(pos_final.mean()),

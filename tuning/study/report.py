@@ -4,22 +4,22 @@ from __future__ import annotations
 
 import math
 
+from tuning.mc import fmt
 from tuning.study.config import LAW_LABELS
 from tuning.tune.report import comparison_table
 
-_P_HEAD = "| P(all constraints hold) | 95 % Clopper-Pearson |"
+_P_HEAD = "| violations / n | P(violation) [95 % Clopper-Pearson] |"
 
 
 def _p(sat: dict) -> str:
-    cp = sat["clopper_pearson"]
-    return f"{sat['p_hat']:.4f} ({sat['successes']}/{sat['n']}) | [{cp[0]:.4f}, {cp[1]:.4f}]"
+    return f"{fmt.count(sat)} | {fmt.p_violation(sat)}"
 
 
 def _cert(c: dict) -> str:
     verdict = "certified" if c["certified"] else "not certified"
     return (
         f"P(violation) <= {c['eps']:g} at confidence {1 - c['beta']:g}: **{verdict}** "
-        f"({c['failures']} violations in {c['n']}; one-sided upper bound {c['violation_upper_bound']:.3g}; "
+        f"({c['failures']} violations in {c['n']}; one-sided upper bound {fmt.bound(c['violation_upper_bound'])}; "
         f"{c['n_needed_with_zero_failures']} samples needed with zero violations)"
     )
 
@@ -37,62 +37,64 @@ def _baseline_label(law: str) -> str:
 
 def headline(results: dict) -> str:
     """One table: each controller's P(all constraints hold), with its interval, and its tracking cost."""
+    rows = _headline_rows(results)
     lines = [
         "| controller | scenarios | " + _P_HEAD[2:] + " mean RMS position error [m] | mean peak torque [N m] |",
         "|---|---|---|---|---|---|",
     ]
-    if "mc" in results:
-        o = results["mc"]["outcome"]
+    for name, where, r in rows:
         lines.append(
-            f"| BLF, paper's gains | the distribution | {_p(o['satisfaction'])} | {o['rms_position_error_mean']:.4f} | {o['peak_torque_mean']:.3f} |"
+            f"| {name} | {where} | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |"
         )
+    return "\n".join(lines + fmt.violating_rows([(f"{name}, {where}", r) for name, where, r in rows]))
+
+
+def _headline_rows(results: dict) -> list:
+    """(controller, scenarios, outcome) of each headline row."""
+    rows = []
+    if "mc" in results:
+        rows.append(("BLF, paper's gains", "the distribution", results["mc"]["outcome"]))
     if "tune" in results and "test" in results["tune"]:
         test = results["tune"]["test"]
         method = results["tune"].get("method", "adam")
         names = {"initial": "BLF, paper's gains", "tuned": f"BLF, tuned gains ({_METHOD_NAMES.get(method, method)})"}
         names["cma"] = "BLF, tuned gains (CMA-ES)"
-        for label in (k for k in test if k in names):
-            r, name = test[label], names[label]
-            lines.append(
-                f"| {name} | fresh test samples | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |"
-            )
+        rows += [(names[label], "fresh test samples", test[label]) for label in test if label in names]
     if "baselines" in results:
-        rows = results["baselines"]["rows"]
-        scales = sorted({r["disturbance_scale"] for r in rows})
-        for r in rows:
+        base = results["baselines"]["rows"]
+        scales = sorted({r["disturbance_scale"] for r in base})
+        for r in base:
             if r["disturbance_scale"] in (scales[0], scales[-1]):
                 where = (
                     "the distribution" if r["disturbance_scale"] == 1 else f"disturbances x {r['disturbance_scale']:g}"
                 )
-                lines.append(
-                    f"| {_baseline_label(r['law'])} | {where} | {_p(r['satisfaction'])} | {r['rms_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} |"
-                )
-    return "\n".join(lines)
+                rows.append((_baseline_label(r["law"]), where, r))
+    return rows
 
 
 def _outcome_table(rows, first_header: str, first) -> list:
     lines = [
-        f"| {first_header} | n "
+        f"| {first_header} "
         + _P_HEAD
         + " violations z1 / z2 / pose / twist | of them at t = 0 | mean RMS position error [m] | mean final position error [m] | mean peak torque [N m] | smallest margin |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         fv = r["family_violations"]
         lines.append(
-            f"| {first(r)} | {r['n']} | {_p(r['satisfaction'])} | {fv['z1']} / {fv['z2']} / {fv['pose']} / {fv['twist']} | {r['violations_at_start']} | "
+            f"| {first(r)} | {_p(r['satisfaction'])} | {fv['z1']} / {fv['z2']} / {fv['pose']} / {fv['twist']} | {r['violations_at_start']} | "
             f"{r['rms_position_error_mean']:.4f} | {r['final_position_error_mean']:.4f} | {r['peak_torque_mean']:.3f} | {r['worst_margin_min']:.3f} |"
         )
-    return lines
+    return lines + fmt.violating_rows([(first(r), r) for r in rows])
 
 
-def _grid_table(table: dict, key: str, fmt) -> list:
+def _grid_table(table: dict, key: str, cell) -> list:
     rn, cn = table["rows"]["name"], table["cols"]["name"]
     rv, cv = table["rows"]["values"], table["cols"]["values"]
     cells = {(c[rn], c[cn]): c for c in table["cells"]}
     lines = [f"| {rn} \\ {cn} | " + " | ".join(f"{v:g}" for v in cv) + " |", "|---" * (len(cv) + 1) + "|"]
     for a in rv:
-        lines.append(f"| {a:g} | " + " | ".join(fmt(cells[(a, b)][key]) for b in cv) + " |")
+        lines.append(f"| {a:g} | " + " | ".join(cell(cells[(a, b)][key]) for b in cv) + " |")
     return lines
 
 
@@ -162,17 +164,19 @@ def _mc(results: dict) -> list:
         "",
         f"{r['n']} scenarios of the study's distribution (see `configs/study_mc.toml`); numerical failures: {r['numerical_failures']}.",
         "",
-        "| family | holds | n | p_hat | 95 % Clopper-Pearson | 95 % Wilson |",
-        "|---|---|---|---|---|---|",
+        "| family | violations / n | P(violation) [95 % Clopper-Pearson] | P(violation) [95 % Wilson] | P(hold) |",
+        "|---|---|---|---|---|",
     ]
     for fam, p in r["satisfaction"].items():
-        cp, wi = p["clopper_pearson"], p["wilson"]
-        out.append(
-            f"| {fam} | {p['successes']} | {p['n']} | {p['p_hat']:.4f} | [{cp[0]:.4f}, {cp[1]:.4f}] | [{wi[0]:.4f}, {wi[1]:.4f}] |"
-        )
+        hold = fmt.number(p["p_hat"], *p["clopper_pearson"])[0]
+        out.append(f"| {fam} | {fmt.count(p)} | {fmt.p_violation(p)} | {fmt.p_violation(p, 'wilson')} | {hold} |")
+    listed = fmt.violating_lines(
+        r["violating_samples"], r["certificate"]["failures"], "omnijax export-sample OUT/mc INDEX"
+    )
     out += [
         "",
         _cert(o["certificate"]),
+        *(["", listed[0], ""] + [f"- {line}" for line in listed[1:]] if listed else []),
         "",
         "| outcome | mean | 5 % | median | 95 % | max |",
         "|---|---|---|---|---|---|",
@@ -260,9 +264,9 @@ def _sweeps(results: dict) -> list:
         "",
         "![ka x kb](sweeps/sweep_ka_kb.png)",
         "",
-        "P(all constraints hold) when k_a and k_b are scaled from the paper's values:",
+        "P(violation) [95 % Clopper-Pearson] when k_a and k_b are scaled from the paper's values:",
         "",
-        *_grid_table(r["ka_kb"], "satisfaction", lambda v: f"{v['p_hat']:.3f}"),
+        *_grid_table(r["ka_kb"], "satisfaction", fmt.p_violation),
         "",
         "Violations that happen at t = 0 (a start outside a barrier: z2(0) = -J^T (x_d'(0) - k_a z1(0)) grows with k_a):",
         "",

@@ -15,6 +15,7 @@ import numpy as np
 
 from omnijax.controller import Gains
 from tuning import mc as _mc
+from tuning.mc import fmt
 from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET
 from tuning.tune.params import gain_columns
@@ -43,7 +44,7 @@ def compare_on_test_set(tuner, tuned: dict[str, Gains]) -> dict:
     rows: dict = {}
     for i, (label, gains) in enumerate(labelled):
         one = {k: v[i] for k, v in batch.items()}
-        rows[label] = {"gains": gain_columns(gains), **_mc.outcome(one, mc.sampling.confidence, certify)}
+        rows[label] = {"gains": gain_columns(gains), **_mc.outcome(one, mc.sampling.confidence, certify, TEST_OFFSET)}
         rows[label]["test_cost"] = _mean_se(costs[i])
         if i:
             rows[label]["test_cost_minus_initial"] = _mean_se(costs[i] - costs[0])
@@ -55,17 +56,15 @@ def comparison_table(test: dict) -> str:
     """Markdown: the start and the tuned gain sets on the test set, one row each."""
     lines = [
         "| gains | mean test cost (± std error) | mean RMS position error [m] | p95 RMS position error [m] "
-        "| mean peak torque [N m] | P(all constraints hold) | Clopper-Pearson 95 % |",
+        "| mean peak torque [N m] | violations / n | P(violation) [Clopper-Pearson 95 %] |",
         "|---|---|---|---|---|---|---|",
     ]
-    for label, r in test.items():
-        if label == "test_index_range":
-            continue
+    rows = [(label, r) for label, r in test.items() if label != "test_index_range"]
+    for label, r in rows:
         sat, cost = r["satisfaction"], r["test_cost"]
-        cp = sat["clopper_pearson"]
         lines.append(
             f"| {label} | {cost['mean']:.4g} ± {cost['se']:.2g} | {r['rms_position_error_mean']:.4g} "
             f"| {r['rms_position_error_p95']:.4g} | {r['peak_torque_mean']:.3g} "
-            f"| {sat['p_hat']:.4f} ({sat['successes']}/{sat['n']}) | [{cp[0]:.4f}, {cp[1]:.4f}] |"
+            f"| {fmt.count(sat)} | {fmt.p_violation(sat)} |"
         )
-    return "\n".join(lines)
+    return "\n".join(lines + fmt.violating_rows(rows))
