@@ -232,7 +232,9 @@ def test_a_different_config_in_the_same_folder_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_mc_and_export_sample(tmp_path):
+def test_cli_mc_and_export_sample(tmp_path, capsys):
+    import re
+
     from tuning import cli
 
     cfg = tmp_path / "mc.toml"
@@ -241,6 +243,20 @@ def test_cli_mc_and_export_sample(tmp_path):
         "[sampling]\nn = 20\nchunk_size = 16\ntrajectories = 0\n"
     )
     assert cli.main(["mc", "--config", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-plots"]) == 0
+    # The table names each violating sample, its families and times; export-sample reproduces it.
+    table = capsys.readouterr().out
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    failures = summary["certificate"]["failures"]
+    assert re.search(rf"^all +{failures} +20 ", table, re.M) and 0 < failures < 20
+    first = summary["violating_samples"][0]
+    fam, t = min(first["families"].items(), key=lambda kv: kv[1])
+    assert f"sample {first['index']}: {fam} at t = {t:.3f} s" in table and "omnijax export-sample" in table
+    out = str(tmp_path / "v.toml")
+    assert cli.main(["export-sample", str(tmp_path / "run"), str(first["index"]), "--out", out]) == 0
+    assert cli.main(["simulate", "--config", out, "--out", str(tmp_path / "v"), "--no-plots"]) == 0
+    assert f"VIOLATED ({', '.join(first['families'])})" in capsys.readouterr().out
+    again = json.loads((tmp_path / "v" / "summary.json").read_text())
+    assert again["violated"] and again["first_violation_time"] == pytest.approx(first["first_violation_time"])
     assert cli.main(["export-sample", str(tmp_path / "run"), "3", "--out", str(tmp_path / "s3.toml")]) == 0
     assert (
         cli.main(["simulate", "--config", str(tmp_path / "s3.toml"), "--out", str(tmp_path / "sim"), "--no-plots"]) == 0
