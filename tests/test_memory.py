@@ -77,3 +77,30 @@ def test_the_largest_chunk_that_fits_is_accepted_and_one_more_row_per_device_is_
     assert mc_chunk(bs, d, 10) == 10
     with pytest.raises(ConfigError, match="two presets"):
         command.settings(parser().parse_args(["bench", "--gpu", "--quick"]))
+
+
+@pytest.mark.slow
+def test_the_gradient_estimate_bounds_xla_s_memory_analysis_of_a_checkpointed_gradient():
+    """`gradient_bytes` (what the falsifier checks its starts against) is at least what XLA's
+    memory analysis reports per sample for a batch's checkpointed reverse-mode gradient over 45 s,
+    and not more than 4x that."""
+    import jax.numpy as jnp
+
+    import omnijax as oj
+    from tuning.bench import batch as _batch
+
+    settings = oj.SimSettings(T=45.0, dtype="float32", checkpoint=True)
+    n = 64
+    controller, scenario, reference, bounds = _batch.jax_inputs(_batch.draw_batch(n, 0), "float32")
+
+    def cost(gains):
+        def one(sc):
+            _, s = oj.simulate(controller._replace(gains=gains), sc, reference, bounds, settings, False)
+            return s.rms_error.sum()
+
+        return jnp.mean(jax.vmap(one, in_axes=(_batch.SCENARIO_AXES,))(scenario))
+
+    m = jax.jit(jax.grad(cost)).lower(controller.gains).compile().memory_analysis()
+    per_sample = (m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes) / n
+    estimate = memory.gradient_bytes(settings)
+    assert per_sample <= estimate <= 4 * per_sample, (per_sample, estimate)
