@@ -84,12 +84,15 @@ class Record(NamedTuple):
     tau: Vec3
 
 
+_MARGINS = 3 * len(Families._fields)  # the running minimum margins: 3 components of each family
+
+
 class Accumulator(NamedTuple):
     """Running summary carried through the scan (internal)."""
 
     violated: Families  # () bool each
     first_time: Families  # () each
-    min_margin: jnp.ndarray  # (12,): every family's components in one array (one kernel a step)
+    min_margin: jnp.ndarray  # (_MARGINS,): every family's components in one array (one kernel a step)
     failed: jnp.ndarray
     fail_time: jnp.ndarray
     sq_error: Vec3
@@ -129,7 +132,7 @@ def all_finite(tree) -> jnp.ndarray:
 
 def init_accumulator(obs: Record, loop: Grid) -> Accumulator:
     false, t_end = jnp.zeros((), bool), loop.T
-    big = jnp.full((3 * len(Families._fields),), jnp.inf, obs.z1.x.dtype)
+    big = jnp.full((_MARGINS,), jnp.inf, obs.z1.x.dtype)
     zero3 = vec3.map(jnp.zeros_like, obs.z1)
     return Accumulator(
         violated=Families(false, false, false, false),
@@ -208,7 +211,7 @@ def summarise(acc: Accumulator, n_points: int) -> Summary:
     first = functools.reduce(jnp.minimum, acc.first_time)
     first = jnp.minimum(first, acc.fail_time)
     worst = jnp.min(acc.min_margin)
-    min_margin = Families(*(acc.min_margin[3 * i : 3 * i + 3] for i in range(len(Families._fields))))
+    min_margin = Families(*(acc.min_margin[i : i + 3] for i in range(0, _MARGINS, 3)))
     summary = Summary(
         violated=any_family | acc.failed,
         first_violation_time=first,

@@ -31,8 +31,9 @@ class SimSettings:
     multiple of dt (None: dt); dtype: "float64" | "float32" (every input is cast to it);
     input_matrix: B's first row, "printed" | "symmetric" (see `omnijax.robot.coefficients`);
     law: "blf" (the paper's) | "quadratic" | "no_adaptation" (ablations, see `omnijax.controller`);
-    checkpoint: wrap each step in `jax.checkpoint` (reverse-mode memory O(horizon) carries, not
-    O(horizon) stage intermediates); unroll: `lax.scan` unroll factor; fusion_boundaries: keep
+    checkpoint: checkpoint the scan on two levels, about √n segments of √n steps, each segment and
+    each step under `jax.checkpoint` (reverse-mode memory O(√n) carries for n steps, not O(n)
+    stage intermediates; see `omnijax.rollout.segments`); unroll: `lax.scan` unroll factor; fusion_boundaries: keep
     XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs: True,
     False, or None (the default: where the backend runs without multi-output fusion; see
     `omnijax.fusion`; no effect on other backends, no effect on results).

@@ -55,7 +55,8 @@ in this one process and the load average is recorded with every section.
 Modules:
 
   settings     `BenchSettings`, `check`, the configs the sections run on (`mc_tables`, `tune_tables`)
-  timing       `best_of`, `rounds`, `interleaved`, `aot`, `peak_bytes`, `CompileCounter`, `load_average`
+  timing       `best_of`, `first_then_best`, `rounds`, `interleaved`, `aot`, `compiled_call`, `peak_bytes`,
+               `CompileCounter`, `load_average`
   kernels      kernels and element-ops per scan step, from a compiled program's HLO
   batch        the scenarios every implementation rolls out (`draw_batch`), omnijax's batched rollout
   numpy_loop   the hand-vectorised NumPy RK4 loop (`ClosedLoop`, `numpy_rollout`)

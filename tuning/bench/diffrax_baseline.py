@@ -39,7 +39,7 @@ from omnijax.controller import blf_law, saturate
 from tuning.bench import batch as _batch
 from tuning.bench import ivp as _ivp
 from tuning.bench.settings import BenchSettings
-from tuning.bench.timing import LONG_RUN_S, aot, best_of, interleaved, load_average, peak_bytes
+from tuning.bench.timing import aot, compiled_call, first_then_best, interleaved, load_average
 
 SOLVERS = ("rk4", "tsit5", "tsit5_adaptive")
 LABELS = {
@@ -165,13 +165,6 @@ def batched_final(name: str, T: float, dt: float, dtype: str):
     return jax.jit(jax.vmap(one, in_axes=(None, _batch.SCENARIO_AXES, None)))
 
 
-def _timed(compiled, args, repeats: int) -> dict:
-    """A first run, then `best_of` repeats (the first alone when it ran over LONG_RUN_S)."""
-    call = lambda: jax.block_until_ready(compiled(*args))  # noqa: E731
-    t = best_of(call, 1)
-    return best_of(call, repeats) if t["best_s"] < LONG_RUN_S else t
-
-
 def reference_final(bs: BenchSettings, batch: dict) -> np.ndarray:
     """The accuracy reference (7, ivp_scenarios): `baselines.REFERENCE` (DOP853) on the first
     scenarios, what the baselines section computes (pass that one to `diffrax_section` to reuse it)."""
@@ -182,12 +175,12 @@ def reference_final(bs: BenchSettings, batch: dict) -> np.ndarray:
 
 def forward_row(bs: BenchSettings, batch: dict, name: str, dtype: str, ref: np.ndarray) -> dict:
     """One forward row: `batched_final` of solver `name` on `batch`, compiled ahead of time, timed
-    (`best_of`), and its final-state error against `ref` (7, k) on the first k scenarios."""
+    (`first_then_best`), and its final-state error against `ref` (7, k) on the first k scenarios."""
     import diffrax
 
     args = _batch.jax_inputs(batch, dtype)[:3]
     compiled, compile_s = aot(batched_final(name, bs.T, bs.dt, dtype), *args)
-    t = _timed(compiled, args, bs.repeats)
+    t = first_then_best(lambda: jax.block_until_ready(compiled(*args)), bs.repeats)
     final, steps, rejected = (np.asarray(a) for a in t["result"])
     n, n_steps, k = _batch.size(batch), round(bs.T / bs.dt), ref.shape[1]
     return dict(
@@ -297,11 +290,8 @@ def _run_programs(programs: dict, args: tuple, repeats: int) -> tuple[dict, dict
     implementation's forward program)."""
     rows, calls, grads = {}, {}, {}
     for name, fn in programs.items():
-        compiled, compile_s = aot(fn, *args)
-        out = jax.block_until_ready(compiled(*args))
-        calls[name] = lambda c=compiled: jax.block_until_ready(c(*args))
-        value = out if name.endswith("forward") else out[0]
-        rows[name] = dict(value=float(value), compile_s=compile_s, peak_bytes=peak_bytes(compiled))
+        rows[name], calls[name], out = compiled_call(fn, args)
+        rows[name]["value"] = float(out if name.endswith("forward") else out[0])
         if not name.endswith("forward"):
             grads[name] = flat_grad(out[1])
             rows[name]["grad_finite"] = bool(np.all(np.isfinite(grads[name])))

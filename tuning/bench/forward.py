@@ -11,7 +11,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tuning.bench import batch as _batch
 from tuning.bench import kernels as _kernels
 from tuning.bench.settings import BenchSettings, sim_settings
-from tuning.bench.timing import LONG_RUN_S, aot, best_of, interleaved, load_average
+from tuning.bench.timing import aot, first_then_best, interleaved, load_average
 
 
 def find(rows: list, dtype: str, n: int, mode: str = "continuous", devices: int = 1) -> dict | None:
@@ -37,15 +37,13 @@ def _shard_batch(args, devices):
 
 
 def forward_row(bs: BenchSettings, batch: dict, dtype: str, mode: str, devices, T: float | None = None, **kw) -> dict:
-    """One forward measurement: compile, a warm-up call, then `best_of`. The row keeps the summary
+    """One forward measurement: compile, a warm-up call, then `best_of` (`first_then_best`). The row keeps the summary
     and the timed call (`summary`, `call`) for the baselines; `run` drops them before saving."""
     settings = sim_settings(bs, dtype, mode, T, **kw)
     args = _shard_batch(_batch.jax_inputs(batch, dtype), devices)
     compiled, compile_s = aot(_batch.batched_simulate(settings), *args)
     call = lambda: jax.block_until_ready(compiled(*args))  # noqa: E731
-    t = best_of(call, 1)  # the first execution (allocations): reported alone if it ran over LONG_RUN_S
-    if t["best_s"] < LONG_RUN_S:
-        t = best_of(call, bs.repeats)
+    t = first_then_best(call, bs.repeats)
     n = _batch.size(batch)
     _, summary = t["result"]
     return dict(

@@ -3,19 +3,17 @@ whether it is met. Goals whose section was not run are left out."""
 
 from __future__ import annotations
 
+from tuning.bench.forward import find
+
 
 def _goal(goal: str, value, target: str, met, note: str = "") -> dict:
     return dict(goal=goal, value=value, target=target, met=bool(met), note=note)
 
 
-def _one_device_f32(result: dict) -> dict | None:
-    n = result["settings"]["baseline_n"]
+def numpy_row(baselines: list | None, dtype: str) -> dict | None:
+    """The NumPy loop's baseline row of `dtype`, or None."""
     return next(
-        (
-            r
-            for r in result["forward"]
-            if r["dtype"] == "float32" and r["mode"] == "continuous" and r["n"] == n and r["devices"] == 1
-        ),
+        (r for r in baselines or [] if r.get("implementation", "").startswith("numpy") and r.get("dtype") == dtype),
         None,
     )
 
@@ -25,10 +23,8 @@ def _forward_goals(result: dict) -> list:
     the same rounds) and each solve_ivp row; its kernels per scan step."""
     base = result["baselines"] or []
     n = result["settings"]["baseline_n"]
-    jx = _one_device_f32(result)
-    npy = next(
-        (r for r in base if r.get("implementation", "").startswith("numpy") and r.get("dtype") == "float32"), None
-    )
+    jx = find(result["forward"], "float32", n)
+    npy = numpy_row(base, "float32")
     out = []
     if jx and "per_step" in jx:
         k = jx["per_step"]["kernels"]

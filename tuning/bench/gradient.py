@@ -19,7 +19,7 @@ import numpy as np
 
 from tuning.bench import batch as _batch
 from tuning.bench.settings import BenchSettings, sim_settings, tune_tables
-from tuning.bench.timing import aot, interleaved, load_average, peak_bytes
+from tuning.bench.timing import aot, compiled_call, interleaved, load_average
 
 
 def gradient_tuner(bs: BenchSettings):
@@ -43,15 +43,6 @@ def entries(obj) -> dict:
     }
 
 
-def _compiled_call(fn, args):
-    """(row, call, output): `fn` compiled ahead of time for args and run once; the row holds
-    compile_s and peak_bytes, call() runs it again."""
-    compiled, compile_s = aot(fn, *args)
-    out = jax.block_until_ready(compiled(*args))
-    call = lambda: jax.block_until_ready(compiled(*args))  # noqa: E731
-    return dict(compile_s=compile_s, peak_bytes=peak_bytes(compiled)), call, out
-
-
 def gradient(bs: BenchSettings) -> dict:
     """One forward evaluation of the tuning cost against one value-and-gradient, reverse and forward
     mode, on a batch of `grad_batch` scenarios of the tuning config over `grad_T`, float32."""
@@ -59,7 +50,7 @@ def gradient(bs: BenchSettings) -> dict:
     args = (theta, tuner.problem, idx)
     rows, calls = {}, {}
     for name, fn in entries(tuner.objective).items():
-        rows[name], calls[name], out = _compiled_call(fn, args)
+        rows[name], calls[name], out = compiled_call(fn, args)
         rows[name]["value"] = float(out if name == "forward_cost" else out[0])
         if name != "forward_cost":
             rows[name]["grad_finite"] = bool(np.all(np.isfinite(np.asarray(out[2]))))
@@ -120,7 +111,7 @@ def reverse_lever(bs: BenchSettings, key: str, values: tuple) -> list:
     fns, rows = {}, {}
     for v in values:
         variant = dataclasses.replace(tuner, sim=dataclasses.replace(tuner.objective.settings, **{key: v}))
-        row, fns[v], _ = _compiled_call(entries(variant.objective)["reverse_value_and_grad"], args)
+        row, fns[v], _ = compiled_call(entries(variant.objective)["reverse_value_and_grad"], args)
         rows[v] = {key: v, **row}
     best = interleaved(fns, bs.repeats)
     return [rows[v] | dict(run_s=best[v], batch=bs.grad_batch, T=bs.grad_T) for v in rows]

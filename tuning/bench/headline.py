@@ -6,10 +6,8 @@ a step and every goal."""
 from __future__ import annotations
 
 from tuning.bench import report
-
-
-def _find(rows: list, **match) -> dict | None:
-    return next((r for r in rows if all(r.get(k) == v for k, v in match.items())), None)
+from tuning.bench.forward import find
+from tuning.bench.goals import numpy_row
 
 
 def _s(r: dict | None, key: str = "run_s") -> str:
@@ -21,7 +19,7 @@ def _forward_lines(result: dict) -> list:
     n, fwd = result["settings"]["baseline_n"], result["forward"]
     base = result.get("baselines") or []
     dx = ((result.get("diffrax") or {}).get("forward")) or []
-    dtypes = [d for d in ("float32", "float64") if _find(fwd, dtype=d, mode="continuous", n=n, devices=1)]
+    dtypes = [d for d in ("float32", "float64") if find(fwd, d, n)]
     if not dtypes:
         return []
     rows: dict[str, list[str]] = {
@@ -33,8 +31,8 @@ def _forward_lines(result: dict) -> list:
         "kernels per scan step (element-ops per sample-step)": [],
     }
     for d in dtypes:
-        ours = _find(fwd, dtype=d, mode="continuous", n=n, devices=1)
-        npy = next((r for r in base if r.get("implementation", "").startswith("numpy") and r["dtype"] == d), None)
+        ours = find(fwd, d, n)
+        npy = numpy_row(base, d)
         rk4 = next((r for r in dx if r.get("solver", "").startswith("rk4") and r.get("dtype") == d), None)
         k = (ours or {}).get("per_step")
         cells = [

@@ -5,6 +5,8 @@ jax_devices)."""
 
 from __future__ import annotations
 
+from tuning.bench.forward import find
+
 
 def _fmt(x, digits=3) -> str:
     if x is None:
@@ -137,14 +139,7 @@ def _diffrax_forward(d: dict, forward: list) -> list:
         if r.get("skipped"):
             lines.append(f"| {r['implementation']} | skipped: {r['note']} | | | | | | | | |")
             continue
-        jx = next(
-            (
-                f
-                for f in forward
-                if (f["dtype"], f["mode"], f["n"], f["devices"]) == (r["dtype"], "continuous", r["n"], 1)
-            ),
-            None,
-        )
+        jx = find(forward, r["dtype"], r["n"])
         lines.append(
             f"| {r['implementation']} | {r['dtype']} | {r['n']} | {r['steps_taken_max']} | {r['run_s']:.3g} "
             f"| {r['compile_s']:.3g} | {r['cpu_per_wall']:.2f} | {r['sample_steps_per_s']:.3g} "

@@ -15,8 +15,8 @@ import omnijax
 
 SECTIONS = ("forward", "baselines", "gradient", "recompiles", "scaling", "levers", "mc", "processes", "cache")
 # Sections run only when asked for (--sections): the diffrax section needs the optional extra and
-# took about 5 min at the default sizes (N = 4096 x 45 s, gradient 256 x 45 s) on the 2-core
-# machine, 40 % more than the default bench's 12 min (docs/performance.md).
+# took about 3.5 min at the default sizes (N = 4096 x 45 s, gradient 256 x 45 s) on the 2-core
+# machine (docs/performance.md).
 OPTIONAL_SECTIONS = ("diffrax",)
 
 

@@ -20,6 +20,12 @@ def load_average() -> list:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def _cpu_s() -> float:
+    """This process's CPU seconds so far (user + system, every thread)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     """Time fn() up to `repeats` times (once more only while the runs so far took < long_s each),
     with the garbage collector off. Returns dict(result, best_s, times_s, cpu_per_wall): the last
@@ -31,11 +37,9 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     gc.disable()
     try:
         while len(times) < repeats and (not times or max(times) < long_s):
-            r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+            c0, t0 = _cpu_s(), time.perf_counter()
             out = fn()
-            wall = time.perf_counter() - t0
-            r1 = resource.getrusage(resource.RUSAGE_SELF)
-            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
             if not times or wall < min(times):
                 load = cpu / wall
             times.append(wall)
@@ -54,16 +58,21 @@ def rounds(fns: dict, repeats: int) -> dict:
     try:
         for _ in range(repeats):
             for k, fn in fns.items():
-                r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+                c0, t0 = _cpu_s(), time.perf_counter()
                 fn()
-                wall = time.perf_counter() - t0
-                r1 = resource.getrusage(resource.RUSAGE_SELF)
+                wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
                 if wall < best[k]["best_s"]:
-                    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
                     best[k] = dict(best_s=wall, cpu_s=cpu)
     finally:
         gc.enable()
     return best
+
+
+def first_then_best(call, repeats: int) -> dict:
+    """`best_of` `repeats` runs of call() after a first one (allocations, warm-up), or that first
+    run alone when it took over LONG_RUN_S (the N = 65536 rows)."""
+    t = best_of(call, 1)
+    return best_of(call, repeats) if t["best_s"] < LONG_RUN_S else t
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
@@ -77,6 +86,15 @@ def aot(fn, *args, **kwargs):
     t0 = time.perf_counter()
     compiled = fn.lower(*args, **kwargs).compile()
     return compiled, time.perf_counter() - t0
+
+
+def compiled_call(fn, args):
+    """(row, call, output): `fn` compiled ahead of time for args and run once; the row holds
+    compile_s and peak_bytes, call() runs it again."""
+    compiled, compile_s = aot(fn, *args)
+    out = jax.block_until_ready(compiled(*args))
+    call = lambda: jax.block_until_ready(compiled(*args))  # noqa: E731
+    return dict(compile_s=compile_s, peak_bytes=peak_bytes(compiled)), call, out
 
 
 def peak_bytes(compiled) -> int | None:
