@@ -30,6 +30,7 @@ from omnijax import robot as _robot
 from omnijax import rollout as _rollout
 from omnijax import scenario as _scenario
 from omnijax import schema
+from omnijax import sensing as _sensing
 from omnijax import settings as _settings
 from omnijax.schema import ConfigError, check_keys, fail, number
 
@@ -109,6 +110,13 @@ SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
         "control_period": schema.POSITIVE,
         "torque_max": schema.RealOrVector(schema.POSITIVE),
     },
+    "sensing": {  # only where given (resolved too): without it the law sees the true state
+        "pose_noise_std": _NONNEG_VEC,
+        "twist_noise_std": _NONNEG_VEC,
+        "encoder_counts": schema.OrInfinity(schema.Integer(lo=1)),
+        "delay_periods": schema.Integer(lo=0, hi=_settings.MAX_DELAY_PERIODS),
+        "seed": schema.SEED,
+    },
 }
 """The tables of a simulation config and the parser of each key (`[reference]`: see REFERENCES)."""
 
@@ -179,6 +187,9 @@ def _parse(d: Mapping) -> dict:
         table = d.get(section, {})
         if spec is None:
             out["reference"] = _parse_reference(table)
+        elif section == "sensing":
+            if section in d:
+                out[section] = {**schema.defaults_of(_sensing.Sensing), **schema.parse_table(section, table, spec)}
         else:
             out[section].update(schema.parse_table(section, table, spec))
     for key in _ROBOT:  # the plant defaults to the nominal model
@@ -189,7 +200,13 @@ def _parse(d: Mapping) -> dict:
 
 def _build(r: dict) -> SimConfig:
     sim = r["sim"]
-    settings = _make_settings(sim, r["robot"]["input_matrix"])
+    sensing = r.get("sensing")
+    if sensing is not None and sim["mode"] != "sampled":
+        raise ConfigError(
+            f"[sensing] needs sim.mode = 'sampled', not {sim['mode']!r}: the controller measures, and its delay is "
+            "counted, once a control period"
+        )
+    settings = _make_settings(sim, r["robot"]["input_matrix"], 0 if sensing is None else sensing["delay_periods"])
     dist = r["disturbance"]
     noise = (((), (), ()),) * 3
     if dist["noise_terms"] > 0 and any(s > 0 for s in dist["noise_std"]):
@@ -219,6 +236,7 @@ def _build(r: dict) -> SimConfig:
         plant=_robot.RobotParams(**r["plant"]),
         disturbance=disturbance,
         initial=_scenario.InitialState(r["initial"]["pose"], r["initial"]["twist"], r["initial"]["dhat"]),
+        sensing=None if sensing is None else _sensing.Sensing(**sensing),
     )
     ref = dict(r["reference"])
     cls, _ = REFERENCES[ref.pop("kind")]
@@ -232,10 +250,10 @@ def _build(r: dict) -> SimConfig:
     return SimConfig(controller, scenario, reference, bounds, settings, r)
 
 
-def _make_settings(sim: dict, input_matrix: str) -> _settings.SimSettings:
+def _make_settings(sim: dict, input_matrix: str, max_delay: int = 0) -> _settings.SimSettings:
     kw = {k: sim[k] for k in (*_SIM_KEYS, "control_period") if k in sim}
     try:
-        return _settings.SimSettings(**kw, input_matrix=input_matrix)
+        return _settings.SimSettings(**kw, input_matrix=input_matrix, max_delay_periods=max_delay)
     except ValueError as e:
         raise ConfigError(str(e)) from None
 
@@ -335,7 +353,22 @@ def validate(controller, scenario, reference, bounds, settings) -> None:
     _check_tree("initial", scenario.initial)
     _check_tree("disturbance", scenario.disturbance)
     _check_values("disturbance.pwc_interval", scenario.disturbance.pwc_interval, lo=0.0)
+    if getattr(scenario, "sensing", None) is not None:
+        _check_sensing(scenario.sensing, settings)
     check_initial_inside_barrier(controller, scenario.initial, reference)
+
+
+def _check_sensing(sensing, settings) -> None:
+    if settings.mode != "sampled":
+        fail("sim.mode", settings.mode, "must be 'sampled' with a Scenario.sensing (the controller measures once a period)")
+    for name in ("pose_noise_std", "twist_noise_std"):
+        _check_values(f"sensing.{name}", getattr(sensing, name), lo=0.0, strict=False)
+    _check_values("sensing.encoder_counts", sensing.encoder_counts, lo=0.0, allow_inf=True)
+    d = float(np.asarray(sensing.delay_periods))
+    if not (d == int(d) and 0 <= d <= settings.max_delay_periods):
+        fail(
+            "sensing.delay_periods", d, f"must be an integer in [0, sim.max_delay_periods = {settings.max_delay_periods}]"
+        )
 
 
 def check_initial_inside_barrier(controller, initial, reference) -> None:

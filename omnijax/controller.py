@@ -96,7 +96,9 @@ def blf_law(
       law: "blf" | "quadratic" | "no_adaptation" (static; see the module docstring).
 
     Returns:
-      (tau [N m] `Vec3`, d_hat' shape=(), `Errors` of `Vec3`s). The torque is not yet saturated.
+      (tau [N m] `Vec3`, d_hat' shape=(), `Errors` of `Vec3`s, tau_h = -B^-1 h [N m] `Vec3`, the part
+      of tau that the cross term h of (10) contributes, through which the barrier widths enter the
+      torque; for the quadratic law h = J^T z1). The torque is not yet saturated.
     """
     if law not in LAWS:
         raise ValueError(f"sim.law = {law!r} must be one of {LAWS}")
@@ -129,8 +131,7 @@ def blf_law(
     if law == "no_adaptation":
         d_hat, d_hat_dot = jnp.zeros_like(d_hat), jnp.zeros_like(d_hat_dot)
     v = kb * z2 + coef.A * x2 + coef.a2 * _robot.coriolis(x2) + d_hat * tanh_z2 + h - alpha1_dot
-    tau = -vec3.matvec(coef.B_inv, v)  # (10)
-    return tau, d_hat_dot, e
+    return -vec3.matvec(coef.B_inv, v), d_hat_dot, e, -vec3.matvec(coef.B_inv, h)  # tau of (10), ...
 
 
 def saturate(tau, torque_max) -> Vec3:

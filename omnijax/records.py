@@ -21,16 +21,20 @@ from omnijax import constraints as _constraints
 from omnijax import vec3
 from omnijax.barrier import Barrier
 from omnijax.constraints import Families, StateBounds
+from omnijax.sensing import Measured
 from omnijax.vec3 import Vec3
 
 
 class Trajectory(NamedTuple):
     """A rollout on the grid t_k = k dt, k = 0..N (N + 1 rows, t = 0 included).
 
-    t (N+1,) [s]; pose, twist, z1, z2, alpha1, tau (N+1, 3); dhat (N+1,); margins: `Families`
-    of (N+1, 3). tau is the torque applied over [t_k, t_k+1) (after saturation). At a barrier
-    violation the state beyond the barrier is recorded with the last torque applied, and every field
-    holds those values from then on.
+    t (N+1,) [s]; pose, twist, z1, z2, alpha1, tau, tau_barrier (N+1, 3); dhat (N+1,); margins:
+    `Families` of (N+1, 3). tau is the torque applied over [t_k, t_k+1) (after saturation);
+    tau_barrier the part of the law's torque that its cross term h contributes (`blf_law`), from
+    the law's last evaluation. measured: with a `Sensing`, what the controller measured and commanded
+    at its last sample (`omnijax.sensing.Measured` of (N+1, 3)); None without one (the law sees the
+    true state). At a barrier violation the state beyond the barrier is recorded with the last torque
+    applied, and every field holds those values from then on.
     """
 
     t: jnp.ndarray
@@ -42,6 +46,8 @@ class Trajectory(NamedTuple):
     alpha1: jnp.ndarray
     tau: jnp.ndarray
     margins: Families
+    tau_barrier: jnp.ndarray | None = None
+    measured: Measured | None = None
 
 
 class Summary(NamedTuple):
@@ -55,6 +61,8 @@ class Summary(NamedTuple):
     min_margin: `Families` of (3,), the smallest margin over the grid per component;
     worst_margin: () the smallest of them all.
     rms_error: (3,) RMS of z1 over the grid; final_error: (3,) |z1(T)|; peak_torque: (3,) max |tau|.
+    peak_barrier_torque: (3,) max |tau_barrier| per wheel, the largest torque the barrier's cross
+      term asked for: noise near a barrier, amplified by 1 / (k1^2 - z1^2), shows here.
     cost: (K,) the integral over [0, T] (trapezoid rule on the grid) of `simulate`'s running_cost;
       shape (0,) without one. After a barrier violation the held state keeps accruing it.
     """
@@ -70,10 +78,12 @@ class Summary(NamedTuple):
     final_error: jnp.ndarray
     peak_torque: jnp.ndarray
     cost: jnp.ndarray
+    peak_barrier_torque: jnp.ndarray
 
 
 class Record(NamedTuple):
-    """What is recorded at one grid point (internal); vectors are `Vec3`s, dhat shape=()."""
+    """What is recorded at one grid point (internal); vectors are `Vec3`s, dhat shape=(); measured
+    is None without a `Sensing`."""
 
     pose: Vec3
     twist: Vec3
@@ -82,6 +92,8 @@ class Record(NamedTuple):
     z2: Vec3
     alpha1: Vec3
     tau: Vec3
+    tau_barrier: Vec3
+    measured: Measured | None = None
 
 
 _MARGINS = 3 * len(Families._fields)  # the running minimum margins: 3 components of each family
@@ -99,6 +111,7 @@ class Accumulator(NamedTuple):
     peak_torque: Vec3
     last_error: Vec3
     cost: jnp.ndarray  # (K,) the running cost's integral so far (K = 0 without one)
+    peak_barrier: Vec3
 
 
 class Grid(NamedTuple):
@@ -144,6 +157,7 @@ def init_accumulator(obs: Record, loop: Grid) -> Accumulator:
         peak_torque=zero3,
         last_error=zero3,
         cost=jnp.zeros_like(loop.cost_at(obs)),
+        peak_barrier=zero3,
     )
 
 
@@ -165,7 +179,9 @@ def record(loop: Grid, t, frozen, held: Record, obs: Record, acc: Accumulator):
     # Beyond a barrier the law is undefined and never applied: keep the last torque applied, so
     # that the recorded torque (and its peak) is one the robot really saw.
     crossed = ~frozen & (now.z1 | now.z2)
-    rec = rec._replace(tau=where_tree(crossed, held.tau, rec.tau))
+    rec = rec._replace(
+        tau=where_tree(crossed, held.tau, rec.tau), tau_barrier=where_tree(crossed, held.tau_barrier, rec.tau_barrier)
+    )
     newly = Families(*(n & ~v for n, v in zip(now, acc.violated)))
     acc = acc._replace(
         violated=Families(*(n | v for n, v in zip(now, acc.violated))),
@@ -178,6 +194,7 @@ def record(loop: Grid, t, frozen, held: Record, obs: Record, acc: Accumulator):
         last_error=abs(rec.z1),
         # Trapezoid rule on the grid: half weights at t = 0 and t = T.
         cost=acc.cost + jnp.where((t == 0) | (t >= loop.T), 0.5 * loop.dt, loop.dt) * loop.cost_at(rec),
+        peak_barrier=vec3.map(jnp.maximum, acc.peak_barrier, abs(rec.tau_barrier)),
     )
     frozen = frozen | ~finite | now.z1 | now.z2
     return frozen, rec, m, acc
@@ -224,5 +241,6 @@ def summarise(acc: Accumulator, n_points: int) -> Summary:
         final_error=acc.last_error.array(),
         peak_torque=acc.peak_torque.array(),
         cost=acc.cost,
+        peak_barrier_torque=acc.peak_barrier.array(),
     )
     return vec3.stack(summary)

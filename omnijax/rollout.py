@@ -25,13 +25,10 @@ are measured by `omnijax bench`.
 from __future__ import annotations
 
 import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jax.tree_util as jtu
-from jax import lax
 
 from omnijax import controller as _controller
 from omnijax import fusion as _fusion
@@ -39,16 +36,20 @@ from omnijax import integrators as _integrators
 from omnijax import records as _records
 from omnijax import reference as _reference
 from omnijax import robot as _robot
+from omnijax import sampled as _sampled
 from omnijax import trig as _trig
 from omnijax import vec3
 from omnijax.constraints import StateBounds
 from omnijax.controller import Controller
 from omnijax.records import Record, Summary, Trajectory
+from omnijax.scan import scan as _scan
+from omnijax.scan import segments
 from omnijax.scenario import InitialState, Scenario
+from omnijax.sensing import Sensing
 from omnijax.settings import SimSettings
 from omnijax.vec3 import Vec3
 
-__all__ = ["InitialState", "Scenario", "SimSettings", "Summary", "Trajectory", "as_arrays", "simulate"]
+__all__ = ["InitialState", "Scenario", "SimSettings", "Summary", "Trajectory", "as_arrays", "segments", "simulate"]
 
 
 class _State(NamedTuple):
@@ -66,85 +67,16 @@ def _closed_loop(controller: Controller, coef_c, coef_p, disturbance, reference,
     def field(t, y: _State):
         ref = _fusion.reference_at(reference, t, boundary)
         sin_t, cos_t = _trig.sincos(y.x1[2])
-        tau, d_hat_dot, e = _controller.blf_law(coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t, law)
+        tau, d_hat_dot, e, tau_h = _controller.blf_law(
+            coef_c, gains, barrier, ref, y.x1, y.x2, y.d_hat, cos_t, sin_t, law
+        )
         tau = _controller.saturate(tau, tmax)
         dx1 = _robot.body_to_world(y.x2, cos_t, sin_t)
         dx2 = _robot.acceleration(coef_p, y.x2, tau, disturbance.components(t))
-        obs = Record(y.x1, y.x2, y.d_hat, e.z1, e.z2, e.alpha1, tau)
+        obs = Record(y.x1, y.x2, y.d_hat, e.z1, e.z2, e.alpha1, tau, tau_h)
         return boundary(t, (_State(dx1, dx2, d_hat_dot), obs))
 
     return field
-
-
-def _plant(coef_p, disturbance, boundary):
-    """The sampled-mode plant field for a held torque: (t, (x1, x2), tau) -> (x1', x2')."""
-
-    def field(t, y, tau):
-        x1, x2 = y
-        sin_t, cos_t = _trig.sincos(x1[2])
-        dx2 = _robot.acceleration(coef_p, x2, tau, disturbance.components(t))
-        return boundary(t, (_robot.body_to_world(x2, cos_t, sin_t), dx2))
-
-    return field
-
-
-def segments(n: int) -> tuple[int, int]:
-    """(k, s): the two-level checkpointing's k segments of s steps, k s >= n.
-
-    s is the divisor of n nearest √n where it stores few carries (k + s <= 2.5 √n): no step is
-    padded. Otherwise (n prime, or 4,501 = 7 x 643) s = ⌈√n⌉ and the last k s - n steps are padding
-    that changes nothing (`_scan`).
-    """
-    divisors = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
-    s = min(divisors + [n // d for d in divisors], key=lambda d: (abs(d - math.sqrt(n)), -d))
-    if n // s + s <= 2.5 * math.sqrt(n):
-        return n // s, s
-    s = math.isqrt(n - 1) + 1
-    return -(-n // s), s
-
-
-def _scan(body, carry, xs, settings: SimSettings):
-    """`lax.scan(body, carry, xs)`; with `settings.checkpoint`, checkpointed on two levels.
-
-    The n steps are scanned as k segments of s steps (`segments`, k, s ≈ √n), each segment and
-    each step under `jax.checkpoint`: reverse mode stores the k carries between segments, then
-    recomputes one segment at a time storing its s carries, O(√n) in all instead of the n of a
-    checkpoint per step. The forward values are the same operations in the same order. Padded
-    steps (k s > n) repeat the last input and keep their carry (a select), their outputs dropped.
-    """
-    if not settings.checkpoint:
-        return lax.scan(body, carry, xs, unroll=settings.unroll)
-    n = xs.shape[0]
-    k, s = segments(n)
-    if k * s == n:
-        step = jax.checkpoint(body)
-        xs_k = xs
-    else:
-
-        @jax.checkpoint
-        def step(c, x_valid):
-            x, valid = x_valid
-            new, y = body(c, x)
-            return jtu.tree_map(lambda a, b: jnp.where(valid, a, b), new, c), y
-
-        pad = jnp.broadcast_to(xs[-1:], (k * s - n,) + xs.shape[1:])
-        xs_k = (jnp.concatenate([xs, pad]), jnp.arange(k * s) < n)
-
-    @jax.checkpoint
-    def segment(c, x):
-        return lax.scan(step, c, x, unroll=settings.unroll)
-
-    split = jtu.tree_map(lambda a: a.reshape((k, s) + a.shape[1:]), xs_k)
-    carry, ys = lax.scan(segment, carry, split)
-    return carry, jtu.tree_map(lambda a: a.reshape((k * s,) + a.shape[2:])[:n], ys)
-
-
-def _zeros_obs(init: InitialState) -> Record:
-    """An all-zero record shaped like one sample's, the `held` value before the first record (it
-    is recorded only if the initial state itself were non-finite, which validation excludes)."""
-    zero = jnp.zeros_like(init.d_hat)
-    z3 = Vec3(zero, zero, zero)
-    return Record(z3, z3, zero, z3, z3, z3, z3)
 
 
 def _rollout_continuous(controller, scenario, reference, loop, coef_c, coef_p, grid, settings, save):
@@ -154,7 +86,7 @@ def _rollout_continuous(controller, scenario, reference, loop, coef_c, coef_p, g
     step = _integrators.make(settings.integrator, lambda t, y: field(t, y)[0])
     init = scenario.initial
     y0 = _State(init.pose, init.twist, init.d_hat)
-    held0 = _zeros_obs(init)
+    held0 = _sampled.empty_record(init, None)
     carry0 = (y0, y0, jnp.zeros((), bool), held0, _records.init_accumulator(held0, loop))
 
     def body(carry, t):
@@ -170,72 +102,17 @@ def _rollout_continuous(controller, scenario, reference, loop, coef_c, coef_p, g
     return acc, ys
 
 
-def _rollout_sampled(controller, scenario, reference, loop, coef_c, coef_p, grid, settings, save):
-    gains, barrier, tmax = controller.gains, controller.barrier, controller.torque_max
-    boundary = _fusion.boundaries(settings)
-    plant = _plant(coef_p, scenario.disturbance, boundary)
-    period = loop.dt * settings.substeps
-
-    def observe(t, y, d_hat, tau):
-        x1, x2 = y
-        ref = _fusion.reference_at(reference, t, boundary)
-        sin_t, cos_t = _trig.sincos(x1[2])
-        e = _controller.errors(ref, x1, x2, cos_t, sin_t, gains.ka)
-        return boundary(t, Record(x1, x2, d_hat, e.z1, e.z2, e.alpha1, tau))
-
-    def law(t, y, d_hat):
-        x1, x2 = y
-        ref = _fusion.reference_at(reference, t, boundary)
-        sin_t, cos_t = _trig.sincos(x1[2])
-        tau, d_hat_dot, _ = _controller.blf_law(coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law)
-        return boundary(t, (_controller.saturate(tau, tmax), d_hat_dot))
-
-    init = scenario.initial
-    y0 = (init.pose, init.twist)
-    held0 = _zeros_obs(init)
-    carry0 = (y0, y0, init.d_hat, jnp.zeros((), bool), held0, _records.init_accumulator(held0, loop))
-
-    def control_period(carry, t_sub):
-        proposed, y, d_hat, frozen, held, acc = carry
-        frozen, y, acc = _records.accept(frozen, y, proposed, acc, t_sub[0])
-        tau, d_hat_dot = law(t_sub[0], y, d_hat)
-        step = _integrators.make(settings.integrator, lambda t, yy: plant(t, yy, tau))
-
-        def substep(c, t):
-            proposed, y, frozen, held, acc = c
-            frozen, y, acc = _records.accept(frozen, y, proposed, acc, t)
-            obs = observe(t, y, d_hat, tau)
-            frozen, rec, m, acc = _records.record(loop, t, frozen, held, obs, acc)
-            return (step(t, y, loop.dt, plant(t, y, tau)), y, frozen, rec, acc), ((rec, m) if save else None)
-
-        (proposed, y, frozen, held, acc), ys = lax.scan(substep, (y, y, frozen, held, acc), t_sub)
-        d_hat_next = d_hat + period * d_hat_dot
-        ok = jnp.isfinite(d_hat_next)
-        d_hat = jnp.where(frozen | ~ok, d_hat, d_hat_next)
-        return (proposed, y, d_hat, frozen, held, acc), ys
-
-    t_grid = grid[:-1].reshape(-1, settings.substeps)
-    (proposed, y, d_hat, frozen, held, acc), ys = _scan(control_period, carry0, t_grid, settings)
-    frozen, y, acc = _records.accept(frozen, y, proposed, acc, loop.T)
-    # The last grid point, t = T, closes the last control period: recorded with the law's torque
-    # there, which is never applied.
-    tau, _ = law(loop.T, y, d_hat)
-    obs = observe(loop.T, y, d_hat, tau)
-    _, rec, m, acc = _records.record(loop, loop.T, frozen, held, obs, acc)
-    if save:
-        ys = jtu.tree_map(lambda a, b: jnp.concatenate([a.reshape((-1,) + a.shape[2:]), b[None]]), ys, (rec, m))
-    return acc, ys
-
-
 def as_arrays(tree, dtype):
     """Every number of a (possibly nested) NamedTuple as a jnp array of `dtype`; others untouched.
 
     What `simulate` does to its inputs; call it once on inputs that are reused (a batch's shared
     controller, a Monte Carlo run's nominal scenario) so that they are arrays of the run's dtype.
     """
+    if isinstance(tree, Sensing):
+        return tree.as_arrays(dtype)
     if isinstance(tree, tuple) and hasattr(tree, "_fields"):
         return type(tree)(*(as_arrays(v, dtype) for v in tree))
-    if isinstance(tree, _reference.Custom):
+    if tree is None or isinstance(tree, _reference.Custom):
         return tree
     return jnp.asarray(tree, dtype=dtype)
 
@@ -256,7 +133,7 @@ def _simulate(controller, scenario, reference, bounds, settings, save_trajectory
     coef_p = _robot.as_components(_robot.coefficients(scenario.plant, settings.input_matrix))
     if settings.law == "no_adaptation":  # d_hat = 0 throughout, as recorded
         scenario = scenario._replace(initial=scenario.initial._replace(d_hat=jnp.zeros((), dtype)))
-    run = _rollout_continuous if settings.mode == "continuous" else _rollout_sampled
+    run = _rollout_continuous if settings.mode == "continuous" else _sampled.rollout
     acc, ys = run(controller, scenario, reference, loop, coef_c, coef_p, grid, settings, save_trajectory)
     summary = _records.summarise(acc, n + 1)
     if not save_trajectory:
@@ -272,6 +149,8 @@ def _simulate(controller, scenario, reference, bounds, settings, save_trajectory
         alpha1=rec.alpha1,
         tau=rec.tau,
         margins=m,
+        tau_barrier=rec.tau_barrier,
+        measured=rec.measured,
     )
     return traj, summary
 
@@ -316,6 +195,11 @@ def simulate(
         raise ValueError(
             "sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) "
             "at start-up, or use dtype = 'float32'"
+        )
+    if getattr(scenario, "sensing", None) is not None and settings.mode != "sampled":
+        raise ValueError(
+            f"a Scenario with sensing needs sim.mode = 'sampled', not {settings.mode!r}: the controller measures "
+            "once a control period"
         )
     dtype = jnp.dtype(settings.dtype)
     reference = _reference.as_reference(reference)

@@ -1,4 +1,5 @@
-"""What the world chooses for one rollout: the true plant, the disturbance and the initial state."""
+"""What the world chooses for one rollout: the true plant, the disturbance, the initial state and
+the controller's sensors."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from jax.typing import ArrayLike
 
 from omnijax import robot as _robot
 from omnijax.disturbance import Disturbance
+from omnijax.sensing import Sensing
 from omnijax.vec3 import Vec3Like
 
 
@@ -20,8 +22,11 @@ class InitialState(NamedTuple):
 
 
 class Scenario(NamedTuple):
-    """Everything the world chooses: the true plant, the disturbance and the initial state."""
+    """Everything the world chooses: the true plant, the disturbance, the initial state, and how the
+    controller senses and acts (`omnijax.sensing.Sensing`; None: the true state, no delay; sampled
+    mode only)."""
 
     plant: _robot.RobotParams = _robot.RobotParams()
     disturbance: Disturbance = Disturbance()
     initial: InitialState = InitialState()
+    sensing: Sensing | None = None

@@ -17,6 +17,9 @@ from omnijax import robot as _robot
 MODES = ("continuous", "sampled")
 DTYPES = ("float64", "float32")
 
+MAX_DELAY_PERIODS = 1000
+"""The longest input delay, in control periods (a queue of that many torques is carried)."""
+
 MAX_STEPS = 10**7
 """The most steps T / dt of one rollout: the paper's scenario takes 4,500; a saved trajectory of
 10^7 steps already holds about 3 GB."""
@@ -36,7 +39,9 @@ class SimSettings:
     stage intermediates; see `omnijax.rollout.segments`); unroll: `lax.scan` unroll factor; fusion_boundaries: keep
     XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs: True,
     False, or None (the default: where the backend runs without multi-output fusion; see
-    `omnijax.fusion`; no effect on other backends, no effect on results).
+    `omnijax.fusion`; no effect on other backends, no effect on results); max_delay_periods: the
+    longest input delay of a `Sensing` a rollout can apply, in control periods (the length of its
+    torque queue; sampled mode only; the delay itself, 0 .. this, is traced).
     """
 
     T: float = 45.0
@@ -50,6 +55,7 @@ class SimSettings:
     checkpoint: bool = False
     unroll: int = 1
     fusion_boundaries: bool | None = None
+    max_delay_periods: int = 0
 
     def __post_init__(self):
         check_settings(self)
@@ -105,5 +111,13 @@ def check_settings(s: SimSettings) -> None:
             raise ValueError(f"sim.control_period = {p!r} must divide sim.T = {s.T!r}")
     if s.fusion_boundaries is not None and not isinstance(s.fusion_boundaries, bool):
         raise ValueError(f"sim.fusion_boundaries = {s.fusion_boundaries!r} must be true, false or None (automatic)")
+    d = s.max_delay_periods
+    if isinstance(d, bool) or not isinstance(d, int) or not 0 <= d <= MAX_DELAY_PERIODS:
+        raise ValueError(f"sim.max_delay_periods = {d!r} must be an integer in [0, {MAX_DELAY_PERIODS}]")
+    if d > 0 and s.mode != "sampled":
+        raise ValueError(
+            f"sim.max_delay_periods = {d!r}: an input delay needs sim.mode = 'sampled' (the delay is counted in "
+            f"control periods), not {s.mode!r}"
+        )
     if not isinstance(s.unroll, int) or s.unroll < 1:
         raise ValueError(f"sim.unroll = {s.unroll!r} must be an integer >= 1")

@@ -1,7 +1,8 @@
 """Scenario distributions: which numbers of a config are random, and how to draw them.
 
-In the `[initial]`, `[disturbance]` and `[plant]` tables of a config, any scalar -- and any
-component of a 3-list -- may be a distribution table instead of a number:
+In the `[initial]`, `[disturbance]`, `[plant]` and `[sensing]` tables of a config, any scalar -- and
+any component of a 3-list -- may be a distribution table instead of a number (in `[sensing]`, the
+noise standard deviations: the encoder's counts, the delay and the seed are fixed):
 
     {uniform = [lo, hi]}            lo <= hi
     {normal = [mean, std]}          std >= 0 (drawn within +-U_MAX std, see below)
@@ -12,7 +13,10 @@ Every sample i draws a standard normal vector u_i (one entry per random componen
 order: [initial], [disturbance], [plant], keys in schema order, then components) from the key
 `fold_in(PRNGKey(seed), i)`, and maps each entry to its distribution by the inverse-CDF transform
 x = F^-1(Phi(u)). Draws therefore depend on the seed and the sample's index only -- not on chunk
-size, device count or order -- and an importance sampler can reweight them in u-space.
+size, device count or order -- and an importance sampler can reweight them in u-space. The same key
+gives each sample its noise seed: its band-limited disturbance realisation and, with `[sensing]`, its
+measurement noise (a stream of its own, `omnijax.sensing`) both come from it; `[sensing] seed` is
+that of a single rollout and is replaced per sample.
 
 A distribution is refused when its support can leave what the field allows: a normal or a uniform
 that can make a mass negative, a sampled initial pose whose error can leave the barrier. Normal
@@ -39,15 +43,19 @@ from tuning.mc import start as _start
 
 U_MAX = 8.5
 KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4}
-SAMPLED_SECTIONS = ("initial", "disturbance", "plant")
+SAMPLED_SECTIONS = ("initial", "disturbance", "plant", "sensing")
 # Lower bounds of the sampleable fields that have one: (bound, strict).
 _LOWER = {
     **{("plant", k): (0.0, k != "c") for k in ("Iv", "Iw", "m", "c", "k", "L", "r")},
     ("disturbance", "step_time"): (0.0, False),
     ("disturbance", "noise_std"): (0.0, False),
     ("disturbance", "noise_cutoff"): (0.0, True),
+    ("sensing", "pose_noise_std"): (0.0, False),
+    ("sensing", "twist_noise_std"): (0.0, False),
 }
-_NOT_SAMPLEABLE = {("disturbance", k) for k in ("noise_terms", "noise_seed", "pwc", "pwc_interval")}
+_NOT_SAMPLEABLE = {("disturbance", k) for k in ("noise_terms", "noise_seed", "pwc", "pwc_interval")} | {
+    ("sensing", k) for k in ("encoder_counts", "delay_periods", "seed")
+}
 # Config key -> field of the Scenario pytree.
 _FIELD = {("initial", "dhat"): ("initial", "d_hat")}
 
@@ -267,6 +275,7 @@ def scenario_of(space: ScenarioSpace, base: Scenario, x, noise_seed) -> Scenario
         "initial": base.initial._asdict(),
         "disturbance": base.disturbance._asdict(),
         "plant": base.plant._asdict(),
+        "sensing": {} if base.sensing is None else base.sensing._asdict(),
     }
     noise = {
         "noise_std": jnp.asarray(space.noise_std, x.dtype),
@@ -286,10 +295,14 @@ def scenario_of(space: ScenarioSpace, base: Scenario, x, noise_seed) -> Scenario
             jr.PRNGKey(noise_seed), noise["noise_std"], noise["noise_cutoff"], space.noise_terms
         )
         tables["disturbance"].update(noise_amp=amp, noise_freq=freq, noise_phase=phase)
+    sensing = None
+    if base.sensing is not None:
+        sensing = type(base.sensing)(**{**tables["sensing"], "seed": jnp.asarray(noise_seed).astype(jnp.uint32)})
     return Scenario(
         plant=type(base.plant)(**tables["plant"]),
         disturbance=type(base.disturbance)(**tables["disturbance"]),
         initial=type(base.initial)(**tables["initial"]),
+        sensing=sensing,
     )
 
 
@@ -304,4 +317,6 @@ def sample_config(resolved: dict, space: ScenarioSpace, x, noise_seed) -> dict:
             d[s.section][s.key][s.index] = value
     if space.noise_terms:
         d["disturbance"]["noise_seed"] = int(noise_seed)
+    if "sensing" in d:
+        d["sensing"]["seed"] = int(noise_seed)
     return d

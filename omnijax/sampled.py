@@ -1,0 +1,131 @@
+"""The sampled-data loop (`SimSettings.mode = "sampled"`): a digital controller with zero-order hold.
+
+Every `control_period` the law (10) runs once on what the controller measures (the true state, or
+with a `Sensing` the measured signals of `omnijax.sensing`), its saturated torque is queued and the
+torque of `delay_periods` periods ago is held while the plant is integrated in `substeps` steps of
+dt. d_hat is updated by the controller's own explicit Euler step d_hat += control_period * d_hat',
+from the same measurement. Every grid point is recorded on the true state (`omnijax.records`).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import jax.tree_util as jtu
+from jax import lax
+
+from omnijax import controller as _controller
+from omnijax import fusion as _fusion
+from omnijax import integrators as _integrators
+from omnijax import records as _records
+from omnijax import robot as _robot
+from omnijax import scan as _scan
+from omnijax import sensing as _sensing
+from omnijax import trig as _trig
+from omnijax import vec3
+from omnijax.records import Record
+from omnijax.sensing import Measured
+from omnijax.vec3 import Vec3
+
+__all__ = ["empty_record", "rollout"]
+
+
+def _plant(coef_p, disturbance, boundary):
+    """The plant field for a held torque: (t, (x1, x2), tau) -> (x1', x2')."""
+
+    def field(t, y, tau):
+        x1, x2 = y
+        sin_t, cos_t = _trig.sincos(x1[2])
+        dx2 = _robot.acceleration(coef_p, x2, tau, disturbance.components(t))
+        return boundary(t, (_robot.body_to_world(x2, cos_t, sin_t), dx2))
+
+    return field
+
+
+def empty_record(init, sensing) -> Record:
+    """An all-zero record shaped like one sample's, the `held` value before the first record (it
+    is recorded only if the initial state itself were non-finite, which validation excludes)."""
+    zero = jnp.zeros_like(init.d_hat)
+    z3 = Vec3(zero, zero, zero)
+    return Record(z3, z3, zero, z3, z3, z3, z3, z3, None if sensing is None else Measured(z3, z3, z3))
+
+
+def _law(controller, scenario, reference, coef_c, settings, period, boundary):
+    """(t, k, y, d_hat, queue) -> ((torque applied, d_hat', tau_h, `Measured` or None), queue)."""
+    gains, barrier, tmax = controller.gains, controller.barrier, controller.torque_max
+    sensing = scenario.sensing
+    key = None if sensing is None else _sensing.base_key(sensing)
+
+    def law(t, k, y, d_hat, queue):
+        x1, x2 = y
+        if sensing is not None:
+            x1, x2 = _sensing.measure(sensing, key, k, x1, x2, period, scenario.plant, controller.model)
+        ref = _fusion.reference_at(reference, t, boundary)
+        sin_t, cos_t = _trig.sincos(x1[2])
+        tau, d_hat_dot, _, tau_h = _controller.blf_law(
+            coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law
+        )
+        command = _controller.saturate(tau, tmax)
+        measured = None if sensing is None else Measured(vec3.of(x1), vec3.of(x2), command)
+        out = boundary(t, (command, d_hat_dot, tau_h, measured))
+        if not queue:
+            return out, queue
+        applied, queue = _sensing.delayed(queue, out[0], jnp.clip(sensing.delay_periods, 0, len(queue)))
+        return (applied,) + out[1:], queue
+
+    return law
+
+
+def rollout(controller, scenario, reference, loop, coef_c, coef_p, grid, settings, save):
+    """The sampled-mode rollout: (the final `Accumulator`, the recorded (Record, margins) or None)."""
+    boundary = _fusion.boundaries(settings)
+    plant = _plant(coef_p, scenario.disturbance, boundary)
+    period = loop.dt * settings.substeps
+    law = _law(controller, scenario, reference, coef_c, settings, period, boundary)
+    gains = controller.gains
+
+    def observe(t, y, d_hat, held_law):
+        x1, x2 = y
+        tau, _, tau_h, measured = held_law
+        ref = _fusion.reference_at(reference, t, boundary)
+        sin_t, cos_t = _trig.sincos(x1[2])
+        e = _controller.errors(ref, x1, x2, cos_t, sin_t, gains.ka)
+        return boundary(t, Record(x1, x2, d_hat, e.z1, e.z2, e.alpha1, tau, tau_h, measured))
+
+    init = scenario.initial
+    y0 = (init.pose, init.twist)
+    held0 = empty_record(init, scenario.sensing)
+    depth = 0 if scenario.sensing is None else settings.max_delay_periods
+    queue0 = (held0.tau,) * depth
+    carry0 = (y0, y0, init.d_hat, jnp.zeros((), bool), held0, _records.init_accumulator(held0, loop), queue0)
+
+    def control_period(carry, xs):
+        t_sub, k = xs
+        proposed, y, d_hat, frozen, held, acc, queue = carry
+        frozen, y, acc = _records.accept(frozen, y, proposed, acc, t_sub[0])
+        out, queue = law(t_sub[0], k, y, d_hat, queue)
+        step = _integrators.make(settings.integrator, lambda t, yy: plant(t, yy, out[0]))
+
+        def substep(c, t):
+            proposed, y, frozen, held, acc = c
+            frozen, y, acc = _records.accept(frozen, y, proposed, acc, t)
+            frozen, rec, m, acc = _records.record(loop, t, frozen, held, observe(t, y, d_hat, out), acc)
+            return (step(t, y, loop.dt, plant(t, y, out[0])), y, frozen, rec, acc), ((rec, m) if save else None)
+
+        (proposed, y, frozen, held, acc), ys = lax.scan(substep, (y, y, frozen, held, acc), t_sub)
+        d_hat_next = d_hat + period * out[1]
+        ok = jnp.isfinite(d_hat_next)
+        d_hat = jnp.where(frozen | ~ok, d_hat, d_hat_next)
+        return (proposed, y, d_hat, frozen, held, acc, queue), ys
+
+    t_grid = grid[:-1].reshape(-1, settings.substeps)
+    periods = jnp.arange(t_grid.shape[0], dtype=jnp.uint32)
+    carry, ys = _scan.scan(control_period, carry0, (t_grid, periods), settings)
+    proposed, y, d_hat, frozen, held, acc, queue = carry
+    frozen, y, acc = _records.accept(frozen, y, proposed, acc, loop.T)
+    # The last grid point, t = T, closes the last control period: recorded with the law's torque
+    # there (the one the queue would apply next), which is never applied.
+    out, _ = law(loop.T, jnp.uint32(t_grid.shape[0]), y, d_hat, queue)
+    _, rec, m, acc = _records.record(loop, loop.T, frozen, held, observe(loop.T, y, d_hat, out), acc)
+    if save:
+        ys = jtu.tree_map(lambda a, b: jnp.concatenate([a.reshape((-1,) + a.shape[2:]), b[None]]), ys, (rec, m))
+    return acc, ys
