@@ -3,9 +3,11 @@ Zheng & Jia (2017), for Monte Carlo evaluation and gradient-based gain tuning.
 
 The model library, one concept per module: `robot` (eqs. 1-4), `reference`, `disturbance`,
 `barrier` (the BLFs' widths and guarded terms), `controller` (10, 12), `integrators`, `constraints`
-(full-state bounds, signed margins), `scenario` (what the world chooses), `settings` (static
-`SimSettings`), `records` (what a rollout records, violations as data), `fusion` (how XLA's CPU
-backend fuses the step), `rollout` (`simulate`), `vec3` and `trig` (the time loop's layout and sin/cos), `schema`
+(full-state bounds, signed margins), `scenario` (what the world chooses), `sensing` (measurement
+noise, encoders and input delay of the sampled controller), `settings` (static `SimSettings`),
+`records` (what a rollout records, violations as data), `fusion` (how XLA's CPU backend fuses the
+step), `scan` (the time loop's checkpointed scan), `sampled` (the sampled-data loop), `rollout`
+(`simulate`), `vec3` and `trig` (the time loop's layout and sin/cos), `schema`
 (field parsers and `ConfigError`) and `config` (the TOML schema of a simulation, validation).
 It imports no optax, plotting or file output; the application layer (`tuning`) builds on it.
 """
@@ -21,6 +23,7 @@ from omnijax.robot import RobotParams, coefficients
 from omnijax.rollout import as_arrays, simulate
 from omnijax.scenario import InitialState, Scenario
 from omnijax.schema import ConfigError
+from omnijax.sensing import Measured, Sensing
 from omnijax.settings import SimSettings
 from omnijax.vec3 import Vec3
 
@@ -38,8 +41,10 @@ __all__ = [
     "FigureEight",
     "Gains",
     "InitialState",
+    "Measured",
     "RobotParams",
     "Scenario",
+    "Sensing",
     "SetPoint",
     "SimConfig",
     "SimSettings",

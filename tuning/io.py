@@ -230,10 +230,14 @@ def save_figure(fig, path, dpi: int = 110) -> Path:
 
 
 def write_trajectory(path, traj: omnijax.Trajectory) -> None:
-    """`trajectory.npz`: t, pose, twist, dhat, z1, z2, alpha1, tau and margin_<family>, one row per
-    time point (t = 0 included)."""
-    arrays = {name: np.asarray(getattr(traj, name)) for name in traj._fields if name != "margins"}
+    """`trajectory.npz`: t, pose, twist, dhat, z1, z2, alpha1, tau, tau_barrier, margin_<family> and,
+    with sensing, measured_pose, measured_twist and measured_tau_command, one row per time point
+    (t = 0 included)."""
+    skip = ("margins", "measured")
+    arrays = {name: np.asarray(getattr(traj, name)) for name in traj._fields if name not in skip}
     arrays.update({f"margin_{k}": np.asarray(v) for k, v in traj.margins._asdict().items()})
+    if traj.measured is not None:
+        arrays.update({f"measured_{k}": np.asarray(v) for k, v in traj.measured._asdict().items()})
     write_npz(path, arrays)
 
 

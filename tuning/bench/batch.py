@@ -52,7 +52,7 @@ def _arrays(tree, dtype):
     ((), (), ()) none at all)."""
     if isinstance(tree, tuple) and hasattr(tree, "_fields"):
         return type(tree)(*(_arrays(v, dtype) for v in tree))
-    return np.asarray(tree, dtype=dtype)
+    return None if tree is None else np.asarray(tree, dtype=dtype)
 
 
 # The ignores: an in_axes prefix tree has the scenario's structure with an axis or None for its

@@ -57,15 +57,16 @@ def at_draws(problem: Problem, u, noise_seed, *, space, settings):
 
 
 @functools.partial(jax.jit, static_argnames=("space", "settings", "seed"))
-def for_controllers(problem: Problem, controllers, indices, *, space, settings, seed: int):
-    """The batched `Summary` of pairs (controllers[i], sample indices[i]) (leading axis n on both)."""
+def for_controllers(problem: Problem, controllers, indices, sensing=None, *, space, settings, seed: int):
+    """The batched `Summary` of pairs (controllers[i], sample indices[i]) (leading axis n on both),
+    with sensing (a `Sensing` of leading axis n) the sensors sensing[i] in place of the problem's."""
 
-    def one(controller, index):
+    def one(controller, index, sensing):
         u, noise_seed = _sample.draw(seed, index, space.dim, _dtype(settings))
         x = _sample.values(space, u)
-        return _sample.rollout(problem, space, settings, x, noise_seed, controller=controller)[1]
+        return _sample.rollout(problem, space, settings, x, noise_seed, controller=controller, sensing=sensing)[1]
 
-    return jax.vmap(one)(controllers, indices)
+    return jax.vmap(one)(controllers, indices, sensing)
 
 
 def flatten_summary(summary) -> dict[str, np.ndarray]:
@@ -135,16 +136,20 @@ class Evaluator:
         self.gathers_s.append(time.perf_counter() - t0)
         return {k: v[:size] for k, v in out.items()}
 
-    def summaries_for(self, controllers, start: int, size: int) -> dict[str, np.ndarray]:
+    def summaries_for(self, controllers, start: int, size: int, sensing=None) -> dict[str, np.ndarray]:
         """Per-sample outcomes of G controllers on the same samples [start, start + size).
 
         controllers: a `Controller` whose leaves have a leading axis G (`stack_controllers`); gains,
         barrier widths, torque limits and the nominal model are all traced, so a sweep over any of
-        them is one compiled program. The G * size rollouts are one flattened batch, evaluated in
-        blocks of `[sampling] chunk_size` rows (one compiled shape, the last block padded), each
-        sharded like `summaries`. Returns `flatten_summary` arrays of shape (G, size, ...).
+        them is one compiled program. sensing: None, or a `Sensing` of leading axis G (stacked the
+        same way), the sensors of each of the G points (noise, counts and delay are traced too; the
+        delay at most the config's `SimSettings.max_delay_periods`). The G * size rollouts are one
+        flattened batch, evaluated in blocks of `[sampling] chunk_size` rows (one compiled shape, the
+        last block padded), each sharded like `summaries`. Returns `flatten_summary` arrays of shape
+        (G, size, ...).
         """
         controllers = omnijax.as_arrays(controllers, self.dtype)
+        sensing = None if sensing is None else omnijax.as_arrays(sensing, self.dtype)
         g = int(jtu.tree_leaves(controllers)[0].shape[0])
         total = g * size
         block = self.padded(min(total, self.mc.sampling.chunk_size))
@@ -152,8 +157,10 @@ class Evaluator:
         for lo in range(0, total, block):
             rows = np.minimum(np.arange(lo, lo + block), total - 1)  # the last block repeats its last row
             which, index = rows // size, (start + rows % size).astype(np.int32)
-            flat = jtu.tree_map(lambda a, w=which: self.put(np.asarray(a)[w]), controllers)
-            summary = for_controllers(self.problem, flat, self.put(index), seed=self.mc.sampling.seed, **self.static)
+            flat, flat_sensing = jtu.tree_map(lambda a, w=which: self.put(np.asarray(a)[w]), (controllers, sensing))
+            summary = for_controllers(
+                self.problem, flat, self.put(index), flat_sensing, seed=self.mc.sampling.seed, **self.static
+            )
             parts.append(flatten_summary(summary))
         out = {k: np.concatenate([p[k] for p in parts])[:total] for k in parts[0]}
         return {k: v.reshape((g, size) + v.shape[1:]) for k, v in out.items()}

@@ -24,6 +24,7 @@ from omnijax.config import SimConfig
 from omnijax.constraints import StateBounds
 from omnijax.controller import Controller
 from omnijax.scenario import Scenario
+from omnijax.sensing import Sensing
 from omnijax.settings import SimSettings
 from tuning.mc import scenarios as _scenarios
 from tuning.mc.scenarios import ScenarioSpace, draw_u, values
@@ -73,6 +74,7 @@ def rollout(
     noise_seed,
     *,
     controller: Controller | None = None,
+    sensing: Sensing | None = None,
     pwc=None,
     pwc_interval=None,
     running_cost=None,
@@ -81,9 +83,13 @@ def rollout(
     """`omnijax.simulate` of one sample: (trajectory or None, `Summary`).
 
     x (dim,): the sample's random components; noise_seed (): its noise realisation; controller:
-    another controller than the problem's (the tuner's gains, a sweep's point); pwc, pwc_interval:
-    see `scenario`; running_cost: integrated into `Summary.cost` (static); save: keep the trajectory.
+    another controller than the problem's (the tuner's gains, a sweep's point); sensing: other
+    sensors than the problem's (a sensing sweep's point; its seed is replaced by the sample's, as the
+    config's is); pwc, pwc_interval: see `scenario`; running_cost: integrated into `Summary.cost`
+    (static); save: keep the trajectory.
     """
     c = problem.controller if controller is None else controller
     sc = scenario(problem, space, x, noise_seed, pwc, pwc_interval)
+    if sensing is not None:
+        sc = sc._replace(sensing=sensing._replace(seed=jnp.asarray(noise_seed).astype(jnp.uint32)))
     return omnijax.simulate(c, sc, problem.reference, problem.bounds, settings, save, running_cost)
