@@ -69,3 +69,32 @@ def margins_plot(traj, title: str = "") -> Figure:
     ax.grid(alpha=0.3)
     ax.set_title(title or "Constraint margins (below the red line: violated)")
     return fig
+
+
+def sensing_plot(traj, substeps: int, zoom: float = 1.0, title: str = "") -> Figure:
+    """With sensing: the measurement errors (measured - true at each sample instant, every
+    `substeps` rows) of each pose and twist component, and the torque commanded against the torque
+    applied over the first `zoom` seconds, where a delay shows as a shift."""
+    t, m = np.asarray(traj.t), traj.measured
+    fig = Figure(figsize=(12, 8), layout="tight")
+    axes = fig.subplots(3, 3)
+    for row, (true, seen, names, unit) in enumerate(
+        ((traj.pose, m.pose, _AXES, "m, rad"), (traj.twist, m.twist, _TWIST, "m/s, rad/s"))
+    ):
+        err = (np.asarray(seen) - np.asarray(true))[::substeps]
+        for i in range(3):
+            ax = axes[row, i]
+            ax.plot(t[::substeps], err[:, i], lw=0.6)
+            ax.set_ylabel(f"${names[i]}$ measured - true [{unit}]")
+            ax.grid(alpha=0.3)
+    early = t <= zoom
+    for i in range(3):
+        ax = axes[2, i]
+        ax.step(t[early], np.asarray(m.tau_command)[early, i], where="post", lw=1.2, label="commanded")
+        ax.step(t[early], np.asarray(traj.tau)[early, i], where="post", lw=1.2, ls="--", label="applied")
+        ax.set_ylabel(rf"$\tau_{i + 1}$ [N m]")
+        ax.set_xlabel("t [s]")
+        ax.grid(alpha=0.3)
+    axes[2, 0].legend(fontsize=8)
+    fig.suptitle(title or "What the controller measured (errors) and commanded, against the truth")
+    return fig

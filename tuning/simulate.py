@@ -27,7 +27,8 @@ def status_line(summary) -> str:
     return (
         f"{status}; worst margin {float(summary.worst_margin):.4f}; "
         f"final |z1| = {np.array2string(np.asarray(summary.final_error), precision=4)}; "
-        f"peak |tau| = {np.array2string(np.asarray(summary.peak_torque), precision=3)} N m"
+        f"peak |tau| = {np.array2string(np.asarray(summary.peak_torque), precision=3)} N m "
+        f"(of which the barrier term's: {np.array2string(np.asarray(summary.peak_barrier_torque), precision=3)})"
     )
 
 
@@ -54,6 +55,8 @@ def command(args) -> int:
         io.save_figure(plots.fig2_errors(traj, k1, k2), out / "errors.png")
         io.save_figure(plots.fig3_tracking(traj, ref.pos), out / "tracking.png")
         io.save_figure(plots.margins_plot(traj), out / "margins.png")
+        if traj.measured is not None:
+            io.save_figure(plots.sensing_plot(traj, cfg.settings.substeps), out / "sensing.png")
     print(status_line(summary))
     print(f"wrote {out}/trajectory.npz, summary.json, manifest.json" + ("" if args.no_plots else " and plots"))
     return 0

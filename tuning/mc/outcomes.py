@@ -70,8 +70,8 @@ def distributions(samples: dict, confidence: float) -> dict:
     """Mean, 5/50/95 % quantiles (with distribution-free intervals), min and max of the outcomes."""
     axes = ("x", "y", "theta")
     out = {}
-    for name in ("rms_error", "final_error", "peak_torque"):
-        for i, a in enumerate(axes if name != "peak_torque" else ("1", "2", "3")):
+    for name in ("rms_error", "final_error", "peak_torque", "peak_barrier_torque"):
+        for i, a in enumerate(axes if not name.startswith("peak") else ("1", "2", "3")):
             out[f"{name}_{a}"] = _describe(samples[name][:, i], confidence)
     out["worst_margin"] = _describe(samples["worst_margin"], confidence)
     for fam in FAMILIES:
@@ -99,13 +99,15 @@ def outcome(samples: dict, confidence: float, certify=None, first_index: int = 0
     """The statistics one row of a table needs, from `flatten_summary` arrays of one controller:
     P(all constraints hold) with intervals, violations by family and at t = 0, the first violating
     samples (`violating_samples`; row i is sample `first_index` + i unless `samples` has an index),
-    tracking and torque (position errors are the norm of the x, y components); certify = (eps,
+    tracking, torque and the barrier term's torque (largest wheel; position errors are the norm of
+    the x, y components); certify = (eps,
     beta) adds a certificate."""
     violated = samples["violated"].astype(bool)
     n = int(violated.size)
     pos_rms = np.hypot(samples["rms_error"][:, 0], samples["rms_error"][:, 1])
     pos_final = np.hypot(samples["final_error"][:, 0], samples["final_error"][:, 1])
     peak = samples["peak_torque"].max(axis=1)
+    peak_h = samples["peak_barrier_torque"].max(axis=1)
     out = {
         "n": n,
         "satisfaction": _stats.proportion(int(np.sum(~violated)), n, confidence),
@@ -120,6 +122,8 @@ def outcome(samples: dict, confidence: float, certify=None, first_index: int = 0
         "final_heading_error_mean": float(samples["final_error"][:, 2].mean()),
         "peak_torque_mean": float(peak.mean()),
         "peak_torque_p95": float(np.quantile(peak, 0.95)),
+        "peak_barrier_torque_mean": float(peak_h.mean()),
+        "peak_barrier_torque_p95": float(np.quantile(peak_h, 0.95)),
         "worst_margin_min": float(samples["worst_margin"].min()),
     }
     if certify is not None:
