@@ -23,3 +23,7 @@ def test_the_readme_python_example_runs(monkeypatch, capsys):
     assert all(np.all(np.isfinite(np.asarray(g))) for g in namespace["grads"])
     assert namespace["summary"].cost.shape == (1,) and float(namespace["summary"].cost[0]) > 0
     assert namespace["run"](namespace["batch"]).violated.shape == (4,)
+    # The sensing example: the controller saw a noisy pose, and its torque arrived one period late.
+    seen = namespace["seen"]
+    assert 0 < float(np.std(np.asarray(seen.measured.pose - seen.pose)[::2, 0])) < 0.01
+    np.testing.assert_array_equal(np.asarray(seen.tau)[2:], np.asarray(seen.measured.tau_command)[:-2])
