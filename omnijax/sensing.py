@@ -90,9 +90,8 @@ def wheel_matrix(L) -> jnp.ndarray:
     columns are those of M^T (see docs/decisions.md)."""
     one = jnp.ones_like(jnp.asarray(L))
     h = 0.5 * _robot.SQRT3 * one
-    return jnp.stack(
-        [jnp.stack([-0.5 * one, h, L * one]), jnp.stack([-0.5 * one, -h, L * one]), jnp.stack([one, 0.0 * one, L * one])]
-    )
+    rows = ([-0.5 * one, h, L * one], [-0.5 * one, -h, L * one], [one, 0.0 * one, L * one])
+    return jnp.stack([jnp.stack(row) for row in rows])
 
 
 def wheel_speeds(x2, L, r) -> Vec3:
@@ -142,9 +141,10 @@ def period_key(key, k):
 
 def measure(sensing: Sensing, key, k, x1, x2, period, plant, model) -> tuple[Vec3, Vec3]:
     """The pose and twist the controller measures at the start of control period k."""
-    u = jr.normal(period_key(key, k), (6,), sensing.pose_noise_std.x.dtype)
-    pose = vec3.of(x1) + sensing.pose_noise_std * Vec3(u[0], u[1], u[2])
-    twist = vec3.of(x2) + sensing.twist_noise_std * Vec3(u[3], u[4], u[5])
+    x1, x2 = vec3.of(x1), vec3.of(x2)
+    u = jr.normal(period_key(key, k), (6,), jnp.result_type(x1.x))
+    pose = x1 + Vec3(u[0], u[1], u[2]) * sensing.pose_noise_std  # a scalar std applies to every component
+    twist = x2 + Vec3(u[3], u[4], u[5]) * sensing.twist_noise_std
     return pose, encoder_twist(twist, sensing.encoder_counts, period, plant, model)
 
 
