@@ -188,8 +188,9 @@ def _parse(d: Mapping) -> dict:
         if spec is None:
             out["reference"] = _parse_reference(table)
         elif section == "sensing":
-            if section in d:
-                out[section] = {**schema.defaults_of(_sensing.Sensing), **schema.parse_table(section, table, spec)}
+            if section in d:  # a sensor not given is none (None), and is left out of the resolved table
+                given = {k: v for k, v in schema.defaults_of(_sensing.Sensing).items() if v is not None}
+                out[section] = {**given, **schema.parse_table(section, table, spec)}
         else:
             out[section].update(schema.parse_table(section, table, spec))
     for key in _ROBOT:  # the plant defaults to the nominal model
@@ -362,8 +363,10 @@ def _check_sensing(sensing, settings) -> None:
     if settings.mode != "sampled":
         fail("sim.mode", settings.mode, "must be 'sampled' with a Scenario.sensing (it measures once a period)")
     for name in ("pose_noise_std", "twist_noise_std"):
-        _check_values(f"sensing.{name}", getattr(sensing, name), lo=0.0, strict=False)
-    _check_values("sensing.encoder_counts", sensing.encoder_counts, lo=0.0, allow_inf=True)
+        if getattr(sensing, name) is not None:
+            _check_values(f"sensing.{name}", getattr(sensing, name), lo=0.0, strict=False)
+    if sensing.encoder_counts is not None:
+        _check_values("sensing.encoder_counts", sensing.encoder_counts, lo=0.0, allow_inf=True)
     d = float(np.asarray(sensing.delay_periods))
     if not (d == int(d) and 0 <= d <= settings.max_delay_periods):
         bound = f"must be an integer in [0, sim.max_delay_periods = {settings.max_delay_periods}]"

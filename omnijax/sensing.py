@@ -19,10 +19,14 @@ loop's, which is what a tuner needs; the forward values are exactly quantised.
 The adaptive law (12) runs on the measured signals too, as a digital controller's would. Margins and
 every recorded error stay on the true state: the constraint is physical.
 
-Noise of period k is drawn from `fold_in(key, k)` of the sample's own key (`period_key`), so a
-realisation depends on the seed alone, not on the batch, its chunking or the devices. The noise
-standard deviations, the counts and the delay are traced (a sweep over them is one vmapped batch);
-the delay's largest value, the length of the torque queue, is static (`SimSettings.max_delay_periods`).
+Which sensors there are is static: a field left None is no sensor (nothing is drawn or computed
+for it, so `Sensing()` is exactly the true state). Their values -- the noise standard deviations,
+the counts (inf: exact), the delay -- are traced: a sweep over them is one vmapped batch. The
+delay's largest value, the length of the torque queue, is static (`SimSettings.max_delay_periods`).
+Component j of channel c (0: pose, 1: twist) in period k is the standard normal drawn from
+`fold_in(fold_in(fold_in(key, k), c), j)` of the sample's own key (`noise`), so a realisation
+depends on the seed alone, not on the batch, its chunking or the devices, and a channel's noise is
+the same whether or not the other channel is on.
 """
 
 from __future__ import annotations
@@ -39,34 +43,39 @@ from omnijax import robot as _robot
 from omnijax import vec3
 from omnijax.vec3 import Vec3, Vec3Like
 
-__all__ = ["Measured", "Sensing", "quantise", "twist_of_wheels", "wheel_matrix", "wheel_speeds"]
+__all__ = ["Measured", "Sensing", "noise", "quantise", "twist_of_wheels", "wheel_matrix", "wheel_speeds"]
 
 STREAM = 0x53454E53
-"""Folded into the seed's key before the periods' (`period_key`): the sensing noise is a stream of
+"""Folded into the seed's key before the periods' (`noise`): the sensing noise is a stream of
 its own, apart from the band-limited disturbance noise drawn from the same seed in Monte Carlo."""
 
 
 class Sensing(NamedTuple):
-    """The controller's sensors (all leaves traced; the defaults measure the true state exactly).
+    """The controller's sensors (values traced; None: no such sensor, static). The defaults measure
+    the true state exactly and apply the torque at once.
 
-    pose_noise_std (3,) [m, m, rad], twist_noise_std (3,) [m/s, m/s, rad/s]: std of white
-    measurement noise at the control rate; encoder_counts () [counts per wheel revolution], inf: no
-    quantisation; delay_periods (): the input delay d in control periods, an integer in
-    [0, SimSettings.max_delay_periods]; seed (): the noise realisation (uint32).
+    pose_noise_std (3,) [m, m, rad], twist_noise_std (3,) [m/s, m/s, rad/s] (a scalar: every
+    component): std of white measurement noise at the control rate; encoder_counts () [counts per
+    wheel revolution], inf: exact; delay_periods (): the input delay d in control periods, an
+    integer in [0, SimSettings.max_delay_periods]; seed (): the noise realisation (uint32).
     """
 
-    pose_noise_std: Vec3Like = (0.0, 0.0, 0.0)
-    twist_noise_std: Vec3Like = (0.0, 0.0, 0.0)
-    encoder_counts: ArrayLike = math.inf
+    pose_noise_std: Vec3Like | None = None
+    twist_noise_std: Vec3Like | None = None
+    encoder_counts: ArrayLike | None = None
     delay_periods: ArrayLike = 0
     seed: ArrayLike = 0
 
     def as_arrays(self, dtype) -> Sensing:
-        """Every value as an array of `dtype`, the seed as uint32 (a float32 seed would lose bits)."""
+        """Every value as an array of `dtype` (None kept), the seed as uint32 (a float32 seed would
+        lose bits)."""
+        def cast(v):
+            return None if v is None else jnp.asarray(v, dtype)
+
         return Sensing(
-            jnp.asarray(self.pose_noise_std, dtype),
-            jnp.asarray(self.twist_noise_std, dtype),
-            jnp.asarray(self.encoder_counts, dtype),
+            cast(self.pose_noise_std),
+            cast(self.twist_noise_std),
+            cast(self.encoder_counts),
             jnp.asarray(self.delay_periods, dtype),
             jnp.asarray(self.seed, jnp.uint32),
         )
@@ -134,18 +143,26 @@ def base_key(sensing: Sensing):
     return jr.fold_in(jr.PRNGKey(sensing.seed), STREAM)
 
 
-def period_key(key, k):
-    """The key of control period k."""
-    return jr.fold_in(key, k)
+def noise(key, k, channel: int, dtype) -> Vec3:
+    """The standard normal 3-vector of `channel` (0: pose, 1: twist) in control period k.
+
+    Three scalar draws: under `vmap` each is one (N,) array, where one draw of shape (3,) would be
+    an (N, 3) array that XLA's CPU backend vectorises poorly (measured: 1.5x slower)."""
+    kc = jr.fold_in(jr.fold_in(key, k), channel)
+    return Vec3(*(jr.normal(jr.fold_in(kc, j), (), dtype) for j in range(3)))
 
 
 def measure(sensing: Sensing, key, k, x1, x2, period, plant, model) -> tuple[Vec3, Vec3]:
     """The pose and twist the controller measures at the start of control period k."""
-    x1, x2 = vec3.of(x1), vec3.of(x2)
-    u = jr.normal(period_key(key, k), (6,), jnp.result_type(x1.x))
-    pose = x1 + Vec3(u[0], u[1], u[2]) * sensing.pose_noise_std  # a scalar std applies to every component
-    twist = x2 + Vec3(u[3], u[4], u[5]) * sensing.twist_noise_std
-    return pose, encoder_twist(twist, sensing.encoder_counts, period, plant, model)
+    pose, twist = vec3.of(x1), vec3.of(x2)
+    dtype = jnp.result_type(pose.x)
+    if sensing.pose_noise_std is not None:
+        pose = pose + noise(key, k, 0, dtype) * sensing.pose_noise_std  # a scalar std: every component
+    if sensing.twist_noise_std is not None:
+        twist = twist + noise(key, k, 1, dtype) * sensing.twist_noise_std
+    if sensing.encoder_counts is not None:
+        twist = encoder_twist(twist, sensing.encoder_counts, period, plant, model)
+    return pose, twist
 
 
 def delayed(queue: tuple, command: Vec3, delay) -> tuple[Vec3, tuple]:

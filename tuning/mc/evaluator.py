@@ -82,12 +82,13 @@ def flatten_summary(summary) -> dict[str, np.ndarray]:
 
 
 def stack_controllers(controllers) -> omnijax.Controller:
-    """A list of `Controller`s as one with a leading axis on every leaf (for `summaries_for`)."""
+    """A list of `Controller`s (or of any NamedTuples of numbers, such as `Sensing`s; None fields
+    stay None) as one with a leading axis on every leaf (for `summaries_for`)."""
 
     def as_numpy(tree):  # tuples inside the NamedTuples are values ((3,) gains), not pytree nodes
         if isinstance(tree, tuple) and hasattr(tree, "_fields"):
             return type(tree)(*(as_numpy(v) for v in tree))
-        return np.asarray(tree, float)
+        return None if tree is None else np.asarray(tree, float)
 
     return jtu.tree_map(lambda *xs: np.stack(xs), *(as_numpy(c) for c in controllers))
 
