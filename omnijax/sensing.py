@@ -69,6 +69,7 @@ class Sensing(NamedTuple):
     def as_arrays(self, dtype) -> Sensing:
         """Every value as an array of `dtype` (None kept), the seed as uint32 (a float32 seed would
         lose bits)."""
+
         def cast(v):
             return None if v is None else jnp.asarray(v, dtype)
 
