@@ -189,6 +189,21 @@ def _corr_bound(a, b, what):
     assert abs(r) <= Z / math.sqrt(len(a)), (what, r, len(a))
 
 
+def test_the_noise_of_period_k_is_the_stated_stream_of_the_seed():
+    """u_k = normal(fold_in(fold_in(PRNGKey(seed), STREAM), k), (6,)): the pose is measured with
+    pose_noise_std * u_k[:3] and the twist with twist_noise_std * u_k[3:], at every period k, the
+    final row's k = N / S included (a seed past 2^31 too)."""
+    seed = 2**32 - 5
+    traj, summary = run(oj.Sensing(POSE_STD, TWIST_STD, seed=seed))
+    assert not bool(summary.violated)
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), SN.STREAM)
+    rows = np.r_[INSTANTS, ROWS - 1]
+    u = np.stack([np.asarray(jax.random.normal(jax.random.fold_in(key, k), (6,), jnp.float64)) for k in rows // SUB])
+    m = traj.measured
+    err = np.concatenate([np.asarray(m.pose - traj.pose), np.asarray(m.twist - traj.twist)], axis=1)[rows]
+    np.testing.assert_allclose(err, u * np.r_[POSE_STD, TWIST_STD], rtol=1e-9, atol=1e-15)
+
+
 def test_measurement_noise_is_white_with_the_stated_moments(batch):
     seeds = np.arange(BATCH, dtype=np.uint32) * 7919 + 5
     traj, summary = batch(oj.Controller(), _sensings(POSE_STD, TWIST_STD, seeds))
@@ -283,6 +298,8 @@ def test_noise_across_the_barrier_is_a_counted_violation_and_nothing_non_finite_
     assert np.all(np.asarray(summary.first_violation_time)[violated] < SETTINGS.T)
     for path, leaf in jtu.tree_leaves_with_path((traj, summary)):
         assert np.all(np.isfinite(np.asarray(leaf, float))), jtu.keystr(path)
+    # The barrier's torque, which the noise drives, is summarised as recorded.
+    np.testing.assert_array_equal(summary.peak_barrier_torque, np.abs(np.asarray(traj.tau_barrier)).max(axis=1))
     bad = np.nonzero(violated)[0]
     for i in (bad[0], bad[-1], 1, BATCH - 1):
         one = jtu.tree_map(lambda a, i=i: a[i], sensing)

@@ -204,6 +204,14 @@ def test_the_python_api_refuses_sensing_outside_sampled_mode_and_a_delay_past_th
         assert text in str(e.value), str(e.value)
 
 
+@pytest.mark.parametrize("d", [float("nan"), float("inf")], ids=["nan", "inf"])
+def test_validate_refuses_a_non_finite_delay_naming_the_field(d):
+    settings = oj.SimSettings(**SIM, max_delay_periods=1)
+    scenario = oj.Scenario(sensing=oj.Sensing(delay_periods=d))
+    with pytest.raises(C.ConfigError, match=r"sensing\.delay_periods = (nan|inf) must be"):
+        C.validate(oj.Controller(), scenario, oj.FigureEight(), oj.StateBounds(), settings)
+
+
 @pytest.mark.parametrize(
     "sensing, text",
     [
