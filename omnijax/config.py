@@ -368,7 +368,7 @@ def _check_sensing(sensing, settings) -> None:
     if sensing.encoder_counts is not None:
         _check_values("sensing.encoder_counts", sensing.encoder_counts, lo=0.0, allow_inf=True)
     d = float(np.asarray(sensing.delay_periods))
-    if not (d == int(d) and 0 <= d <= settings.max_delay_periods):
+    if not (math.isfinite(d) and d == int(d) and 0 <= d <= settings.max_delay_periods):
         bound = f"must be an integer in [0, sim.max_delay_periods = {settings.max_delay_periods}]"
         fail("sensing.delay_periods", d, bound)
 

@@ -70,4 +70,4 @@ def boundaries(settings: SimSettings):
 def reference_at(reference, t, boundary):
     """The reference at time t (unbatched: once per stage for the whole batch), held apart from
     the batched fusions so that they read its nine values instead of recomputing them."""
-    return boundary(t, _reference.evaluate(reference, t))
+    return boundary(t, lax.optimization_barrier(_reference.evaluate(reference, t)))

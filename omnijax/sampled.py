@@ -59,6 +59,9 @@ def _law(controller, scenario, reference, coef_c, settings, period, boundary):
         x1, x2 = y
         if sensing is not None:
             x1, x2 = _sensing.measure(sensing, key, k, x1, x2, period, scenario.plant, controller.model)
+        # What the law sees, held apart: XLA compiles the law alike whether it reads the state or a
+        # measurement of it (x + 0 n included), so zero noise is bitwise the true state's loop.
+        x1, x2 = lax.optimization_barrier((vec3.of(x1), vec3.of(x2)))
         ref = _fusion.reference_at(reference, t, boundary)
         sin_t, cos_t = _trig.sincos(x1[2])
         tau, d_hat_dot, _, tau_h = _controller.blf_law(

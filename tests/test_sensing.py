@@ -55,26 +55,35 @@ def _unequal(a, b) -> dict[str, object]:
 # 1. Zero sensing is bitwise the sampled mode without sensing.
 
 
+ZERO = dict(pose_noise_std=0.0, twist_noise_std=(0.0, 0.0, 0.0), encoder_counts=np.inf)  # present, all zero
+
+
+@pytest.mark.parametrize("sensors", [{}, ZERO], ids=["no-sensors", "zero-valued-sensors"])
 @pytest.mark.parametrize(
     "dtype, max_delay, seed",
     [("float64", 0, 0), ("float64", 0, 123456789), ("float64", 3, 0), ("float32", 0, 0)],
     ids=["f64", "f64-seed", "f64-queue-of-3", "f32"],
 )
-def test_zero_sensing_is_bitwise_the_sampled_mode_without_sensing(dtype, max_delay, seed):
-    """Sensing() (no noise, no encoder, delay 0; any seed, any queue length) measures the true state
-    and applies this period's command: every Trajectory and Summary field equals that of
-    sensing=None bit for bit, the final row t = T included."""
+def test_zero_sensing_is_bitwise_the_sampled_mode_without_sensing(dtype, max_delay, seed, sensors):
+    """Sensing() (no sensor, delay 0) and a Sensing of zero noise, exact encoders and delay 0 (any
+    seed, any queue length) measure the true state and apply this period's command: every
+    Trajectory and Summary field equals that of sensing=None bit for bit, the final row t = T
+    included."""
     today = oj.SimSettings(**SAMPLED, dtype=dtype)
     base_traj, base_sum = oj.simulate(scenario=oj.Scenario(), settings=today)
     settings = oj.SimSettings(**SAMPLED, dtype=dtype, max_delay_periods=max_delay)
-    traj, summary = oj.simulate(scenario=oj.Scenario(sensing=oj.Sensing(seed=seed)), settings=settings)
+    sensing = oj.Sensing(seed=seed, **sensors)
+    traj, summary = oj.simulate(scenario=oj.Scenario(sensing=sensing), settings=settings)
     assert base_traj.measured is None and traj.measured is not None
     assert traj.pose.dtype == jnp.dtype(dtype) and traj.tau_barrier.shape == (ROWS, 3)
     assert np.ptp(np.asarray(traj.tau), axis=0).min() > 0.1  # a loop that does something
     diffs = {"Trajectory": _unequal(traj._replace(measured=None), base_traj), "Summary": _unequal(summary, base_sum)}
     assert not any(diffs.values()), f"not bitwise equal (field: rows or components): {diffs}"
-    # What it measured is the true state, and what it commanded is what was applied.
-    assert _unequal(traj.measured, oj.Measured(traj.pose, traj.twist, traj.tau)) == {}
+    # What it measured is the true state at each sample instant (rows k S, held between), and what
+    # it commanded is what was applied.
+    every = round(SAMPLED["control_period"] / SAMPLED["dt"])
+    held = jtu.tree_map(lambda a: np.asarray(a)[::every], traj.measured)
+    assert _unequal(held, oj.Measured(*(np.asarray(a)[::every] for a in (traj.pose, traj.twist, traj.tau)))) == {}
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -190,15 +199,23 @@ def _corr_bound(a, b, what):
 
 
 def test_the_noise_of_period_k_is_the_stated_stream_of_the_seed():
-    """u_k = normal(fold_in(fold_in(PRNGKey(seed), STREAM), k), (6,)): the pose is measured with
-    pose_noise_std * u_k[:3] and the twist with twist_noise_std * u_k[3:], at every period k, the
-    final row's k = N / S included (a seed past 2^31 too)."""
+    """u_kcj = normal(fold_in(fold_in(fold_in(fold_in(PRNGKey(seed), STREAM), k), c), j)): component
+    j of the pose (c = 0) is measured with pose_noise_std[j] * u_k0j and of the twist (c = 1) with
+    twist_noise_std[j] * u_k1j, at every period k, the final row's k = N / S included (a seed past
+    2^31 too)."""
     seed = 2**32 - 5
     traj, summary = run(oj.Sensing(POSE_STD, TWIST_STD, seed=seed))
     assert not bool(summary.violated)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), SN.STREAM)
     rows = np.r_[INSTANTS, ROWS - 1]
-    u = np.stack([np.asarray(jax.random.normal(jax.random.fold_in(key, k), (6,), jnp.float64)) for k in rows // SUB])
+    fold = jax.random.fold_in
+
+    def u_of(k):
+        return [
+            float(jax.random.normal(fold(fold(fold(key, k), c), j), (), jnp.float64)) for c in (0, 1) for j in range(3)
+        ]
+
+    u = np.array([u_of(k) for k in rows // SUB])
     m = traj.measured
     err = np.concatenate([np.asarray(m.pose - traj.pose), np.asarray(m.twist - traj.twist)], axis=1)[rows]
     np.testing.assert_allclose(err, u * np.r_[POSE_STD, TWIST_STD], rtol=1e-9, atol=1e-15)

@@ -178,7 +178,8 @@ def test_config_refuses_bad_sensing_naming_the_field(name):
 def test_a_good_sensing_table_sets_the_queue_length_and_the_sensors():
     cfg = C.from_dict(_with_sim({"sensing": {"delay_periods": 2, "encoder_counts": 512, "seed": 7}}))
     assert cfg.settings.max_delay_periods == 2 and cfg.settings.mode == "sampled"
-    assert cfg.scenario.sensing == oj.Sensing([0.0] * 3, [0.0] * 3, 512, 2, 7)
+    assert cfg.scenario.sensing == oj.Sensing(None, None, 512, 2, 7)  # the noises not given: none drawn
+    assert cfg.resolved["sensing"] == {"delay_periods": 2, "encoder_counts": 512, "seed": 7}
     assert C.from_dict({"sim": dict(SIM)}).scenario.sensing is None  # no table: the true state
 
 
