@@ -15,19 +15,17 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import jax.tree_util as jtu
 import numpy as np
 
 from omnijax import config as _config
 from omnijax import reference as _reference
 from tuning import io
 from tuning import mc as _mc
+from tuning.study.batches import sweep as _sweep
 from tuning.study.config import LAW_LABELS, Study
 from tuning.tune.tuner import Tuner
 
 __all__ = ["PART_FUNCTIONS", "paper_claims"]
-
-MAX_BATCH = 16384  # rollouts per compiled call of a sweep (memory: one Summary each, plus carries)
 
 
 def paper_claims(traj, summary, settled_after: float, barrier) -> dict:
@@ -51,15 +49,6 @@ def paper_claims(traj, summary, settled_after: float, barrier) -> dict:
         "final_error": np.asarray(summary.final_error).tolist(),
         "peak_torque_Nm": np.asarray(summary.peak_torque).tolist(),
     }
-
-
-def _sweep(ev, controllers, n: int, start: int = 0) -> dict:
-    """`Evaluator.summaries_for` over G controllers in blocks of at most MAX_BATCH rollouts; every
-    block has the same size, so the whole sweep compiles once."""
-    g = int(np.shape(jtu.tree_leaves(controllers)[0])[0])
-    block = max(1, min(n, MAX_BATCH // g))
-    parts = [ev.summaries_for(controllers, start + k, block) for k in range(0, n, block)]
-    return {key: np.concatenate([p[key] for p in parts], axis=1)[:, :n] for key in parts[0]}
 
 
 # ----------------------------------------------------------------------------------------------------
