@@ -360,14 +360,20 @@ def validate(controller, scenario, reference, bounds, settings) -> None:
 
 def _check_sensing(sensing, settings) -> None:
     if settings.mode != "sampled":
-        fail("sim.mode", settings.mode, "must be 'sampled' with a Scenario.sensing (the controller measures once a period)")
+        fail(
+            "sim.mode",
+            settings.mode,
+            "must be 'sampled' with a Scenario.sensing (the controller measures once a period)",
+        )
     for name in ("pose_noise_std", "twist_noise_std"):
         _check_values(f"sensing.{name}", getattr(sensing, name), lo=0.0, strict=False)
     _check_values("sensing.encoder_counts", sensing.encoder_counts, lo=0.0, allow_inf=True)
     d = float(np.asarray(sensing.delay_periods))
     if not (d == int(d) and 0 <= d <= settings.max_delay_periods):
         fail(
-            "sensing.delay_periods", d, f"must be an integer in [0, sim.max_delay_periods = {settings.max_delay_periods}]"
+            "sensing.delay_periods",
+            d,
+            f"must be an integer in [0, sim.max_delay_periods = {settings.max_delay_periods}]",
         )
 
 

@@ -91,7 +91,11 @@ def wheel_matrix(L) -> jnp.ndarray:
     one = jnp.ones_like(jnp.asarray(L))
     h = 0.5 * _robot.SQRT3 * one
     return jnp.stack(
-        [jnp.stack([-0.5 * one, h, L * one]), jnp.stack([-0.5 * one, -h, L * one]), jnp.stack([one, 0.0 * one, L * one])]
+        [
+            jnp.stack([-0.5 * one, h, L * one]),
+            jnp.stack([-0.5 * one, -h, L * one]),
+            jnp.stack([one, 0.0 * one, L * one]),
+        ]
     )
 
 
