@@ -156,6 +156,7 @@ FIGSIZE = {
     "heatmaps": (11, 4.5),
     "baselines": (11, 4.2),
     "saturation": (11, 4.2),
+    "sensing": (14, 4.2),
 }
 
 

@@ -360,3 +360,49 @@ def test_a_saved_figure_is_a_png_of_its_figsize_at_the_dpi(traj, tmp_path):
     H.assert_png(io.save_figure(P.margins_plot(traj), tmp_path / "m.png"), "margins_plot")
     with pytest.raises(AssertionError):  # the check can fail: another figure's size
         H.assert_png(tmp_path / "m.png", "fig2_errors")
+
+
+def _sensing_result(grid, levels):
+    variants = {"blf_paper": "BLF, paper's gains", "quadratic_paper": "quadratic"}
+    rows = {
+        v: [
+            {**_outcome(20 - k - j, 20, 0.01 * (1 + k + j)), "peak_barrier_torque_mean": 10.0**j}
+            for j in range(len(levels))
+        ]
+        for k, v in enumerate(variants)
+    }
+    return {"n_per_point": 20, "variants": variants, "grids": {grid: {"levels": levels, "rows": rows}}}
+
+
+@pytest.mark.parametrize(
+    ("grid", "levels", "x", "labels", "scale"),
+    [
+        ("pose_noise_std", [0.0, 0.01, 0.1], [0.005, 0.01, 0.1], ["0", "0.01", "0.1"], "log"),
+        ("delay_periods", [0, 1, 4], [0.0, 1.0, 4.0], ["0", "1", "4"], "linear"),
+        ("encoder_counts", [math.inf, 256, 16], [512.0, 256.0, 16.0], ["none", "256", "16"], "log"),
+    ],
+)
+def test_sensing_draws_each_variant_against_the_grid(grid, levels, x, labels, scale):
+    # No noise at half the smallest std, no quantisation at twice the largest count (on an axis
+    # that falls to the right), one line per variant side by side, P(hold) with its interval.
+    result = _sensing_result(grid, levels)
+    fig = SP.sensing(grid, result)
+    _size(fig, "sensing")
+    p_ax, err_ax, barrier_ax = fig.axes
+    assert len(p_ax.containers) == 2 and _legend(p_ax) == list(result["variants"].values())
+    for k, (variant, bars) in enumerate(zip(result["variants"], p_ax.containers)):
+        rows = result["grids"][grid]["rows"][variant]
+        xs = np.array(x) * (1 + 0.03 * (k - 1)) if scale == "log" else np.array(x) + 0.06 * (k - 1)
+        data, _, (segments,) = bars.lines
+        np.testing.assert_allclose(data.get_xdata(), xs, rtol=1e-12)
+        np.testing.assert_array_equal(data.get_ydata(), [r["satisfaction"]["p_hat"] for r in rows])
+        spans = np.array([[s[0][1], s[1][1]] for s in segments.get_segments()])
+        np.testing.assert_allclose(spans, [r["satisfaction"]["clopper_pearson"] for r in rows], atol=1e-12)
+        np.testing.assert_array_equal(err_ax.get_lines()[k].get_ydata(), [r["rms_position_error_mean"] for r in rows])
+        np.testing.assert_array_equal(barrier_ax.get_lines()[k].get_ydata(), [1.0, 10.0, 100.0])
+    for ax in fig.axes:
+        assert ax.get_xscale() == scale
+        assert [t.get_text() for t in ax.get_xticklabels()] == labels
+        assert ax.xaxis_inverted() == (grid == "encoder_counts")
+    assert barrier_ax.get_yscale() == "log"
+    assert fig.get_suptitle().endswith("20 scenarios per point, the same at every point")

@@ -14,7 +14,7 @@ from omnijax import config as C
 from tests import helpers as H
 from tuning import cli, io
 from tuning.study import config as study
-from tuning.study import plots
+from tuning.study import plots, sensing, sensing_report
 from tuning.study import report as study_report
 from tuning.study import runner as study_run
 
@@ -32,6 +32,9 @@ FIGURES = {
     "sweeps/sweep_ka_kb.png": "heatmaps",
     "baselines/baselines.png": "baselines",
     "saturation/saturation.png": "saturation",
+    "sensing/pose_noise_std.png": "sensing",
+    "sensing/delay_periods.png": "sensing",
+    "sensing/encoder_counts.png": "sensing",
 }
 
 
@@ -54,6 +57,12 @@ def _tiny() -> dict:
         gain_scale=[0.5, 4.0],
         torque_max=[math.inf, 0.3],
         disturbance_scale=[6.0],
+        # 16 samples per point at scale 0.5: every batch of the sensing part, with or without the tuned
+        # gains, fills whole 64-row chunks, so each law compiles once for the module.
+        n_sensing=32,
+        pose_noise_std=[0.0, 0.1],
+        delay_periods=[0, 3],
+        encoder_counts=[math.inf, 16],
     )
     return d
 
@@ -101,6 +110,8 @@ def test_report_and_every_figure_it_shows_exist(tiny_run):
         "Theorem 1's knobs",
         "Baselines",
         "Input saturation",
+        "Sensing",
+        "Does tuning for accuracy cost robustness to noise?",
     ):
         assert section in report, section
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
@@ -124,12 +135,15 @@ def test_the_study_figures_show_the_saved_results(tiny_run, tmp_path):
     # The sweep, baseline and saturation figures, drawn again from the numbers in result.json, are
     # the PNGs the study wrote, pixel for pixel.
     _, out = tiny_run
-    results = {name: io.read_json(out / name / "result.json") for name in ("sweeps", "baselines", "saturation")}
+    results = {
+        name: io.read_json(out / name / "result.json") for name in ("sweeps", "baselines", "saturation", "sensing")
+    }
     figures = {
         "sweeps/sweep_eps_gamma.png": plots.heatmaps(results["sweeps"]["eps_gamma"]),
         "sweeps/sweep_ka_kb.png": plots.heatmaps(results["sweeps"]["ka_kb"]),
         "baselines/baselines.png": plots.baselines(results["baselines"]["rows"], study.LAW_LABELS),
         "saturation/saturation.png": plots.saturation(results["saturation"]["levels"]),
+        **{f"sensing/{g}.png": plots.sensing(g, results["sensing"]) for g in sensing.GRIDS},
     }
     for name, fig in figures.items():
         again = io.save_figure(fig, tmp_path / "again.png")
@@ -167,6 +181,7 @@ def test_key_numbers_are_finite_and_probabilities_lie_in_their_intervals(tiny_ru
     parts = data["parts"]
     # Scale 0.5 halves every count, and the headline's Monte Carlo row is the mc part's own estimate.
     assert parts["mc"]["n"] == 60 and parts["sweeps"]["n_per_point"] == 6 and parts["saturation"]["n_per_level"] == 6
+    assert parts["sensing"]["n_per_point"] == 16
     assert parts["mc"]["outcome"]["satisfaction"] == parts["mc"]["satisfaction"]["all"]
     assert parts["tune"]["test"]["tuned"]["satisfaction"]["n"] == 20
     # Outcomes that are known without running: a controller without a torque limit uses more torque
@@ -175,6 +190,127 @@ def test_key_numbers_are_finite_and_probabilities_lie_in_their_intervals(tiny_ru
     assert levels["0.3"]["peak_torque_mean"] <= 0.3 + 1e-6 < levels["inf"]["peak_torque_mean"]
     claims = parts["paper"]["claims"]
     assert claims["all_constraints_held"] and min(claims["min_margin"].values()) > 0
+
+
+def _level_rows(result: dict, variant: str) -> dict:
+    """(grid, level) -> the row of one variant in a sensing result."""
+    return {(g, lvl): r for g, t in result["grids"].items() for lvl, r in zip(t["levels"], t["rows"][variant])}
+
+
+@pytest.mark.slow
+def test_the_sensing_part_compares_every_variant_on_the_same_samples(tiny_run):
+    _, out = tiny_run
+    r = io.read_json(out / "sensing" / "result.json")
+    tiny = study.from_dict(_tiny(), 0.5).settings
+    assert list(r["variants"]) == ["blf_paper", "quadratic_paper", "blf_tuned"] and r["notes"] == []
+    assert r["tuned_gains"] == io.read_json(out / "tune" / "result.json")["best_gains"]
+    # Every grid x variant, its levels those of [study], each probability inside its interval.
+    for grid, table in r["grids"].items():
+        assert table["levels"] == list(getattr(tiny, grid)), grid
+        for variant in r["variants"]:
+            rows = table["rows"][variant]
+            assert [row["level"] for row in rows] == table["levels"]
+            for row in rows:
+                sat = row["satisfaction"]
+                assert sat["n"] == row["n"] == 16
+                assert sat["clopper_pearson"][0] <= sat["p_hat"] <= sat["clopper_pearson"][1]
+                assert row["peak_barrier_torque_mean"] > 0
+    # The three grids share their exact point (no noise, no delay, no quantisation): one evaluation.
+    for variant in r["variants"]:
+        rows = {k: {f: v for f, v in row.items() if f != "level"} for k, row in _level_rows(r, variant).items()}
+        assert rows[("pose_noise_std", 0.0)] == rows[("delay_periods", 0)] == rows[("encoder_counts", math.inf)]
+    # The same samples as the Monte Carlo part: at the exact point the paper's gains give, sample by
+    # sample, what the mc part's rollouts without sensors gave on samples 0 .. 15.
+    saved = H.load_npz(out / "sensing" / "samples.npz")
+    exact = [tuple(s) for s in saved["settings"]].index((0.0, 0.0, math.inf))
+    mc = H.load_npz(out / "mc" / "samples.npz")
+    np.testing.assert_array_equal(saved["blf_paper_violated"][exact], mc["violated"][:16])
+    np.testing.assert_allclose(
+        saved["blf_paper_rms_position_error"][exact], np.hypot(*mc["rms_error"][:16, :2].T), rtol=1e-5
+    )
+    # Noise, delay and quantisation change the outcome (the sensors are applied), and the tuned
+    # gains' comparison is the samples' own.
+    assert not np.allclose(saved["blf_paper_rms_position_error"], saved["blf_paper_rms_position_error"][exact])
+    for grid, table in r["grids"].items():
+        for level, pair in zip(table["levels"], table["tuned_vs_paper"]):
+            u = [tuple(s) for s in saved["settings"]].index(sensing.setting(grid, level))
+            vt, vp = saved["blf_tuned_violated"][u], saved["blf_paper_violated"][u]
+            assert pair["tuned_only_violations"] == int(np.sum(vt & ~vp))
+            assert pair["paper_only_violations"] == int(np.sum(vp & ~vt))
+            d = saved["blf_tuned_rms_position_error"][u] - saved["blf_paper_rms_position_error"][u]
+            assert pair["rms_position_error_difference_mean"] == pytest.approx(float(d.mean()))
+    report = (out / "report.md").read_text()
+    question = report.split("### Does tuning for accuracy cost robustness to noise?")[1]
+    assert re.search(r"\*\*Pose noise\.\*\* (Yes|Not measurably|No)", question)
+
+
+@pytest.mark.slow
+def test_the_sensing_part_alone_without_the_tune_part_leaves_the_tuned_gains_out(tiny_run, tmp_path):
+    cfg, out = tiny_run
+    alone = tmp_path / "alone"
+    assert (
+        cli.main(["study", "--config", str(cfg), "--out", str(alone), "--scale", "0.5", "--quiet", "--only", "sensing"])
+        == 0
+    )
+    assert sorted(p.name for p in alone.glob("*/result.json")) == ["result.json"]
+    r = io.read_json(alone / "sensing" / "result.json")
+    assert list(r["variants"]) == ["blf_paper", "quadratic_paper"] and r["tuned_gains"] is None
+    assert r["notes"] == [sensing.NO_TUNE_NOTE]
+    assert all("blf_tuned" not in t["rows"] and "tuned_vs_paper" not in t for t in r["grids"].values())
+    report = (alone / "report.md").read_text()
+    assert sensing.NO_TUNE_NOTE in report and "Not answered in this run." in report
+    assert "BLF, tuned gains" not in report
+    # The same samples whatever else is in the batch: the rows equal those of the whole study's run.
+    full = io.read_json(out / "sensing" / "result.json")
+    for variant in r["variants"]:
+        for key, row in _level_rows(r, variant).items():
+            other = _level_rows(full, variant)[key]
+            assert row["satisfaction"] == other["satisfaction"], key
+            assert row["rms_position_error_mean"] == pytest.approx(other["rms_position_error_mean"], rel=1e-5), key
+
+
+def _row(level, violations, n=100, rms=0.03, barrier=4.0):
+    from tuning.mc import stats
+
+    return {
+        "level": level,
+        "n": n,
+        "satisfaction": stats.proportion(n - violations, n, 0.95),
+        "rms_position_error_mean": rms,
+        "peak_barrier_torque_mean": barrier,
+    }
+
+
+def test_the_sensing_statements_come_from_the_numbers():
+    # Encoder counts are harsher as they fall: the order of the grid is inf, 64, 16 whatever the config's.
+    levels = [16, math.inf, 64]
+    rows = [_row(16, 5, rms=0.09, barrier=5.0), _row(math.inf, 0), _row(64, 0, rms=0.04)]
+    line = sensing_report.holds_line("encoder_counts", levels, rows, "X")
+    assert line.startswith("- X: no violation up to 64 counts/rev (P(violation) = 0 [0, ")
+    assert "the first at 16 counts/rev (P(violation) = 0.0500 [" in line
+    assert "0.0300 -> 0.0900 m" in line and "from no quantisation to 16 counts/rev" in line
+    clean = sensing_report.holds_line("pose_noise_std", [0.0, 0.1], [_row(0.0, 0), _row(0.1, 0)], "Y")
+    assert "no violation at any level, up to std 0.1" in clean
+    early = sensing_report.holds_line("delay_periods", [0, 2], [_row(0, 1), _row(2, 9)], "Z")
+    assert "violations already at 0 periods" in early and "at 2 periods (P(violation) = 0.0900" in early
+
+    def pair(level, b, c, p, d, se=0.001):
+        return {
+            "level": level,
+            "tuned_only_violations": b,
+            "paper_only_violations": c,
+            "mcnemar_p_value": p,
+            "rms_position_error_difference_mean": d,
+            "rms_position_error_difference_se": se,
+        }
+
+    no = sensing_report.answer("pose_noise_std", [pair(0.0, 0, 0, 1.0, -0.01), pair(0.1, 1, 2, 1.0, -0.005)])
+    assert no.startswith("No: at no level") and "by more than two paired standard errors at 2 of 2 levels" in no
+    maybe = sensing_report.answer("pose_noise_std", [pair(0.0, 0, 0, 1.0, -0.01), pair(0.1, 3, 1, 0.625, 0.0)])
+    assert maybe.startswith("Not measurably") and "std 0.1: 3 vs 1" in maybe and "at 1 of 2 levels" in maybe
+    yes = sensing_report.answer("pose_noise_std", [pair(0.0, 0, 0, 1.0, 0.01), pair(0.1, 9, 0, 0.0039, 0.02)])
+    assert yes.startswith("Yes, in constraint satisfaction") and "std 0.1 (p = 0.0039)" in yes
+    assert "at 0 of 2 levels and above it at std 0, std 0.1" in yes
 
 
 @pytest.mark.slow

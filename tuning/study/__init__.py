@@ -1,10 +1,12 @@
 """`omnijax study`: the paper reproduced, its open questions answered, one report.
 
 config    the built-in study (`DEFAULT`), `[study]`, the configs of its parts
-parts     the six parts: paper, mc, tune, sweeps, baselines, saturation
+parts     the seven parts: paper, mc, tune, sweeps, baselines, saturation, sensing
+sensing   the sensing part (noise, delay, encoders) and, in sensing_report, its report section
+batches   the sweep every grid uses: G points on the same samples in equal blocks
 runner    the resumable run, the report's files, the README block
 report    the Markdown of the headline and the report, from the parts' results only
-plots     sweep heatmaps, baselines, saturation
+plots     sweep heatmaps, baselines, saturation, sensing
 command   `omnijax study`
 """
 

@@ -11,7 +11,10 @@ def add_parser(sub) -> None:
     st.add_argument("--out", default="runs/study", help="output folder; a rerun resumes (default: runs/study)")
     st.add_argument("--scale", type=float, default=1.0, help="multiplies every sample count (default 1)")
     st.add_argument(
-        "--only", nargs="+", metavar="PART", help="run only these parts: paper mc tune sweeps baselines saturation"
+        "--only",
+        nargs="+",
+        metavar="PART",
+        help="run only these parts: paper mc tune sweeps baselines saturation sensing",
     )
     st.add_argument("--readme", help="also rewrite the study block of this README from the report")
     st.add_argument(

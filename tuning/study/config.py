@@ -18,6 +18,7 @@ from pathlib import Path
 from omnijax import config as _config
 from omnijax import schema
 from omnijax.schema import ConfigError, field
+from omnijax.settings import MAX_DELAY_PERIODS
 from tuning import io
 from tuning import mc as _mc
 from tuning.tune.tuner import MAX_TEST, Tuner
@@ -26,6 +27,7 @@ __all__ = [
     "DEFAULT",
     "LAW_LABELS",
     "PARTS",
+    "SENSING_LAWS",
     "Study",
     "StudySettings",
     "export_configs",
@@ -34,7 +36,7 @@ __all__ = [
     "part_configs",
 ]
 
-PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation")
+PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation", "sensing")
 LAW_LABELS = {
     "blf": "BLF backstepping (paper, eqs. 10, 12)",
     "quadratic": "quadratic-Lyapunov backstepping (no barrier terms)",
@@ -97,8 +99,13 @@ DEFAULT = {
         "gain_scale": [0.25, 0.5, 1.0, 2.0, 4.0],
         "torque_max": [math.inf, 4.0, 2.0, 1.0, 0.75, 0.5, 0.35, 0.25],
         "disturbance_scale": [1.0, 3.0, 6.0],
+        "n_sensing": 400,
+        "pose_noise_std": [0.0, 0.01, 0.02, 0.05, 0.1, 0.2],
+        "delay_periods": [0, 1, 2, 3, 4, 6, 8],
+        "encoder_counts": [math.inf, 1024, 256, 64, 32, 16],
     },
 }
+SENSING_LAWS = ("blf", "quadratic")  # the sensing part's laws: the paper's and the quadratic baseline
 
 
 def _grid(positive_inf: bool = False) -> schema.ListOf:
@@ -115,7 +122,10 @@ class StudySettings:
     the first sweep; gain_scale: factors on the paper's k_a (rows) and k_b (columns) of the second;
     torque_max: the per-wheel limits of the saturation part [N m] (inf: none); disturbance_scale:
     the factors on every disturbance bias and amplitude range at which the baselines are compared
-    (1: the distribution itself)."""
+    (1: the distribution itself); n_sensing: samples per point of the sensing part's grids, each of
+    which varies one sensor with the others exact: pose_noise_std [m, m, rad] (one std for x, y
+    and theta), delay_periods [control periods] (the largest sizes the torque queue) and
+    encoder_counts [counts per wheel revolution] (inf: no quantisation)."""
 
     n_mc: int = field(10000, schema.Integer(lo=1))
     n_test: int = field(4000, schema.Integer(lo=1))
@@ -129,6 +139,12 @@ class StudySettings:
     gain_scale: tuple = field((0.25, 0.5, 1.0, 2.0, 4.0), _grid())
     torque_max: tuple = field((math.inf, 4.0, 2.0, 1.0, 0.75, 0.5, 0.35, 0.25), _grid(positive_inf=True))
     disturbance_scale: tuple = field((1.0, 3.0, 6.0), _grid())
+    n_sensing: int = field(400, schema.Integer(lo=1))
+    pose_noise_std: tuple = field((0.0, 0.01, 0.02, 0.05, 0.1, 0.2), schema.ListOf(schema.NONNEGATIVE))
+    delay_periods: tuple = field((0, 1, 2, 3, 4, 6, 8), schema.ListOf(schema.Integer(lo=0, hi=MAX_DELAY_PERIODS)))
+    encoder_counts: tuple = field(
+        (math.inf, 1024, 256, 64, 32, 16), schema.ListOf(schema.OrInfinity(schema.Integer(lo=1)))
+    )
 
     def scaled(self, name: str, scale: float) -> int:
         return max(1, round(getattr(self, name) * scale))
@@ -170,6 +186,16 @@ class Study:
                     dist[key] = _scale_ranges(dist[key], f)
         return d
 
+    def sensing_tables(self, law: str) -> dict:
+        """The Monte Carlo config of the sensing part for one law: the distribution with `[sensing]`
+        at the delay grid's largest delay, which sizes the torque queue (`SimSettings.
+        max_delay_periods`); each grid point replaces every sensing value (`Evaluator.summaries_for`)."""
+        d = self.mc_tables
+        d["sim"] = {**d.get("sim", {}), "law": law}
+        d["sensing"] = {"delay_periods": max(self.settings.delay_periods)}
+        d["sampling"]["n"] = self.settings.scaled("n_sensing", self.scale)
+        return d
+
     def fingerprint_config(self) -> dict:
         """What a study folder's results depend on (`tuning.io.claim`)."""
         return {"raw": self.raw, "scale": self.scale}
@@ -194,7 +220,7 @@ def from_dict(d: dict, scale: float = 1.0) -> Study:
         raise ConfigError(f"a config must be a table of tables, got {type(d).__name__}")
     d = copy.deepcopy(dict(d))
     settings = schema.parse_into(StudySettings, "study", d.get("study", {}))
-    for name in ("n_mc", "n_test", "n_sweep", "n_baseline", "n_saturation"):
+    for name in ("n_mc", "n_test", "n_sweep", "n_baseline", "n_saturation", "n_sensing"):
         limit = MAX_TEST if name == "n_test" else schema.MAX_SAMPLES
         if settings.scaled(name, scale) > limit:  # named here, not as the part's derived sampling.n
             raise ConfigError(
@@ -207,6 +233,8 @@ def from_dict(d: dict, scale: float = 1.0) -> Study:
     for law in LAW_LABELS:
         for f in settings.disturbance_scale:
             _mc.from_dict(study.law_tables(law, f))
+    for law in SENSING_LAWS:
+        _mc.from_dict(study.sensing_tables(law))
     return study
 
 
@@ -223,6 +251,10 @@ PART_HEADERS = {
     "tune": "Part 3 of the study: tuning and test-set certification. Run: omnijax tune --config FILE",
     "law": "Part 5 of the study: {label}, disturbance ranges x the factor in the\n"
     "file name. Run: omnijax mc --config FILE [--n N]",
+    "sensing": "Part 7 of the study: sensing, {label}.\n"
+    "This is the grid point of the largest input delay, which sizes the torque queue; another point:\n"
+    "change [sensing] pose_noise_std, encoder_counts or delay_periods (at most this one).\n"
+    "Run: omnijax mc --config FILE [--n N]",
 }
 
 
@@ -241,6 +273,9 @@ def _part_configs(study: Study) -> dict[str, tuple[dict, str]]:
     for law, label in LAW_LABELS.items():
         for f in study.settings.disturbance_scale:
             out[f"study_{law}_d{f:g}.toml"] = (study.law_tables(law, f), PART_HEADERS["law"].format(label=label))
+    for law in SENSING_LAWS:
+        header = PART_HEADERS["sensing"].format(label=LAW_LABELS[law])
+        out[f"study_sensing_{law}.toml"] = (study.sensing_tables(law), header)
     return out
 
 

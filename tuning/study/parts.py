@@ -1,4 +1,4 @@
-"""The six parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
+"""The seven parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
 
 paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
 mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
@@ -7,6 +7,9 @@ sweeps       Theorem 1's knobs: eps x gamma_d and k_a x k_b grids, each one vmap
 baselines    the quadratic-Lyapunov backstepping and the BLF law without adaptation (`sim.law`),
              on the distribution and with its disturbances scaled up
 saturation   P(satisfy) and tracking against the per-wheel torque limit
+sensing      pose-measurement noise, input delay and encoder quantisation, each a grid, for the BLF
+             law with the paper's and the tuned gains and the quadratic baseline
+             (`tuning.study.sensing`)
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from tuning import io
 from tuning import mc as _mc
 from tuning.study.batches import sweep as _sweep
 from tuning.study.config import LAW_LABELS, Study
+from tuning.study.sensing import part_sensing
 from tuning.tune.tuner import Tuner
 
 __all__ = ["PART_FUNCTIONS", "paper_claims"]
@@ -209,4 +213,5 @@ PART_FUNCTIONS = {
     "sweeps": part_sweeps,
     "baselines": part_baselines,
     "saturation": part_saturation,
+    "sensing": part_sensing,
 }

@@ -1,4 +1,4 @@
-"""Figures of `omnijax study`: sweep heatmaps, baselines against disturbance size, saturation."""
+"""Figures of `omnijax study`: sweep heatmaps, baselines against disturbance size, saturation, sensing."""
 
 from __future__ import annotations
 
@@ -109,4 +109,60 @@ def saturation(rows: list) -> Figure:
         ax.set_xlabel(r"per-wheel torque limit $\tau_{max}$ [N m]")
         ax.grid(alpha=0.3)
     fig.suptitle(f"Input saturation |tau_i| <= tau_max, {rows[0]['n']} scenarios per limit")
+    return fig
+
+
+_SENSING_X = {
+    "pose_noise_std": "pose noise std on x, y [m] and theta [rad]",
+    "delay_periods": "input delay [control periods]",
+    "encoder_counts": "encoder counts per wheel revolution",
+}
+
+
+def _sensing_x(grid: str, levels) -> tuple[np.ndarray, list[str], str]:
+    """x positions, tick labels and scale: noise on a log axis with 0 drawn at half the smallest std,
+    delay linear, encoder counts on a log axis with none (inf) drawn at twice the largest count."""
+    v = [float(a) for a in levels]
+    if grid == "delay_periods":
+        return np.array(v), [f"{a:g}" for a in v], "linear"
+    finite = [a for a in v if math.isfinite(a) and a > 0]
+    if grid == "pose_noise_std":
+        zero = min(finite) / 2 if finite else 1.0
+        return np.array([a if a > 0 else zero for a in v]), [f"{a:g}" for a in v], "log"
+    right = 2 * max(finite) if finite else 1.0
+    return (
+        np.array([a if math.isfinite(a) else right for a in v]),
+        [f"{a:g}" if math.isfinite(a) else "none" for a in v],
+        "log",
+    )
+
+
+def sensing(grid: str, result: dict) -> Figure:
+    """P(all constraints hold) with Clopper-Pearson bars, mean RMS position error and mean peak torque
+    of the barrier term against one sensor grid, one line per variant (encoder counts fall to the right)."""
+    table = result["grids"][grid]
+    x, labels, scale = _sensing_x(grid, table["levels"])
+    fig = Figure(figsize=(14, 4.2), layout="tight")
+    axes = fig.subplots(1, 3)
+    for k, (variant, label) in enumerate(result["variants"].items()):
+        rows = table["rows"][variant]
+        xs = x * (1 + 0.03 * (k - 1)) if scale == "log" else x + 0.06 * (k - 1)  # side by side
+        p, bars = _p_and_errorbars(rows)
+        axes[0].errorbar(xs, p, yerr=bars, marker="o", capsize=3, label=label)
+        axes[1].plot(xs, [r["rms_position_error_mean"] for r in rows], marker="o", label=label)
+        axes[2].plot(xs, [r["peak_barrier_torque_mean"] for r in rows], marker="o", label=label)
+    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
+    axes[1].set_ylabel("mean RMS position error [m]")
+    axes[2].set_ylabel("mean peak |barrier-term torque| [N m]")
+    axes[2].set_yscale("log")
+    for ax in axes:
+        ax.set_xscale(scale)
+        ax.set_xticks(x, labels)
+        ax.minorticks_off()
+        ax.set_xlabel(_SENSING_X[grid])
+        ax.grid(alpha=0.3)
+        if grid == "encoder_counts":
+            ax.invert_xaxis()
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Sensing: {_SENSING_X[grid]}, {result['n_per_point']} scenarios per point, the same at every point")
     return fig

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from tuning.mc import fmt
+from tuning.study import sensing_report
 from tuning.study.config import LAW_LABELS
 from tuning.tune.report import comparison_table
 
@@ -321,6 +322,7 @@ _SECTIONS = {
     "sweeps": _sweeps,
     "baselines": _baselines,
     "saturation": _saturation,
+    "sensing": sensing_report.section,
 }
 
 

@@ -3,7 +3,7 @@ writes a self-contained report.
 
     result = run(from_dict(DEFAULT), "runs/study")   # or: omnijax study --out runs/study
 
-The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the six parts are
+The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the seven parts are
 `tuning.study.parts` (its docstring lists them); the report is `tuning.study.report`. Each part runs
 in its own sub-folder of the output and is resumable: a finished part is not recomputed, and the
 Monte Carlo chunks and the tuner's checkpoint resume within a part.
@@ -99,6 +99,8 @@ README_FIGURES = (
     ("k_a x k_b sweep", "sweeps/sweep_ka_kb.png"),
     ("baselines", "baselines/baselines.png"),
     ("input saturation", "saturation/saturation.png"),
+    ("pose-measurement noise", "sensing/pose_noise_std.png"),
+    ("input delay", "sensing/delay_periods.png"),
 )
 
 
