@@ -78,7 +78,8 @@ def _furthest(grid: str, table: dict, variants: dict) -> str:
         return f"Every variant violates already at {level_name(grid, levels[severity_order(grid, levels)[0]])}."
     if best == len(levels) and len(set(reach.values())) == 1:
         return "No variant violates at any level of this grid."
-    names = " and ".join(variants[v] for v in variants if reach[v] == best)
+    best_names = [variants[v] for v in variants if reach[v] == best]
+    names = " and ".join([", ".join(best_names[:-1]), best_names[-1]] if len(best_names) > 1 else best_names)
     top = level_name(grid, levels[severity_order(grid, levels)[best - 1]])
     return f"Furthest without a violation: {names}, up to {top}" + (
         " (the whole grid)." if best == len(levels) else "."
