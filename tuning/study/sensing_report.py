@@ -78,12 +78,10 @@ def _furthest(grid: str, table: dict, variants: dict) -> str:
         return f"Every variant violates already at {level_name(grid, levels[severity_order(grid, levels)[0]])}."
     if best == len(levels) and len(set(reach.values())) == 1:
         return "No variant violates at any level of this grid."
-    best_names = [variants[v] for v in variants if reach[v] == best]
-    names = " and ".join([", ".join(best_names[:-1]), best_names[-1]] if len(best_names) > 1 else best_names)
+    names = "; ".join(variants[v] for v in variants if reach[v] == best)
     top = level_name(grid, levels[severity_order(grid, levels)[best - 1]])
-    return f"Furthest without a violation: {names}, up to {top}" + (
-        " (the whole grid)." if best == len(levels) else "."
-    )
+    whole = ", the whole grid" if best == len(levels) else ""
+    return f"Furthest without a violation (up to {top}{whole}): {names}."
 
 
 def answer(grid: str, pairs: list) -> str:
