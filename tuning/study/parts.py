@@ -1,4 +1,4 @@
-"""The six parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
+"""The seven parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
 
 paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
 mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
@@ -7,6 +7,9 @@ sweeps       Theorem 1's knobs: eps x gamma_d and k_a x k_b grids, each one vmap
 baselines    the quadratic-Lyapunov backstepping and the BLF law without adaptation (`sim.law`),
              on the distribution and with its disturbances scaled up
 saturation   P(satisfy) and tracking against the per-wheel torque limit
+sensing      pose-measurement noise, input delay and encoder quantisation, each a grid, for the BLF
+             law with the paper's and the tuned gains and the quadratic baseline
+             (`tuning.study.sensing`)
 """
 
 from __future__ import annotations
@@ -15,19 +18,18 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import jax.tree_util as jtu
 import numpy as np
 
 from omnijax import config as _config
 from omnijax import reference as _reference
 from tuning import io
 from tuning import mc as _mc
+from tuning.study.batches import sweep as _sweep
 from tuning.study.config import LAW_LABELS, Study
+from tuning.study.sensing import part_sensing
 from tuning.tune.tuner import Tuner
 
 __all__ = ["PART_FUNCTIONS", "paper_claims"]
-
-MAX_BATCH = 16384  # rollouts per compiled call of a sweep (memory: one Summary each, plus carries)
 
 
 def paper_claims(traj, summary, settled_after: float, barrier) -> dict:
@@ -51,15 +53,6 @@ def paper_claims(traj, summary, settled_after: float, barrier) -> dict:
         "final_error": np.asarray(summary.final_error).tolist(),
         "peak_torque_Nm": np.asarray(summary.peak_torque).tolist(),
     }
-
-
-def _sweep(ev, controllers, n: int, start: int = 0) -> dict:
-    """`Evaluator.summaries_for` over G controllers in blocks of at most MAX_BATCH rollouts; every
-    block has the same size, so the whole sweep compiles once."""
-    g = int(np.shape(jtu.tree_leaves(controllers)[0])[0])
-    block = max(1, min(n, MAX_BATCH // g))
-    parts = [ev.summaries_for(controllers, start + k, block) for k in range(0, n, block)]
-    return {key: np.concatenate([p[key] for p in parts], axis=1)[:, :n] for key in parts[0]}
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -220,4 +213,5 @@ PART_FUNCTIONS = {
     "sweeps": part_sweeps,
     "baselines": part_baselines,
     "saturation": part_saturation,
+    "sensing": part_sensing,
 }
