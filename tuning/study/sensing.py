@@ -110,12 +110,8 @@ def _rms_position(samples: dict) -> np.ndarray:
 
 
 def _row(samples: dict, level, confidence: float) -> dict:
-    """`tuning.mc.outcome` of one point, and the mean over samples of the largest barrier-term torque."""
-    return {
-        "level": level,
-        **_mc.outcome(samples, confidence),
-        "peak_barrier_torque_mean": float(samples["peak_barrier_torque"].max(axis=1).mean()),
-    }
+    """`tuning.mc.outcome` of one point (with the mean over samples of the largest barrier-term torque)."""
+    return {"level": level, **_mc.outcome(samples, confidence)}
 
 
 def _paired(tuned: dict, paper: dict, level) -> dict:
