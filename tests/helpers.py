@@ -12,6 +12,18 @@ import math
 import numpy as np
 
 
+def central_differences(f, v, rel=1e-6):
+    """The central finite differences of a scalar f at the vector v (a jnp array), step rel * max(1, |v_i|)."""
+    import jax.numpy as jnp
+
+    g = np.zeros(v.shape)
+    for i in range(v.size):
+        h = rel * max(1.0, abs(float(v[i])))
+        e = jnp.zeros_like(v).at[i].set(h)
+        g[i] = (float(f(v + e)) - float(f(v - e))) / (2 * h)
+    return g
+
+
 def coefficients(Iv, Iw, m, c, k, L, r, input_matrix="printed"):
     a1 = -3 * c / (3 * Iw + 2 * m * r**2)
     a2 = 2 * m * r**2 / (3 * Iw + 2 * m * r**2)

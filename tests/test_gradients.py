@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import omnijax as oj
+from tests import helpers as H
 
 SETTINGS = oj.SimSettings(T=10.0, dt=0.01)
 GAINS = oj.as_arrays(oj.Gains(), jnp.float64)
@@ -33,21 +34,12 @@ def _unflat(v):
     return oj.Gains(v[0:3], v[3:6], v[6], v[7])
 
 
-def _central_fd(f, v, rel=1e-6):
-    g = np.zeros(v.shape)
-    for i in range(v.size):
-        h = rel * max(1.0, abs(float(v[i])))
-        e = jnp.zeros_like(v).at[i].set(h)
-        g[i] = (float(f(v + e)) - float(f(v - e))) / (2 * h)
-    return g
-
-
 @pytest.mark.slow
 def test_gradient_wrt_every_gain_matches_central_differences():
     f = jax.jit(lambda v: gain_cost(_unflat(v)))
     v = _flat(GAINS)
     grad = np.asarray(jax.grad(f)(v))
-    fd = _central_fd(f, v)
+    fd = H.central_differences(f, v)
     assert np.all(np.abs(grad) > 1e-8), grad  # every gain matters to this cost
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
@@ -112,7 +104,7 @@ def test_gradient_wrt_scenario_and_initial_state_matches_differences():
 
     v = jnp.array([9.4, 0.05, 0.1, 0.02, -0.5, 0.2, 0.1])
     grad = np.asarray(jax.grad(f)(v))
-    fd = _central_fd(jax.jit(f), v)
+    fd = H.central_differences(jax.jit(f), v)
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
 
 

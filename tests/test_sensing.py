@@ -17,6 +17,7 @@ from scipy import stats
 
 import omnijax as oj
 from omnijax import sensing as SN
+from tests import helpers as H
 
 T_C = 0.02  # the control period [s]
 SUB = 2  # plant steps of dt per control period
@@ -265,22 +266,13 @@ def cost(v, sensing):
 grad = jax.grad(cost)
 
 
-def _central(f, v, rel=1e-5):
-    out = np.zeros(v.shape)
-    for i in range(v.size):
-        h = rel * max(1.0, abs(float(v[i])))
-        e = jnp.zeros_like(v).at[i].set(h)
-        out[i] = (float(f(v + e)) - float(f(v - e))) / (2 * h)
-    return out
-
-
 @pytest.mark.parametrize("d", [0, 1], ids=["no-delay", "delay-1"])
 def test_gradient_with_noise_matches_central_differences(d):
     """A fixed seed fixes the noise realisation: the cost is smooth in the gains (no encoder)."""
     sensing = NOISY._replace(delay_periods=d)
     g = np.asarray(grad(V0, sensing))
     assert np.all(np.isfinite(g)) and np.all(np.abs(g) > 1e-7), g  # every gain matters
-    np.testing.assert_allclose(g, _central(lambda v: cost(v, sensing), V0), rtol=1e-5)
+    np.testing.assert_allclose(g, H.central_differences(lambda v: cost(v, sensing), V0, rel=1e-5), rtol=1e-5)
 
 
 def test_forward_mode_agrees_with_reverse_mode_with_noise_on():
