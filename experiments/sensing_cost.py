@@ -1,6 +1,7 @@
-"""What sensing costs a Monte Carlo batch: the sampled rollout of the built-in study's scenario with and
-without `[sensing]` (pose and twist noise, encoders, a delay of one period), N samples at once, timed in
-alternating rounds (`tuning.bench.timing.rounds`, wall and process CPU seconds) in one process.
+"""What sensing costs a Monte Carlo batch: the sampled rollout of the paper's scenario with each sensor
+of `[sensing]` alone (pose noise, twist noise, 1024-count encoders, a delay of one period), all of them,
+and none, N samples at once, timed in alternating rounds (`tuning.bench.timing.rounds`, wall and
+process CPU seconds) in one process.
 
     python experiments/sensing_cost.py [--n 4096] [--T 45] [--out docs/sensing_cost.json]
 """
@@ -18,8 +19,15 @@ import omnijax as oj
 from tuning import io
 from tuning.bench import timing
 
-SENSING = oj.Sensing(pose_noise_std=(0.002, 0.002, 0.005), twist_noise_std=(0.01, 0.01, 0.01), encoder_counts=1024,
-                     delay_periods=1)  # fmt: skip
+POSE, TWIST = (0.002, 0.002, 0.005), (0.01, 0.01, 0.01)
+VARIANTS = {
+    "true state": None,
+    "pose noise": oj.Sensing(pose_noise_std=POSE),
+    "twist noise": oj.Sensing(twist_noise_std=TWIST),
+    "encoders": oj.Sensing(encoder_counts=1024),
+    "delay 1": oj.Sensing(delay_periods=1),
+    "all four": oj.Sensing(pose_noise_std=POSE, twist_noise_std=TWIST, encoder_counts=1024, delay_periods=1),
+}
 
 
 def batch_run(n: int, settings: oj.SimSettings, sensing):
@@ -49,19 +57,22 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     settings = oj.SimSettings(T=args.T, mode="sampled", control_period=0.02, dtype="float32", max_delay_periods=1)
     fns, compile_s = {}, {}
-    for name, sensing in (("true state", None), ("sensing", SENSING)):
+    for name, sensing in VARIANTS.items():
         fns[name] = batch_run(args.n, settings, sensing)
         t0 = time.perf_counter()
         fns[name]()
         compile_s[name] = time.perf_counter() - t0
+    load = timing.load_average()
     best = timing.rounds(fns, args.repeats)
-    ratio = best["sensing"]["best_s"] / best["true state"]["best_s"]
+    base = best["true state"]["best_s"]
+    print(f"N = {args.n}, T = {args.T} s, float32, one device, load average {load[0]} at the start")
+    print("| sensors | wall [s] | CPU [s] | / true state (wall) | first call [s] |\n|---|---|---|---|---|")
     for name, b in best.items():
-        print(f"{name:>10}: {b['best_s']:.3f} s wall, {b['cpu_s']:.3f} s CPU (first call {compile_s[name]:.1f} s)")
-    print(f"sensing / true state: {ratio:.3f}x wall, N = {args.n}, T = {args.T} s, float32, one device")
+        b["ratio"] = b["best_s"] / base
+        print(f"| {name} | {b['best_s']:.3f} | {b['cpu_s']:.3f} | {b['ratio']:.2f} | {compile_s[name]:.1f} |")
     if args.out:
-        io.write_json(args.out, {"n": args.n, "T": args.T, "rows": best, "first_call_s": compile_s, "ratio": ratio,
-                                 "machine": io.machine_info(), "load_average": timing.load_average()})  # fmt: skip
+        meta = {"n": args.n, "T": args.T, "machine": io.machine_info(), "load_average": load}
+        io.write_json(args.out, {**meta, "rows": best, "first_call_s": compile_s})
     return 0
 
 

@@ -49,8 +49,11 @@ def empty_record(init, sensing) -> Record:
     return Record(z3, z3, zero, z3, z3, z3, z3, z3, None if sensing is None else Measured(z3, z3, z3))
 
 
-def _law(controller, scenario, reference, coef_c, settings, period, boundary):
-    """(t, k, y, d_hat, queue) -> ((torque applied, d_hat', tau_h, `Measured` or None), queue)."""
+def _law(controller, scenario, reference, coef_c, settings, period, boundary, save):
+    """(t, k, y, d_hat, queue) -> ((torque applied, d_hat', tau_h, `Measured` or None), queue).
+
+    The `Measured` record only where a trajectory is saved (`save`): carried through every grid
+    point's bookkeeping, it would cost a summary-only batch what its nine values cost to hold."""
     gains, barrier, tmax = controller.gains, controller.barrier, controller.torque_max
     sensing = scenario.sensing
     key = None if sensing is None else _sensing.base_key(sensing)
@@ -68,7 +71,7 @@ def _law(controller, scenario, reference, coef_c, settings, period, boundary):
             coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law
         )
         command = _controller.saturate(tau, tmax)
-        measured = None if sensing is None else Measured(vec3.of(x1), vec3.of(x2), command)
+        measured = Measured(x1, x2, command) if sensing is not None and save else None
         out = boundary(t, (command, d_hat_dot, tau_h, measured))
         if not queue:
             return out, queue
@@ -83,7 +86,7 @@ def rollout(controller, scenario, reference, loop, coef_c, coef_p, grid, setting
     boundary = _fusion.boundaries(settings)
     plant = _plant(coef_p, scenario.disturbance, boundary)
     period = loop.dt * settings.substeps
-    law = _law(controller, scenario, reference, coef_c, settings, period, boundary)
+    law = _law(controller, scenario, reference, coef_c, settings, period, boundary, save)
     gains = controller.gains
 
     def observe(t, y, d_hat, held_law):
@@ -96,7 +99,7 @@ def rollout(controller, scenario, reference, loop, coef_c, coef_p, grid, setting
 
     init = scenario.initial
     y0 = (init.pose, init.twist)
-    held0 = empty_record(init, scenario.sensing)
+    held0 = empty_record(init, scenario.sensing if save else None)
     depth = 0 if scenario.sensing is None else settings.max_delay_periods
     queue0 = (held0.tau,) * depth
     carry0 = (y0, y0, init.d_hat, jnp.zeros((), bool), held0, _records.init_accumulator(held0, loop), queue0)
