@@ -43,7 +43,7 @@ __all__ = [
 
 _SAMPLE_WORDS = 256  # carry, step temporaries, outputs: ~225 float64 words measured, rounded up
 _NOISE_WORDS = 18  # per Fourier term: ~17.7 measured
-_TRAJECTORY_WORDS = 80  # per saved time point: ~40 channels, and the host copy
+_TRAJECTORY_WORDS = 88  # per saved time point: 44 channels (35, and sensing's 9 measured), and the host copy
 _GRADIENT_WORDS = 40  # per step of a checkpointed reverse-mode gradient: 29 measured
 
 
@@ -52,8 +52,9 @@ def _itemsize(settings: SimSettings) -> int:
 
 
 def sample_bytes(settings: SimSettings, noise_terms: int = 0, pwc_intervals: int = 0, dim: int = 0) -> int:
-    """Estimated peak bytes of one sample in a batch that keeps only its `Summary`."""
-    words = _SAMPLE_WORDS + _NOISE_WORDS * noise_terms + 6 * pwc_intervals + 2 * dim
+    """Estimated peak bytes of one sample in a batch that keeps only its `Summary` (with a sensing
+    delay, the queue of `max_delay_periods` torques in the carry, twice)."""
+    words = _SAMPLE_WORDS + _NOISE_WORDS * noise_terms + 6 * pwc_intervals + 2 * dim + 6 * settings.max_delay_periods
     return _itemsize(settings) * words
 
 
