@@ -1,9 +1,7 @@
-"""Tuning under sensing: `omnijax tune` takes a config with `[sensing]`, and its gradients see the
-measured signals (noise, encoders, delay) of each training sample."""
+"""Tuning under sensing: `omnijax tune` takes a config with `[sensing]` and tunes the gains of the robot
+as it will run (the gradients through noise and delay are checked in tests/test_sensing.py)."""
 
-import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from tuning import cli, io
 from tuning.tune import tuner as T
@@ -19,25 +17,15 @@ SENSED = {
 }  # fmt: skip
 
 
-def _without_sensing(d: dict) -> dict:
-    return {k: v for k, v in d.items() if k != "sensing"}
-
-
-@pytest.mark.slow  # three reverse- and forward-mode compilations, about 35 s
-def test_the_tuning_gradient_sees_the_noise_and_agrees_in_both_modes():
-    """The objective and its gradient move when the sensors do (the noise is in the loop, not beside
-    it), and reverse mode equals forward mode with the noise of each sample fixed by its index."""
-    idx = np.arange(4, dtype=np.int32)
-    sensed, clean = T.Tuner.from_dict(SENSED), T.Tuner.from_dict(_without_sensing(SENSED))
-    theta = jnp.asarray(sensed.theta0())
-    v_s, _, g_rev = sensed.value_and_grad(theta, idx, "reverse")
-    _, _, g_fwd = sensed.value_and_grad(theta, idx, "forward")
-    v_c, _, g_c = clean.value_and_grad(theta, idx, "reverse")
-    assert np.isfinite(float(v_s)) and np.all(np.isfinite(np.asarray(g_rev)))
-    np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-9, atol=1e-12)
-    assert float(v_s) != float(v_c) and not np.allclose(g_rev, g_c, rtol=1e-3)
-    # The same samples give the same realisation: the objective is a function of theta alone.
-    assert float(sensed.value_and_grad(theta, idx, "reverse")[0]) == float(v_s)
+def test_the_tuners_rollouts_carry_the_sensors():
+    """What the tuner differentiates is the sensed loop: its problem's scenario has the sensors and its
+    rollouts' settings the delay queue (nothing of [sensing] is dropped on the way)."""
+    tuner = T.Tuner.from_dict(SENSED)
+    sensing = tuner.problem.scenario.sensing
+    assert sensing is not None and float(sensing.delay_periods) == 1.0
+    np.testing.assert_array_equal(np.asarray(sensing.pose_noise_std), SENSED["sensing"]["pose_noise_std"])
+    assert sensing.encoder_counts is None  # not given: no encoder
+    assert tuner.objective.settings.max_delay_periods == 1 and tuner.objective.settings.mode == "sampled"
 
 
 def test_omnijax_tune_runs_a_config_with_sensing(tmp_path):
