@@ -222,6 +222,7 @@ def test_the_noise_of_period_k_is_the_stated_stream_of_the_seed():
     np.testing.assert_allclose(err, u * np.r_[POSE_STD, TWIST_STD], rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.slow  # a batch or a gradient's compilation
 def test_measurement_noise_is_white_with_the_stated_moments(batch):
     seeds = np.arange(BATCH, dtype=np.uint32) * 7919 + 5
     traj, summary = batch(oj.Controller(), _sensings(POSE_STD, TWIST_STD, seeds))
@@ -266,6 +267,7 @@ def cost(v, sensing):
 grad = jax.grad(cost)
 
 
+@pytest.mark.slow  # a batch or a gradient's compilation
 @pytest.mark.parametrize("d", [0, 1], ids=["no-delay", "delay-1"])
 def test_gradient_with_noise_matches_central_differences(d):
     """A fixed seed fixes the noise realisation: the cost is smooth in the gains (no encoder)."""
@@ -275,12 +277,14 @@ def test_gradient_with_noise_matches_central_differences(d):
     np.testing.assert_allclose(g, H.central_differences(lambda v: cost(v, sensing), V0, rel=1e-5), rtol=1e-5)
 
 
+@pytest.mark.slow  # a batch or a gradient's compilation
 def test_forward_mode_agrees_with_reverse_mode_with_noise_on():
     rev = np.asarray(grad(V0, NOISY))
     fwd = [float(jax.jvp(lambda v: cost(v, NOISY), (V0,), (e,))[1]) for e in jnp.eye(V0.size)]
     np.testing.assert_allclose(fwd, rev, rtol=1e-10, atol=1e-16)
 
 
+@pytest.mark.slow  # a batch or a gradient's compilation
 def test_gradient_through_encoders_is_finite_straight_through():
     """With an encoder the loop is piecewise constant in the gains (its counts are rounded), so
     finite differences of it measure jumps, not a derivative: the straight-through gradient (the
@@ -293,6 +297,7 @@ def test_gradient_through_encoders_is_finite_straight_through():
 # 6. Noise near a barrier: violations are counted, nothing non-finite escapes.
 
 
+@pytest.mark.slow  # a batch or a gradient's compilation
 def test_noise_across_the_barrier_is_a_counted_violation_and_nothing_non_finite_escapes(batch):
     """Pose noise of 0.05 on every axis, with the initial error 0.1 inside the barrier, makes some
     samples violate; the noiseless samples beside them in the batch do not, and every sample's

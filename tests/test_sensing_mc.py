@@ -91,6 +91,7 @@ def test_the_config_samples_the_noise_std_and_gives_each_sample_its_own_seed(mc,
     assert np.all((x[:, 2] >= 0.0) & (x[:, 2] <= 0.03)) and np.ptp(x[:, 2]) > 0.001
 
 
+@pytest.mark.slow  # Monte Carlo evaluators on one and two devices
 def test_per_sample_summaries_do_not_depend_on_chunk_size_or_device_count(three, eight):
     """Chunks of 3 on two devices (each padded to 4) against one chunk of 8 on one device: the same
     draws, noise seeds and flags, and the same floats but for the last bits, which XLA's
@@ -103,6 +104,7 @@ def test_per_sample_summaries_do_not_depend_on_chunk_size_or_device_count(three,
         np.testing.assert_array_equal(three[k], eight[k], err_msg=k)
 
 
+@pytest.mark.slow  # Monte Carlo evaluators on one and two devices
 def test_trajectories_do_not_depend_on_the_device_count(mc, three, trajectories):
     one = M.Evaluator(mc, devices=jax.devices()[:1]).trajectories(IDX)
     for (path, a), b in zip(jtu.tree_leaves_with_path(trajectories), jtu.tree_leaves(one)):
@@ -114,6 +116,7 @@ def test_trajectories_do_not_depend_on_the_device_count(mc, three, trajectories)
     np.testing.assert_allclose(np.abs(trajectories.z1[:, -1]), three["final_error"][IDX], rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow  # Monte Carlo evaluators on one and two devices
 def test_another_sampling_seed_is_another_realisation(trajectories):
     other = M.Evaluator(M.from_dict(_config(seed=1))).trajectories(IDX)
     err = trajectories.measured.pose - trajectories.pose
@@ -121,6 +124,7 @@ def test_another_sampling_seed_is_another_realisation(trajectories):
     assert apart.max() > 0.02 and apart.mean() > 0.5 * np.abs(err).mean(), (apart.max(), apart.mean())
 
 
+@pytest.mark.slow  # Monte Carlo evaluators on one and two devices
 def test_an_exported_sample_reproduces_its_trajectory(mc, three, trajectories):
     """The sample's config (`tuning.mc.scenarios.sample_config`, written as TOML as `omnijax
     export-sample` writes it) run by `omnijax.from_dict(...).simulate()`: its sensing seed is the

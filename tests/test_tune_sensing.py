@@ -2,6 +2,7 @@
 as it will run (the gradients through noise and delay are checked in tests/test_sensing.py)."""
 
 import numpy as np
+import pytest
 
 from tuning import cli, io
 from tuning.tune import tuner as T
@@ -28,6 +29,7 @@ def test_the_tuners_rollouts_carry_the_sensors():
     assert tuner.objective.settings.max_delay_periods == 1 and tuner.objective.settings.mode == "sampled"
 
 
+@pytest.mark.slow  # a tuning run, about 20 s
 def test_omnijax_tune_runs_a_config_with_sensing(tmp_path):
     cfg = tmp_path / "sensed.toml"
     io.write_toml(cfg, SENSED)
