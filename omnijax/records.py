@@ -143,6 +143,15 @@ def all_finite(tree) -> jnp.ndarray:
     return jnp.isfinite(functools.reduce(jnp.add, zeros))
 
 
+def empty(init, measured: bool = False) -> Record:
+    """An all-zero record shaped like one sample's (with a `Measured` where `measured`), the `held`
+    value before the first record (it is recorded only if the initial state itself were non-finite,
+    which validation excludes). `init`: the sample's `InitialState`."""
+    zero = jnp.zeros_like(init.d_hat)
+    z3 = Vec3(zero, zero, zero)
+    return Record(z3, z3, zero, z3, z3, z3, z3, z3, Measured(z3, z3, z3) if measured else None)
+
+
 def init_accumulator(obs: Record, loop: Grid) -> Accumulator:
     false, t_end = jnp.zeros((), bool), loop.T
     big = jnp.full((_MARGINS,), jnp.inf, obs.z1.x.dtype)

@@ -86,7 +86,7 @@ def _rollout_continuous(controller, scenario, reference, loop, coef_c, coef_p, g
     step = _integrators.make(settings.integrator, lambda t, y: field(t, y)[0])
     init = scenario.initial
     y0 = _State(init.pose, init.twist, init.d_hat)
-    held0 = _sampled.empty_record(init, None)
+    held0 = _records.empty(init)
     carry0 = (y0, y0, jnp.zeros((), bool), held0, _records.init_accumulator(held0, loop))
 
     def body(carry, t):

@@ -24,9 +24,8 @@ from omnijax import trig as _trig
 from omnijax import vec3
 from omnijax.records import Record
 from omnijax.sensing import Measured
-from omnijax.vec3 import Vec3
 
-__all__ = ["empty_record", "rollout"]
+__all__ = ["rollout"]
 
 
 def _plant(coef_p, disturbance, boundary):
@@ -39,14 +38,6 @@ def _plant(coef_p, disturbance, boundary):
         return boundary(t, (_robot.body_to_world(x2, cos_t, sin_t), dx2))
 
     return field
-
-
-def empty_record(init, sensing) -> Record:
-    """An all-zero record shaped like one sample's, the `held` value before the first record (it
-    is recorded only if the initial state itself were non-finite, which validation excludes)."""
-    zero = jnp.zeros_like(init.d_hat)
-    z3 = Vec3(zero, zero, zero)
-    return Record(z3, z3, zero, z3, z3, z3, z3, z3, None if sensing is None else Measured(z3, z3, z3))
 
 
 def _law(controller, scenario, reference, coef_c, settings, period, boundary, save):
@@ -99,7 +90,7 @@ def rollout(controller, scenario, reference, loop, coef_c, coef_p, grid, setting
 
     init = scenario.initial
     y0 = (init.pose, init.twist)
-    held0 = empty_record(init, scenario.sensing if save else None)
+    held0 = _records.empty(init, measured=scenario.sensing is not None and save)
     depth = 0 if scenario.sensing is None else settings.max_delay_periods
     queue0 = (held0.tau,) * depth
     carry0 = (y0, y0, init.d_hat, jnp.zeros((), bool), held0, _records.init_accumulator(held0, loop), queue0)

@@ -91,5 +91,5 @@ def rollout(
     c = problem.controller if controller is None else controller
     sc = scenario(problem, space, x, noise_seed, pwc, pwc_interval)
     if sensing is not None:
-        sc = sc._replace(sensing=sensing._replace(seed=jnp.asarray(noise_seed).astype(jnp.uint32)))
+        sc = sc._replace(sensing=_scenarios.with_seed(sensing, noise_seed))
     return omnijax.simulate(c, sc, problem.reference, problem.bounds, settings, save, running_cost)

@@ -297,13 +297,19 @@ def scenario_of(space: ScenarioSpace, base: Scenario, x, noise_seed) -> Scenario
         tables["disturbance"].update(noise_amp=amp, noise_freq=freq, noise_phase=phase)
     sensing = None
     if base.sensing is not None:
-        sensing = type(base.sensing)(**{**tables["sensing"], "seed": jnp.asarray(noise_seed).astype(jnp.uint32)})
+        sensing = with_seed(type(base.sensing)(**tables["sensing"]), noise_seed)
     return Scenario(
         plant=type(base.plant)(**tables["plant"]),
         disturbance=type(base.disturbance)(**tables["disturbance"]),
         initial=type(base.initial)(**tables["initial"]),
         sensing=sensing,
     )
+
+
+def with_seed(sensing, noise_seed):
+    """`sensing` with the sample's noise seed as its own (uint32): a sample's measurement noise comes
+    from the seed that also draws its disturbance noise, in a stream of its own."""
+    return sensing._replace(seed=jnp.asarray(noise_seed).astype(jnp.uint32))
 
 
 def sample_config(resolved: dict, space: ScenarioSpace, x, noise_seed) -> dict:
