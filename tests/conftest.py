@@ -4,21 +4,29 @@ sharded path runs on more than one device (tests on float32 or on one device say
 Strict dtype promotion makes an implicit mix of dtypes (a float32 array meeting a float64 one, an
 int array meeting a float one) an error instead of a silent upcast: the float32 runs must stay
 float32 all the way through.
+
+One persistent compilation cache serves the whole session, in a temporary folder removed at the
+end: the suite is compile-bound, and each module's programs are dropped after it (below), so a
+later module that compiles the same program reads it back instead of compiling it again. The
+commands the tests run in this process, and the processes they start, use the same folder
+(`OMNIJAX_COMPILE_CACHE`), never the user's ~/.cache. The tests of the cache itself
+(`tests/test_compile_cache.py`) and of recompilation give their processes folders of their own and
+count their own compilations.
 """
 
 import os
+import shutil
+import tempfile
 
 import pytest
 
-# The command line's persistent compilation cache (`tuning.compile_cache`) stays off for the commands
-# the tests run in this process: they must not write into the user's ~/.cache. The tests of the
-# cache give their processes a folder of their own.
-os.environ.setdefault("OMNIJAX_COMPILE_CACHE", "off")
+SESSION_CACHE = tempfile.mkdtemp(prefix="omnijax-test-compile-cache-")
+os.environ["OMNIJAX_COMPILE_CACHE"] = SESSION_CACHE
 
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
-from omnijax import fusion  # after XLA_FLAGS: it adds to them
+from omnijax import fusion  # noqa: E402 - after XLA_FLAGS: it adds to them
 
 fusion.enable_multi_output_fusion()  # the command line's XLA options: the suite tests its programs
 
@@ -28,12 +36,21 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
+from tuning import compile_cache  # noqa: E402 - after the flags
+
+compile_cache.configure(SESSION_CACHE)  # every program, however fast it compiled
+
+
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(SESSION_CACHE, ignore_errors=True)
+
 
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     """Drop every compiled program after each test module. Each XLA:CPU executable holds memory
     mappings; the suite compiles hundreds of programs, and kept alive by the jit caches they
     exceeded the kernel's limit on mappings per process (vm.max_map_count, 65530) and crashed the
-    run in XLA's compiler (a segmentation fault) two thirds of the way through."""
+    run in XLA's compiler (a segmentation fault) two thirds of the way through. The session's
+    persistent cache gives them back without compiling them again."""
     yield
     jax.clear_caches()

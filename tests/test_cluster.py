@@ -98,6 +98,7 @@ def _without_timing(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k != "timing"}
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_single_process_monte_carlo_and_write_it_once(tmp_path):
     config = _config(tmp_path, MC)
     r = _launch("mc", "--config", str(config), "--out", str(tmp_path / "two"))
@@ -181,6 +182,7 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{folder}: {k}")
 
 
+@pytest.mark.slow
 def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_path):
     """Also: --cluster where JAX detects no cluster is refused, naming the option."""
     config = _config(tmp_path, MC)
@@ -278,6 +280,7 @@ def test_cluster_detects_slurm_and_the_command_line_wins(tmp_path):
     assert _without_timing(io.read_json(tmp_path / "one" / "summary.json")) == _without_timing(two)
 
 
+@pytest.mark.slow
 def test_a_folder_in_use_ends_every_process_of_the_run(tmp_path):
     """Process 0 is refused the lock; process 1 follows its verdict instead of waiting for it."""
     from tuning import lock

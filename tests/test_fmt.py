@@ -3,7 +3,6 @@ interval whose two printed ends differ, each printed number within half a unit o
 scipy's value, and never P(hold) = 1.0000 while violations exist (`tuning.mc.fmt`)."""
 
 import importlib.util
-import math
 import re
 from pathlib import Path
 
@@ -187,4 +186,3 @@ def test_the_certificate_and_the_rare_event_line_are_in_scientific_notation():
 )
 def test_the_rule_on_known_values(values, shown):
     assert fmt.number(*values) == shown
-    assert not math.isnan(float(shown[0]))

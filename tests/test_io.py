@@ -17,6 +17,7 @@ from omnijax.schema import ConfigError
 from tuning import io, optim
 
 
+@pytest.mark.slow
 def test_a_write_killed_before_the_rename_leaves_the_old_file_intact(tmp_path):
     target = tmp_path / "summary.json"
     io.write_json(target, {"n": 1})

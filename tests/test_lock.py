@@ -38,6 +38,7 @@ def _kill(p):
     p.stdout.close()
 
 
+@pytest.mark.slow
 def test_a_second_process_is_refused_and_a_killed_holders_lock_is_taken_over(tmp_path, capsys):
     p = _holder(tmp_path)
     try:

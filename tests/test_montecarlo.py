@@ -1,11 +1,6 @@
 """Monte Carlo: distributions, draws independent of chunking and devices, resume, brute force."""
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import jax
 import numpy as np
@@ -179,44 +174,6 @@ def test_each_sample_re_simulates_alone_and_the_estimate_matches_single_rollouts
     assert abs(p_brute - p_mc) < 4 * np.sqrt(pooled * (1 - pooled) * 2 / n)
     ci = S.proportion(int(n - np.sum(violated)), n, 0.999)["clopper_pearson"]
     assert ci[0] <= p_mc <= ci[1]
-
-
-@pytest.mark.slow
-def test_killed_run_resumes_to_identical_results(tmp_path):
-    cfg = tmp_path / "mc.toml"
-    cfg.write_text(
-        """
-[disturbance]
-bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
-[sim]
-T = 1.0
-[sampling]
-n = 96
-chunk_size = 8
-trajectories = 0
-"""
-    )
-    cmd = [sys.executable, "-m", "tuning.cli", "mc", "--config", str(cfg), "--quiet", "--no-plots"]
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    full = tmp_path / "full"
-    subprocess.run(cmd + ["--out", str(full)], check=True, env=env, capture_output=True)
-    killed = tmp_path / "killed"
-    proc = subprocess.Popen(cmd + ["--out", str(killed)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list((killed / "chunks").glob("chunk_*.npz"))) < 2:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    done = len(list((killed / "chunks").glob("chunk_*.npz")))
-    assert 2 <= done < 12, done  # killed part-way
-    assert not (killed / "summary.json").exists()
-    subprocess.run(cmd + ["--out", str(killed)], check=True, env=env, capture_output=True)
-    a, b = H.load_npz(full / "samples.npz"), H.load_npz(killed / "samples.npz")
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    sa = json.loads((full / "summary.json").read_text())["satisfaction"]
-    assert sa == json.loads((killed / "summary.json").read_text())["satisfaction"]
 
 
 @pytest.mark.slow

@@ -15,9 +15,9 @@ def test_clopper_pearson_covers_at_least_nominally(p, n):
     # Empirical coverage over 4000 repetitions of n Bernoulli(p) trials, at 95 %.
     rng = np.random.default_rng(1234)
     counts = rng.binomial(n, p, size=4000)
-    cache = {k: S.proportion(k, n, 0.95) for k in np.unique(counts)}
-    covered = np.array([cache[k]["clopper_pearson"][0] <= p <= cache[k]["clopper_pearson"][1] for k in counts])
-    lower = np.array([cache[k]["clopper_pearson_lower"] <= p for k in counts])
+    bounds = [S.proportion(k, n, 0.95) for k in range(n + 1)]  # every count's interval, computed once
+    covered = np.array([bounds[k]["clopper_pearson"][0] <= p <= bounds[k]["clopper_pearson"][1] for k in counts])
+    lower = np.array([bounds[k]["clopper_pearson_lower"] <= p for k in counts])
     mc_err = 3 * math.sqrt(0.95 * 0.05 / len(counts))
     assert covered.mean() >= 0.95 - mc_err
     assert lower.mean() >= 0.95 - mc_err
@@ -25,7 +25,7 @@ def test_clopper_pearson_covers_at_least_nominally(p, n):
     exact = sum(
         stats.binom.pmf(k, n, p)
         for k in range(n + 1)
-        if S.proportion(k, n, 0.95)["clopper_pearson"][0] <= p <= S.proportion(k, n, 0.95)["clopper_pearson"][1]
+        if bounds[k]["clopper_pearson"][0] <= p <= bounds[k]["clopper_pearson"][1]
     )
     assert exact >= 0.95 - 1e-12
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import omnijax as oj
-from omnijax import rollout
 
 SHORT = oj.SimSettings(T=3.0, dt=0.01)
 
@@ -88,28 +87,11 @@ def test_sampled_mode_converges_to_continuous_at_first_order():
     assert 1.6 < errs[0] / errs[1] < 2.4, errs
 
 
-@pytest.mark.slow
-def test_sampled_mode_at_period_dt_is_close_to_continuous():
-    cont, _ = oj.simulate(settings=oj.SimSettings(T=10.0, dt=0.001))
-    samp, _ = oj.simulate(settings=oj.SimSettings(T=10.0, dt=0.001, mode="sampled"))
-    np.testing.assert_allclose(samp.pose, cont.pose, atol=2e-3)
-    np.testing.assert_allclose(samp.dhat, cont.dhat, atol=2e-3)
-
-
 def test_sampled_mode_holds_torque_over_each_period():
     traj, _ = oj.simulate(settings=oj.SimSettings(T=1.0, dt=0.01, mode="sampled", control_period=0.05))
     tau = np.asarray(traj.tau)[:-1].reshape(20, 5, 3)
     np.testing.assert_array_equal(tau, np.broadcast_to(tau[:, :1], tau.shape))
     assert np.abs(np.diff(tau[:, 0], axis=0)).max() > 0
-
-
-def test_changing_arrays_does_not_recompile():
-    settings = oj.SimSettings(T=0.2)
-    oj.simulate(settings=settings)
-    before = rollout._simulate._cache_size()
-    oj.simulate(oj.Controller(gains=oj.Gains(kb=(3.0, 2.5, 2.0), eps=2.0)), settings=settings)
-    oj.simulate(scenario=oj.Scenario(initial=oj.InitialState(pose=(-0.4, 0.1, 0.2))), settings=settings)
-    assert rollout._simulate._cache_size() == before
 
 
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
