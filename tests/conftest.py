@@ -45,12 +45,28 @@ def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(SESSION_CACHE, ignore_errors=True)
 
 
+MAPPINGS_BEFORE_CLEARING = 30_000  # of the kernel's 65,530 per process (vm.max_map_count)
+
+
+def _mappings() -> int:
+    """The memory mappings this process holds (Linux); where that cannot be read, a count that
+    clears the caches after every module."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return MAPPINGS_BEFORE_CLEARING + 1
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """Drop every compiled program after each test module. Each XLA:CPU executable holds memory
-    mappings; the suite compiles hundreds of programs, and kept alive by the jit caches they
-    exceeded the kernel's limit on mappings per process (vm.max_map_count, 65530) and crashed the
-    run in XLA's compiler (a segmentation fault) two thirds of the way through. The session's
-    persistent cache gives them back without compiling them again."""
+    """Drop every compiled program after a test module once the process holds more than
+    MAPPINGS_BEFORE_CLEARING memory mappings. Each XLA:CPU executable holds mappings; the suite
+    compiles hundreds of programs, and kept alive by the jit caches they exceeded the kernel's
+    limit on mappings per process (vm.max_map_count, 65530) and crashed the run in XLA's compiler
+    (a segmentation fault) two thirds of the way through. Below the threshold the programs stay
+    compiled, so that the next module that calls the same function neither traces nor compiles it
+    again; past it, the session's persistent cache gives them back without compiling them again."""
     yield
-    jax.clear_caches()
+    if _mappings() > MAPPINGS_BEFORE_CLEARING:
+        jax.clear_caches()

@@ -293,6 +293,7 @@ def test_a_folder_in_use_ends_every_process_of_the_run(tmp_path):
     assert "another process of this run could not take the folder" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_process_that_is_not_the_writer_writes_nothing(tmp_path, monkeypatch):
     """What every process but the first does with a run's files: nothing (no file, no temporary),
     and the run still ends with its result (it never reads back what it would have written)."""

@@ -40,6 +40,7 @@ def _same_run(result, reference, out, ref_out):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+@pytest.mark.slow
 def test_a_monte_carlo_run_killed_between_any_two_writes_resumes_to_the_same_result(tmp_path, monkeypatch):
     mc = _small()
     folders = []
@@ -61,6 +62,7 @@ def test_a_monte_carlo_run_killed_between_any_two_writes_resumes_to_the_same_res
     assert not list(tmp_path.rglob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_damaged_and_foreign_chunks_are_recomputed_with_a_note(tmp_path, capsys):
     reference = M.evaluate(_small(), tmp_path / "ref", progress=False)
     out = tmp_path / "run"
@@ -90,6 +92,7 @@ def test_a_chunk_size_above_n_evaluates_n_samples():
     assert "6 samples in 1 chunk of 6" in memory.check_chunk(mc)
 
 
+@pytest.mark.slow
 def test_sample_indices_near_the_int32_limit_are_the_ones_asked_for():
     ev = M.Evaluator(_small(), jax.devices())
     start = MAX_SAMPLES - 2  # three samples: the last is index 2^31 - 1, and padding must not wrap
@@ -122,6 +125,7 @@ def test_a_full_disk_exits_2_naming_the_file_and_leaves_no_temporary(tmp_path, m
     assert not list(tmp_path.rglob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_130_with_one_line_and_the_same_command_resumes(tmp_path, monkeypatch, capsys):
     argv = ["mc", "--config", _config_file(tmp_path), "--quiet", "--no-plots"]
     out = tmp_path / "o"

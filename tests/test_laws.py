@@ -25,7 +25,10 @@ def _numpy_reference(law):
     return sol.y.T
 
 
-@pytest.mark.parametrize("law", oj.controller.LAWS)
+# The fast subset keeps the paper's law; each other law compiles its own programs.
+@pytest.mark.parametrize(
+    "law", [law if law == "blf" else pytest.param(law, marks=pytest.mark.slow) for law in oj.controller.LAWS]
+)
 def test_each_law_matches_the_numpy_statement(law):
     traj, summary = oj.simulate(scenario=SCENARIO, settings=oj.SimSettings(T=T, dt=DT, law=law))
     ref = _numpy_reference(law)
@@ -34,6 +37,7 @@ def test_each_law_matches_the_numpy_statement(law):
     np.testing.assert_allclose(got, ref, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_the_laws_differ_and_no_adaptation_keeps_d_hat_at_zero():
     out = {
         law: oj.simulate(scenario=SCENARIO, settings=oj.SimSettings(T=T, dt=DT, law=law))[0]

@@ -30,6 +30,7 @@ BASE = {"initial": {"pose": [{"uniform": [-0.5, 0.5]}, -0.2, 0.1]}, "sim": {"T":
     ],
     ids=["float64", "float32 with noise and a waveform"],
 )
+@pytest.mark.slow
 def test_the_estimate_is_above_the_compiled_programs_memory(extra):
     mc = M.from_dict({**BASE, **extra, "sampling": {"n": 512, "chunk_size": 512}})
     ev = E.Evaluator(mc, jax.devices()[:1])

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from omnijax import config as C
 from tests import helpers as H
@@ -10,6 +11,7 @@ from tests import helpers as H
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_paper_scenario_keeps_every_error_inside_its_barrier_and_settles_to_millimetres():
     cfg = C.load(ROOT / "experiments" / "configs" / "paper.toml")
     traj, s = cfg.simulate()
@@ -22,6 +24,7 @@ def test_paper_scenario_keeps_every_error_inside_its_barrier_and_settles_to_mill
     assert np.asarray(traj.dhat)[-1] < 0.01
 
 
+@pytest.mark.slow
 def test_recorded_torque_is_the_independent_control_law_at_the_recorded_state():
     # At every grid point the torque recorded by the rollout must be eq. (12) of the independent NumPy
     # statement (tests/helpers.py) evaluated at the recorded state and time (no violation here, so no

@@ -97,6 +97,7 @@ def test_observed_order(integrator, order):
     assert abs(slope - order) <= 0.5, (slope, errs)
 
 
+@pytest.mark.slow
 def test_numpy_helper_is_the_same_loop_on_a_short_grid():
     # A cheap guard that the NumPy statement and the JAX rollout step the same way (RK4, dt = 0.01).
     f = H.numpy_closed_loop(H.PAPER_ROBOT, H.PAPER_ROBOT, H.PAPER_GAINS, H.PAPER_BARRIER, H.paper_disturbance)

@@ -59,10 +59,19 @@ def _unequal(a, b) -> dict[str, object]:
 ZERO = dict(pose_noise_std=0.0, twist_noise_std=(0.0, 0.0, 0.0), encoder_counts=np.inf)  # present, all zero
 
 
-@pytest.mark.parametrize("sensors", [{}, ZERO], ids=["no-sensors", "zero-valued-sensors"])
+SLOW = pytest.mark.slow
+
+
+# The fast subset keeps one case, zero-valued sensors in f64; each other case compiles programs of its own.
+@pytest.mark.parametrize("sensors", [pytest.param({}, marks=SLOW), ZERO], ids=["no-sensors", "zero-valued-sensors"])
 @pytest.mark.parametrize(
     "dtype, max_delay, seed",
-    [("float64", 0, 0), ("float64", 0, 123456789), ("float64", 3, 0), ("float32", 0, 0)],
+    [
+        ("float64", 0, 0),
+        pytest.param("float64", 0, 123456789, marks=SLOW),
+        pytest.param("float64", 3, 0, marks=SLOW),
+        pytest.param("float32", 0, 0, marks=SLOW),
+    ],
     ids=["f64", "f64-seed", "f64-queue-of-3", "f32"],
 )
 def test_zero_sensing_is_bitwise_the_sampled_mode_without_sensing(dtype, max_delay, seed, sensors):
@@ -156,8 +165,8 @@ def test_quantise_rounds_forward_and_passes_the_gradient_straight_through():
 OFF_MODEL = oj.RobotParams(L=0.19, r=0.026)
 
 
-@pytest.mark.parametrize("plant", [MODEL, OFF_MODEL], ids=["plant=model", "plant-off-model"])
-@pytest.mark.parametrize("counts", [256, 4096])
+@pytest.mark.parametrize("plant", [pytest.param(MODEL, marks=SLOW), OFF_MODEL], ids=["plant=model", "plant-off-model"])
+@pytest.mark.parametrize("counts", [pytest.param(256, marks=SLOW), 4096])
 def test_encoder_reads_integer_counts_of_the_plants_wheels_through_the_model(counts, plant):
     traj, summary = run(oj.Sensing(encoder_counts=counts), plant=plant)
     assert not bool(summary.violated)

@@ -82,6 +82,7 @@ def _same(a, b, what):
         np.testing.assert_array_equal(a, b, err_msg=what)
 
 
+@pytest.mark.slow
 def test_the_config_samples_the_noise_std_and_gives_each_sample_its_own_seed(mc, three):
     assert mc.space.names == ["disturbance.bias[0]", "sensing.pose_noise_std[0]", "sensing.twist_noise_std[1]"]
     assert mc.cfg.settings.max_delay_periods == 1

@@ -15,7 +15,9 @@ def test_clopper_pearson_covers_at_least_nominally(p, n):
     # Empirical coverage over 4000 repetitions of n Bernoulli(p) trials, at 95 %.
     rng = np.random.default_rng(1234)
     counts = rng.binomial(n, p, size=4000)
-    bounds = [S.proportion(k, n, 0.95) for k in range(n + 1)]  # every count's interval, computed once
+    # Every count with a probability above 1e-15 (the rest add < n 1e-15 to the exact coverage), once.
+    ks = [k for k in range(n + 1) if stats.binom.pmf(k, n, p) > 1e-15 or k in set(counts.tolist())]
+    bounds = {k: S.proportion(k, n, 0.95) for k in ks}
     covered = np.array([bounds[k]["clopper_pearson"][0] <= p <= bounds[k]["clopper_pearson"][1] for k in counts])
     lower = np.array([bounds[k]["clopper_pearson_lower"] <= p for k in counts])
     mc_err = 3 * math.sqrt(0.95 * 0.05 / len(counts))
@@ -23,9 +25,7 @@ def test_clopper_pearson_covers_at_least_nominally(p, n):
     assert lower.mean() >= 0.95 - mc_err
     # Exact coverage (a sum over every count) is >= nominal for Clopper-Pearson, by construction.
     exact = sum(
-        stats.binom.pmf(k, n, p)
-        for k in range(n + 1)
-        if bounds[k]["clopper_pearson"][0] <= p <= bounds[k]["clopper_pearson"][1]
+        stats.binom.pmf(k, n, p) for k in ks if bounds[k]["clopper_pearson"][0] <= p <= bounds[k]["clopper_pearson"][1]
     )
     assert exact >= 0.95 - 1e-12
 

@@ -31,6 +31,7 @@ def _compare(new, old, path=""):
 
 
 @pytest.mark.slow
+@pytest.mark.artifacts
 def test_the_fast_parts_of_the_committed_study_reproduce(tmp_path):
     out = tmp_path / "study"
     assert cli.main(["study", "--out", str(out), "--only", "paper", "sweeps", "saturation", "--quiet"]) == 0

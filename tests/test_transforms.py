@@ -94,7 +94,7 @@ def test_sampled_mode_holds_torque_over_each_period():
     assert np.abs(np.diff(tau[:, 0], axis=0)).max() > 0
 
 
-@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+@pytest.mark.parametrize("mode", ["continuous", pytest.param("sampled", marks=pytest.mark.slow)])
 def test_torque_limit_is_respected(mode):
     limit = 1.0
     traj, s = oj.simulate(
