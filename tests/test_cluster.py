@@ -5,14 +5,12 @@ the uninterrupted result; a coordinator that cannot be reached is named within t
 Each test starts real processes (`python -m tuning launch --local 2 -- ...`), each holding one CPU
 device, with a bounded time; every process started is ended by the test."""
 
-import atexit
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -64,17 +62,14 @@ validations = 2
 """  # every set of 4 samples: one compiled shape per entry point
 
 
-_CACHE = tempfile.mkdtemp(prefix="omnijax_test_cluster_cache_")
-atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
-
-
 def _env() -> dict:
     """The children's environment: the suite's forced host devices removed (--cpu-devices decides),
-    and one persistent compilation cache for every process these tests start (the same programs
-    are compiled by every launch; the cache is JAX's, keyed by program and devices)."""
+    and the session's persistent compilation cache (tests/conftest.py) for every process these
+    tests start (the same programs are compiled by every launch; the cache is JAX's, keyed by
+    program and devices)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
-    env["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    env["JAX_COMPILATION_CACHE_DIR"] = os.environ["OMNIJAX_COMPILE_CACHE"]
     return env
 
 
