@@ -28,10 +28,11 @@ import math
 import numpy as np
 from scipy import stats
 
-from tuning.mc.config import MonteCarlo
+from tuning.mc.config import MonteCarlo, Rare
 from tuning.mc.evaluator import Evaluator
 
 FAILED_SCORE = -1.0e3  # a numerical failure counts as a deep violation
+_DEFAULT = Rare()  # the `[rare]` table's defaults are `estimate`'s
 
 
 def _scores(summary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -73,11 +74,11 @@ def cross_entropy(mc: MonteCarlo, evaluator: Evaluator | None = None, **options)
 def estimate(
     evaluate,
     dim: int,
-    n_per_level: int = 1000,
-    rho: float = 0.1,
-    max_levels: int = 12,
-    n_final: int = 2000,
-    seed: int = 1,
+    n_per_level: int = _DEFAULT.n_per_level,
+    rho: float = _DEFAULT.rho,
+    max_levels: int = _DEFAULT.max_levels,
+    n_final: int = _DEFAULT.n_final,
+    seed: int = _DEFAULT.seed,
     confidence: float = 0.95,
     adapt_sigma: bool = False,
     sigma_min: float = 0.3,

@@ -7,6 +7,7 @@ import math
 from tuning.mc import fmt
 from tuning.study import sensing_report
 from tuning.study.config import LAW_LABELS
+from tuning.tune import methods as _methods
 from tuning.tune.report import comparison_table
 
 _P_HEAD = "| violations / n | P(violation) [95 % Clopper-Pearson] |"
@@ -27,9 +28,6 @@ def _cert(c: dict) -> str:
 
 def _tmax(t) -> str:
     return "none" if t == "inf" or (isinstance(t, float) and math.isinf(t)) else f"{float(t):g} N m"
-
-
-_METHOD_NAMES = {"lbfgs": "L-BFGS", "adam": "Adam", "cma": "CMA-ES", "random": "random search"}
 
 
 def _baseline_label(law: str) -> str:
@@ -58,7 +56,7 @@ def _headline_rows(results: dict) -> list:
     if "tune" in results and "test" in results["tune"]:
         test = results["tune"]["test"]
         method = results["tune"].get("method", "adam")
-        names = {"initial": "BLF, paper's gains", "tuned": f"BLF, tuned gains ({_METHOD_NAMES.get(method, method)})"}
+        names = {"initial": "BLF, paper's gains", "tuned": f"BLF, tuned gains ({_methods.NAMES.get(method, method)})"}
         names["cma"] = "BLF, tuned gains (CMA-ES)"
         rows += [(names[label], "fresh test samples", test[label]) for label in test if label in names]
     if "baselines" in results:
@@ -204,7 +202,7 @@ def _tune(results: dict) -> list:
     out += [
         "## 3. Tuning from the paper's gains, certified on fresh samples",
         "",
-        f"The default method ({_METHOD_NAMES[r['method']]}) and CMA-ES on the same problem (see `configs/study_tune.toml`): "
+        f"The default method ({_methods.NAMES[r['method']]}) and CMA-ES on the same problem (see `configs/study_tune.toml`): "
         f"the same parameterisation (log-gains, k_a below {', '.join(f'{v:.4g}' for v in r['ka_limits'])}, the largest "
         "gains that keep every start of the initial-pose box inside the barriers), the same budget of training "
         "rollouts (a value-and-gradient of one scenario counted as "
@@ -217,7 +215,7 @@ def _tune(results: dict) -> list:
     ]
     for m, run in runs.items():
         out.append(
-            f"| {_METHOD_NAMES[m]} | {run['iterations']} | {run['rollouts']:.0f} | {run['rollouts_measured']:.0f} "
+            f"| {_methods.NAMES[m]} | {run['iterations']} | {run['rollouts']:.0f} | {run['rollouts_measured']:.0f} "
             f"| {run.get('tuner_wall_s', run['wall_s']):.1f} | {run['initial_validation_cost']:.5g} -> {run['best_validation_cost']:.5g} |"
         )
     out += ["", "![validation cost against rollouts](tune/validation.png)", ""]
@@ -229,7 +227,7 @@ def _tune(results: dict) -> list:
         for k in test["initial"]["gains"]:
             out.append(f"| {k} | " + " | ".join(f"{test[label]['gains'][k]:.4g}" for label in labels) + " |")
         out.append("")
-        shown = {"tuned": f"the tuned ({_METHOD_NAMES[r['method']]})", "cma": "CMA-ES's"}
+        shown = {"tuned": f"the tuned ({_methods.NAMES[r['method']]})", "cma": "CMA-ES's"}
         for label in labels[1:]:
             d, name = test[label]["test_cost_minus_initial"], shown.get(label, label)
             out.append(

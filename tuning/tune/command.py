@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from tuning.tune.methods import METHODS
+
 
 def add_parser(sub) -> None:
     t = sub.add_parser("tune", help="tune the gains through the simulator (L-BFGS by default; Adam, CMA-ES, random)")
     t.add_argument("--config", required=True, help="a Monte Carlo config with [tune] and [cost] tables")
     t.add_argument("--out", default="runs/tune", help="output folder; a rerun resumes (default: runs/tune)")
-    t.add_argument("--method", choices=["lbfgs", "adam", "cma", "random"], help="overrides [tune] method")
+    t.add_argument("--method", choices=list(METHODS), help="overrides [tune] method")
     t.add_argument("--budget", type=int, help="training rollouts (overrides [tune] budget)")
     t.add_argument("--seed", type=int, help="the method's and the training set's seed (overrides [tune] seed)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -35,7 +35,7 @@ import optax
 from tuning import optim
 from tuning.tune.oracle import Oracle
 
-__all__ = ["METHODS", "adam", "cma_es", "lbfgs", "random_search"]
+__all__ = ["DEFAULT", "METHODS", "NAMES", "adam", "cma_es", "lbfgs", "random_search"]
 
 
 STAGE_FTOL = 1e-4  # a stage's end: relative loss reduction of an iteration below this (scipy's ftol)
@@ -125,4 +125,8 @@ def random_search(oracle: Oracle, tuner, theta0) -> None:
         oracle.iterate(best, float(np.min(values)))
 
 
+# The one list of the methods: `[tune] method`, `omnijax tune --method`, the study report and
+# experiments/tune_benchmark.py take their names, display names and default from here.
 METHODS = {"lbfgs": lbfgs, "adam": adam, "cma": cma_es, "random": random_search}
+NAMES = {"lbfgs": "L-BFGS", "adam": "Adam", "cma": "CMA-ES", "random": "random search"}  # as tables print them
+DEFAULT = "lbfgs"

@@ -38,13 +38,14 @@ from tuning.mc import start as _start
 from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
 from tuning.tune import cost as _cost
+from tuning.tune import methods as _methods
 from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET, VAL_OFFSET
 from tuning.tune.params import GAIN_NAMES, Parameterisation, parse_bounds, parse_params
 
 __all__ = ["METHODS", "TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "Tuner"]
 
-METHODS = ("lbfgs", "adam", "cma", "random")
+METHODS = tuple(_methods.METHODS)  # the method names, in the order of tuning.tune.methods
 SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * SEED_BLOCK)
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 MAX_TEST = schema.MAX_SAMPLES + 1 - TEST_OFFSET  # test indices [TEST_OFFSET, TEST_OFFSET + n_test) fit int32
@@ -65,7 +66,7 @@ def best_seconds(fn, repeats: int) -> float:
 class TuneSettings:
     """The `[tune]` table (docs/configs.md says what each key does)."""
 
-    method: str = field("lbfgs", schema.Choice(METHODS))
+    method: str = field(_methods.DEFAULT, schema.Choice(METHODS))
     params: tuple = field(GAIN_NAMES, parse_params)
     tie_axes: bool = field(False, schema.Boolean())
     bounds: tuple = field((), parse_bounds)  # ((name, lo, hi), ...)
