@@ -1,16 +1,8 @@
 """The `omnijax` command line: dispatch only; each command registers its own subparser.
 
-    omnijax simulate [--config FILE.toml] [--out DIR]
-    omnijax mc --config FILE.toml [--out DIR] [--n N] [--chunk-size C] [--seed S]
-    omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
-    omnijax tune --config FILE.toml [--out DIR] [--steps N]
-    omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
-    omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
-    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--mc-config F] [--tune-config F] [--table BENCH_JSON]
-    omnijax launch --local P [--port N] -- COMMAND ...   (P processes of one run on this machine)
-
-Every command but launch also takes --cpu-devices and the multi-process options of `tuning.cluster`:
---coordinator HOST:PORT --num-processes P --process-id I, or --cluster (JAX detects SLURM & co.).
+`omnijax --help` lists every command's synopsis, generated from its parser (`synopses`), and
+`omnijax COMMAND --help` its options. Every command but launch also takes --cpu-devices, the
+compile-cache options and the multi-process options of `tuning.cluster` (`_add_runtime_options`).
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 The command modules import JAX's heavy parts only when they run, after `_init_jax` has chosen the
@@ -61,14 +53,49 @@ def _init_jax(args) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="omnijax", description=(__doc__ or "").splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="omnijax",
+        description=(__doc__ or "").splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(name).add_parser(sub)
+    p.epilog = synopses(p)  # before the options every command shares, which it names once
     for name, sp in sub.choices.items():
         if name != "launch":
             _add_runtime_options(sp)
     return p
+
+
+def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    return next(a.choices for a in p._actions if isinstance(a, argparse._SubParsersAction))  # type: ignore[misc]
+
+
+def synopses(p: argparse.ArgumentParser) -> str:
+    """Every command's usage line as its parser prints it: the synopses are never written by hand."""
+    indent = len("usage: ")
+    lines = [
+        line[indent:] if k else line.removeprefix("usage: ")
+        for sp in _subparsers(p).values()
+        for k, line in enumerate(sp.format_usage().rstrip().splitlines())
+    ]
+    return (
+        "commands (`omnijax COMMAND --help` for the options):\n\n  "
+        + "\n  ".join(lines)
+        + "\n\nEvery command but launch also takes --cpu-devices N, --compile-cache DIR, --no-compile-cache"
+        + "\nand the multi-process options --coordinator HOST:PORT --num-processes P --process-id I"
+        + "\n--cluster-timeout S, or --cluster (docs/cluster.md)."
+    )
+
+
+def option_strings(p: argparse.ArgumentParser) -> set[str]:
+    """Every option string (`--out`, `-h`, ...) of `p` and of all its subparsers."""
+    out = {s for a in p._actions for s in a.option_strings}
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            out = out.union(*(option_strings(sp) for sp in a.choices.values()))
+    return out
 
 
 def _add_runtime_options(sp) -> None:
