@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from typing import Any
 
@@ -32,7 +31,7 @@ from omnijax import scenario as _scenario
 from omnijax import schema
 from omnijax import sensing as _sensing
 from omnijax import settings as _settings
-from omnijax.schema import ConfigError, check_keys, fail, number
+from omnijax.schema import ConfigError, check_keys, fail, number, read_toml
 
 __all__ = ["ConfigError", "SimConfig", "default_bounds", "from_dict", "load", "read_toml", "validate"]
 
@@ -242,13 +241,28 @@ def _build(r: dict) -> SimConfig:
     ref = dict(r["reference"])
     cls, _ = REFERENCES[ref.pop("kind")]
     reference = cls(**ref)
-    derived = default_bounds(controller.barrier, reference, settings)
-    cons = r["constraints"]
-    cons.setdefault("pose_max", [float(v) for v in derived.pose_max])
-    cons.setdefault("twist_max", [float(v) for v in derived.twist_max])
+    cons = _with_derived_bounds(r["constraints"], controller.barrier, reference, settings)
     bounds = _constraints.StateBounds(cons["pose_max"], cons["twist_max"])
     validate(controller, scenario, reference, bounds, settings)
     return SimConfig(controller, scenario, reference, bounds, settings, r)
+
+
+def _with_derived_bounds(cons: dict, barrier, reference, settings) -> dict:
+    """`[constraints]` with the bounds it leaves out derived (`default_bounds`), or a ConfigError
+    naming sim.T when the reference over the horizon gives no finite bound (T = 1e308)."""
+    missing = [name for name in ("pose_max", "twist_max") if name not in cons]
+    if not missing:
+        return cons
+    derived = default_bounds(barrier, reference, settings)
+    for name in missing:
+        value = np.asarray(getattr(derived, name), float)
+        if not np.all(np.isfinite(value)):
+            raise ConfigError(
+                f"sim.T = {settings.T!r}: the reference over [0, sim.T] gives constraints.{name} = {_fmt(value)}, "
+                f"not finite: shorten sim.T or give [constraints] {name}"
+            )
+        cons[name] = [float(v) for v in value]
+    return cons
 
 
 def _make_settings(sim: dict, input_matrix: str, max_delay: int = 0) -> _settings.SimSettings:
@@ -262,32 +276,6 @@ def _make_settings(sim: dict, input_matrix: str, max_delay: int = 0) -> _setting
 def from_dict(d: Mapping) -> SimConfig:
     """Build and validate a `SimConfig` from the tables of a config (as tomllib returns them)."""
     return _build(_parse(d))
-
-
-MAX_CONFIG_BYTES = 16 * 2**20
-"""The largest config file read (a config of the project is a few kB; /dev/zero is endless)."""
-
-
-def read_toml(path) -> dict:
-    """The tables of a TOML file (tomllib), or a ConfigError naming the file and what is wrong: not
-    readable, larger than MAX_CONFIG_BYTES, not UTF-8, not TOML, or nested too deep to parse."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_CONFIG_BYTES + 1)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // 2**20} MiB, the most a config file may hold")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not UTF-8 text (byte {data[e.start]:#04x} at offset {e.start})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: arrays or tables nested too deep to parse") from None
 
 
 def load(path) -> SimConfig:

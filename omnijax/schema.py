@@ -11,7 +11,8 @@ The parsers are small frozen dataclasses (`Real`, `Integer`, `Vector`, `Choice`,
 `UnitInterval`, `ListOf`, `RealOrVector`), so a spec is plain data that can be read, compared and
 documented. `parse_into` builds a frozen dataclass from a table: the parsers come from each field's
 `field(..., parse=...)` metadata and the defaults from the dataclass itself, so every default is
-written once, where the type is declared. `omnijax.config` states the simulation's schema with these
+written once, where the type is declared. `read_toml` reads a config file's tables, refusing what
+is no config with a `ConfigError` naming the file. `omnijax.config` states the simulation's schema with these
 pieces and `tuning` states its own tables (`[sampling]`, `[tune]`, `[cost]`, ...) the same way.
 """
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NoReturn, TypeVar
 
@@ -239,3 +241,30 @@ def defaults_of(cls: type) -> dict:
     else:
         items = dict(cls._field_defaults)  # type: ignore[attr-defined]
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in items.items()}
+
+
+MAX_CONFIG_BYTES = 16 * 2**20
+"""The largest config file read (a config of the project is a few kB; /dev/zero is endless)."""
+
+
+def read_toml(path) -> dict:
+    """The tables of a TOML file (tomllib), or a ConfigError naming the file and what is wrong: not
+    readable, larger than MAX_CONFIG_BYTES, not UTF-8, not TOML, or nested too deep to parse. A UTF-8
+    byte-order mark at the start is skipped."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // 2**20} MiB, the most a config file may hold")
+    try:
+        text = data.decode("utf-8").removeprefix("\ufeff")  # a byte-order mark (Windows editors) is no TOML
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {data[e.start]:#04x} at offset {e.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: arrays or tables nested too deep to parse") from None

@@ -24,6 +24,8 @@ CASES = {
     "a list for tune.alpha": (TUNE.replace("[tune]\n", "[tune]\nalpha = [1, 2]\n"), ["tune"], "tune.alpha = [1, 2]"),
     "a string for cost.delta": (TUNE.replace("delta = 0.05", 'delta = "x"'), ["tune"], "cost.delta = 'x'"),
     "a list for cost.delta": (TUNE.replace("delta = 0.05", "delta = [1]"), ["tune"], "cost.delta = [1]"),
+    "a BOM, then a bool for sim.T": (b"\xef\xbb\xbf[sim]\nT = true\n", ["simulate"], "sim.T = True must be"),
+    "T = 1e308, dt = 1e307": ("[sim]\nT = 1e308\ndt = 1e307\n", ["simulate"], "sim.T = 1e+308: the reference over"),
     "a bool for sim.T": ("[sim]\nT = true\n", ["simulate"], "sim.T = True must be a number"),
     "dt = 1e-308": ("[sim]\nT = 1.0\ndt = 1e-308\n", ["simulate"], "sim.T = 1.0 and sim.dt = 1e-308"),
     "T = 1e308": ("[sim]\nT = 1e308\ndt = 0.01\n", ["simulate"], "sim.T = 1e+308 and sim.dt = 0.01 give T / dt = inf"),

@@ -132,6 +132,15 @@ def test_invalid_toml_and_missing_file(tmp_path):
         C.load(tmp_path / "missing.toml")
 
 
+def test_a_byte_order_mark_is_skipped(tmp_path):
+    # A Windows editor's UTF-8 file starts with EF BB BF, which is no TOML: read as if it were not there.
+    text = '[gains]\neps = 4.0\n[reference]\nkind = "circle"\n'
+    plain, marked = tmp_path / "plain.toml", tmp_path / "marked.toml"
+    plain.write_text(text, encoding="utf-8")
+    marked.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert C.read_toml(marked) == C.read_toml(plain) == {"gains": {"eps": 4.0}, "reference": {"kind": "circle"}}
+
+
 def test_validate_checks_python_objects_too():
     with pytest.raises(C.ConfigError, match=r"gains.kb\[2\]"):
         C.validate(
