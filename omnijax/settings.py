@@ -37,10 +37,10 @@ class SimSettings:
     checkpoint: checkpoint the scan on two levels, about √n segments of √n steps, each segment and
     each step under `jax.checkpoint` (reverse-mode memory O(√n) carries for n steps, not O(n)
     stage intermediates; see `omnijax.rollout.segments`); unroll: `lax.scan` unroll factor; fusion_boundaries: keep
-    XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs: True,
-    False, or None (the default: where the backend runs without multi-output fusion; see
-    `omnijax.fusion`; no effect on other backends, no effect on results); max_delay_periods: the
-    longest input delay of a `Sensing` a rollout can apply, in control periods (the length of its
+    XLA's CPU backend from fusing a copy of each RK stage into every consumer of its outputs: False
+    (the default, for a process that turned on XLA's multi-output fusion as the command line does)
+    or True (where it is off; see `omnijax.fusion`; no effect on other backends, no effect on results);
+    max_delay_periods: the longest input delay of a `Sensing` a rollout can apply, in control periods (the length of its
     torque queue; sampled mode only; the delay itself, 0 .. this, is traced).
     """
 
@@ -54,7 +54,7 @@ class SimSettings:
     law: str = "blf"
     checkpoint: bool = False
     unroll: int = 1
-    fusion_boundaries: bool | None = None
+    fusion_boundaries: bool = False
     max_delay_periods: int = 0
 
     def __post_init__(self):
@@ -109,8 +109,8 @@ def check_settings(s: SimSettings) -> None:
             raise ValueError(f"sim.control_period = {p!r} must be a whole multiple of sim.dt = {s.dt!r}")
         if s.mode == "sampled" and not is_multiple(s.T, p):
             raise ValueError(f"sim.control_period = {p!r} must divide sim.T = {s.T!r}")
-    if s.fusion_boundaries is not None and not isinstance(s.fusion_boundaries, bool):
-        raise ValueError(f"sim.fusion_boundaries = {s.fusion_boundaries!r} must be true, false or None (automatic)")
+    if not isinstance(s.fusion_boundaries, bool):
+        raise ValueError(f"sim.fusion_boundaries = {s.fusion_boundaries!r} must be true or false")
     d = s.max_delay_periods
     if isinstance(d, bool) or not isinstance(d, int) or not 0 <= d <= MAX_DELAY_PERIODS:
         raise ValueError(f"sim.max_delay_periods = {d!r} must be an integer in [0, {MAX_DELAY_PERIODS}]")

@@ -18,9 +18,9 @@ os.environ.setdefault("OMNIJAX_COMPILE_CACHE", "off")
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
-from omnijax import fusion  # after XLA_FLAGS: it adds to them
+from tuning import xla  # after XLA_FLAGS: it adds to them
 
-fusion.enable_multi_output_fusion()  # the command line's XLA options: the suite tests its programs
+xla.enable_multi_output_fusion()  # the command line's XLA options: the suite tests its programs
 
 import jax  # noqa: E402 - after XLA_FLAGS
 

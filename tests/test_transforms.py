@@ -150,16 +150,16 @@ def test_fusion_boundaries_change_no_result_or_gradient():
 
 _PROGRAM = """
 import sys
-from omnijax import fusion
+from tuning import xla
 if sys.argv[2] == "on":
-    fusion.enable_multi_output_fusion()
+    xla.enable_multi_output_fusion()
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import numpy as np
 import omnijax as oj
 
-assert fusion.multi_output_fusion() == (sys.argv[2] == "on")
+assert xla.multi_output_fusion() == (sys.argv[2] == "on")
 out = {}
 for mode, period in (("continuous", None), ("sampled", 0.02)):
     s = oj.SimSettings(T=2.0, mode=mode, control_period=period)

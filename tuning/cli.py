@@ -33,10 +33,10 @@ def _init_jax(args) -> None:
     """Before any array exists: 64-bit JAX (float32 runs cast explicitly), on the CPU one JAX
     device per core, so that a sharded batch uses every core (a GPU backend ignores this), and the
     multi-process runtime where the options ask for it (`tuning.cluster.initialize`), and XLA's
-    multi-output fusion on the CPU (`omnijax.fusion`)."""
-    from omnijax import fusion
+    multi-output fusion on the CPU (`tuning.xla`, the process-start hook)."""
+    from tuning import xla
 
-    fusion.enable_multi_output_fusion()  # read when JAX starts its backend: before any array
+    xla.enable_multi_output_fusion()  # read when JAX starts its backend: before any array
     import jax
 
     from tuning import cluster, compile_cache
@@ -69,7 +69,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
-    return next(a.choices for a in p._actions if isinstance(a, argparse._SubParsersAction))  # type: ignore[misc]
+    return next(a.choices for a in p._actions if isinstance(a, argparse._SubParsersAction))
 
 
 def synopses(p: argparse.ArgumentParser) -> str:
