@@ -14,7 +14,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax
+from tuning import xla
+
+xla.enable_multi_output_fusion()  # the command line's XLA option: before JAX starts its backend
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

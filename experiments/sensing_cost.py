@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import omnijax as oj
-from tuning import io
+from tuning import io, provenance, xla
 from tuning.bench import timing
 
 POSE, TWIST = (0.002, 0.002, 0.005), (0.01, 0.01, 0.01)
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    oj.fusion.enable_multi_output_fusion()
+    xla.enable_multi_output_fusion()
     jax.config.update("jax_enable_x64", True)
     settings = oj.SimSettings(T=args.T, mode="sampled", control_period=0.02, dtype="float32", max_delay_periods=1)
     fns, compile_s = {}, {}
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
         b["ratio"] = b["best_s"] / base
         print(f"| {name} | {b['best_s']:.3f} | {b['cpu_s']:.3f} | {b['ratio']:.2f} | {compile_s[name]:.1f} |")
     if args.out:
-        meta = {"n": args.n, "T": args.T, "machine": io.machine_info(), "load_average": load}
+        meta = {"n": args.n, "T": args.T, "machine": provenance.machine_info(), "load_average": load}
         io.write_json(args.out, {**meta, "rows": best, "first_call_s": compile_s})
     return 0
 

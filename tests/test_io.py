@@ -14,7 +14,7 @@ import optax
 import pytest
 
 from omnijax.schema import ConfigError
-from tuning import io, optim
+from tuning import io, optim, runs
 
 
 def test_a_write_killed_before_the_rename_leaves_the_old_file_intact(tmp_path):
@@ -79,8 +79,8 @@ def test_unreadable_files_are_refused_naming_them(tmp_path):
         io.read_json(bad)
     # A folder whose state is unreadable while it holds results is refused; without results it is claimed afresh.
     with pytest.raises(ConfigError, match=r"mc_state\.json: cannot read it as JSON .*; delete .* to start afresh"):
-        io.claim(tmp_path, "mc", {"a": 1})
-    io.claim(tmp_path, "mc", {"a": 1}, empty=True)
+        runs.claim(tmp_path, "mc", {"a": 1})
+    runs.claim(tmp_path, "mc", {"a": 1}, empty=True)
     assert io.read_json(bad)["config"] == {"a": 1}
     chunk = tmp_path / "chunk_000000.npz"
     chunk.write_bytes(b"PK\x03\x04 truncated")
@@ -107,16 +107,16 @@ def test_a_checkpoint_is_one_file_and_restores_an_optax_state(tmp_path):
     state = opt.init(theta)
     _, state = optim.update(opt, jnp.array([0.1, 0.2, 0.3]), state, theta)
     path = tmp_path / "checkpoint.npz"
-    io.save_checkpoint(path, (theta, state), {"step": 1, "history": [{"loss": 0.5}]})
+    runs.save_checkpoint(path, (theta, state), {"step": 1, "history": [{"loss": 0.5}]})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.npz"]
-    (theta2, state2), meta = io.load_checkpoint(path, (jnp.zeros(3), opt.init(jnp.zeros(3))))
+    (theta2, state2), meta = runs.load_checkpoint(path, (jnp.zeros(3), opt.init(jnp.zeros(3))))
     assert meta == {"step": 1, "history": [{"loss": 0.5}]}
     np.testing.assert_array_equal(theta2, theta)
     for a, b in zip(jax_leaves(state2), jax_leaves(state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert io.load_checkpoint(tmp_path / "none.npz", theta) is None
+    assert runs.load_checkpoint(tmp_path / "none.npz", theta) is None
     with pytest.raises(ConfigError, match="not a checkpoint of this run"):
-        io.load_checkpoint(path, theta)  # another run's pytree
+        runs.load_checkpoint(path, theta)  # another run's pytree
 
 
 def jax_leaves(tree):
@@ -127,24 +127,24 @@ def jax_leaves(tree):
 
 def test_a_run_folder_refuses_another_config_naming_the_keys(tmp_path):
     config = {"sim": {"T": 45.0, "dt": 0.01}, "sampling": {"seed": 0}}
-    io.claim(tmp_path, "mc", config)
-    io.claim(tmp_path, "mc", json.loads(json.dumps(config)))  # the same config: passes
+    runs.claim(tmp_path, "mc", config)
+    runs.claim(tmp_path, "mc", json.loads(json.dumps(config)))  # the same config: passes
     other = {"sim": {"T": 45.0, "dt": 0.02}, "sampling": {"seed": 3}}
     with pytest.raises(ConfigError) as e:
-        io.claim(tmp_path, "mc", other)
+        runs.claim(tmp_path, "mc", other)
     msg = str(e.value)
     assert "sampling.seed = 0 there, 3 now" in msg and "sim.dt = 0.01 there, 0.02 now" in msg
     assert str(tmp_path) in msg and "another --out" in msg
     # A folder that holds no result of the old config yet is taken over by the new one.
-    io.claim(tmp_path, "mc", other, empty=True)
-    io.claim(tmp_path, "mc", other)
+    runs.claim(tmp_path, "mc", other, empty=True)
+    runs.claim(tmp_path, "mc", other)
 
 
 def test_differences_lists_every_changed_key_once():
     old = {"a": {"x": [1, 2, 3], "y": 1}, "b": 2}
     new = {"a": {"x": [1, 2, 4], "y": 1}, "c": 3}
-    assert io.differences(old, new) == [("a.x", [1, 2, 3], [1, 2, 4]), ("b", 2, "(absent)"), ("c", "(absent)", 3)]
-    assert io.differences(old, old) == []
+    assert runs.differences(old, new) == [("a.x", [1, 2, 3], [1, 2, 4]), ("b", 2, "(absent)"), ("c", "(absent)", 3)]
+    assert runs.differences(old, old) == []
 
 
 def test_written_files_have_the_permissions_of_a_plain_open_and_a_missing_folder_is_named(tmp_path):

@@ -1,18 +1,15 @@
-"""Persistence: every file a command writes, and the guards that make a rerun resume safely.
+"""Persistence: every file a command writes, in its format, atomically.
 
 Writes are atomic: the bytes go to a temporary file in the same folder, are flushed and fsynced,
 and `os.replace` puts them in place, so a killed run leaves either the old file or the new one,
 never half of one; a failed write removes its temporary file and names the file it was writing.
-A state that spans several values (a tuner's parameters, optimiser state and loop counters) is one
-file (`save_checkpoint`), so it is committed as a unit.
+Every writer here goes through `_atomic` (the fault-injection tests count its calls).
 
 JSON has one rule for numbers it cannot hold: a non-finite float is written as the string "nan",
-"inf" or "-inf" (`jsonable`), and `read_json` turns those strings back into floats.
-
-A run folder belongs to one config: `claim` records what its files depend on in
-`<kind>_state.json` and refuses a rerun with another config, naming the first key that differs.
-Every output folder gets a `manifest.json` (`manifest`: command, resolved config, seed, versions,
-devices, machine).
+"inf" or "-inf" (`jsonable`), and `read_json` (`loads`) turns those strings back into floats. The
+formats: JSON, .npz, CSV, TOML (configs), PNG figures, and the layout of `trajectory.npz`; a run's
+`manifest.json` is `write_manifest`'s (what it holds: `tuning.provenance`). Run folders, their
+claims and checkpoints are `tuning.runs`.
 """
 
 from __future__ import annotations
@@ -20,28 +17,22 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import datetime
-import hashlib
 import io as _io
 import json
 import math
 import os
-import platform
-import subprocess
-import sys
 import tempfile
 import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
-import jax
-import jax.tree_util as jtu
 import numpy as np
 
 import omnijax
-from omnijax.schema import ConfigError, abridged
-from tuning import cluster, compile_cache
+from omnijax.schema import ConfigError
+from tuning import cluster, provenance
+from tuning.provenance import machine_info  # noqa: F401 - tuning.bench and experiments/ still call io.machine_info
 
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -154,6 +145,11 @@ def dumps(obj: Any) -> str:
     return json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n"
 
 
+def loads(text: str) -> Any:
+    """JSON text as `dumps` writes it, its "nan"/"inf"/"-inf" strings back as floats."""
+    return _decode(json.loads(text))
+
+
 def write_json(path, obj: Any) -> None:
     """Write `obj` as JSON (`jsonable`) atomically."""
     write_text(path, dumps(obj))
@@ -163,7 +159,7 @@ def read_json(path) -> Any:
     """A JSON file written by `write_json`, its "nan"/"inf"/"-inf" strings back as floats; a
     ConfigError naming the file if it cannot be read or parsed."""
     try:
-        return _decode(json.loads(Path(path).read_text(encoding="utf-8")))
+        return loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ConfigError(f"{path}: cannot read it as JSON ({e})") from None
 
@@ -241,160 +237,6 @@ def write_trajectory(path, traj: omnijax.Trajectory) -> None:
     write_npz(path, arrays)
 
 
-# ----------------------------------------------------------------------------------------------------
-# Checkpoints: a pytree and its loop's bookkeeping in one file.
-
-
-def save_checkpoint(path, tree: Any, meta: dict) -> None:
-    """The leaves of `tree` and the JSON `meta` in one .npz, written atomically: they are committed
-    together or not at all."""
-    arrays = {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jtu.tree_leaves(tree))}
-    arrays["meta"] = np.frombuffer(dumps(meta).encode(), np.uint8)
-    write_npz(path, arrays)
-
-
-def load_checkpoint(path, template: Any) -> tuple[Any, dict] | None:
-    """(tree shaped like `template`, meta) from `save_checkpoint`'s file; None if there is none.
-
-    A damaged file, or one whose leaves do not match the template, is a ConfigError naming it.
-    """
-    path = Path(path)
-    if not path.exists():
-        return None
-    arrays = read_npz(path)
-    leaves, treedef = jtu.tree_flatten(template)
-    if "meta" not in arrays or len(arrays) != len(leaves) + 1:
-        raise ConfigError(f"{path}: not a checkpoint of this run ({len(arrays) - 1} arrays, {len(leaves)} expected)")
-    meta = _decode(json.loads(arrays["meta"].tobytes().decode()))
-    loaded = [np.asarray(arrays[f"leaf_{i}"], dtype=np.asarray(t).dtype) for i, t in enumerate(leaves)]
-    for i, (a, t) in enumerate(zip(loaded, leaves)):
-        if a.shape != np.shape(t):
-            raise ConfigError(f"{path}: leaf {i} has shape {a.shape}, this run's has {np.shape(t)}")
-    return jtu.tree_unflatten(treedef, loaded), meta
-
-
-# ----------------------------------------------------------------------------------------------------
-# Run folders: one config per folder.
-
-
-def fingerprint(config: Any) -> str:
-    """A short hash of a JSON-able config (keys sorted)."""
-    return hashlib.sha256(json.dumps(jsonable(config), sort_keys=True).encode()).hexdigest()[:16]
-
-
-def differences(old: Any, new: Any, path: str = "") -> list[tuple[str, Any, Any]]:
-    """Every (dotted key, old value, new value) where two JSON values differ; a list that differs
-    is one entry (its key), not one per component."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        out = []
-        for key in sorted(set(old) | set(new)):
-            sub = f"{path}.{key}" if path else str(key)
-            if key not in old or key not in new:
-                out.append((sub, old.get(key, "(absent)"), new.get(key, "(absent)")))
-            else:
-                out += differences(old[key], new[key], sub)
-        return out
-    return [] if old == new else [(path or "(config)", old, new)]
-
-
-def claim(folder, kind: str, config: Any, *, empty: bool = False) -> None:
-    """Tie `folder` to one `kind` of run (mc, tune, study, ...) with `config`, what its files depend on.
-
-    The first call writes `folder/<kind>_state.json`; a later call with the same config passes, one
-    with another config raises ConfigError naming the first key that differs. empty=True (the
-    folder holds no result of the old config yet) lets the new config take the folder over.
-    """
-    folder = Path(folder)
-    state = folder / f"{kind}_state.json"
-    config = jsonable(config)
-    fp = fingerprint(config)
-    if state.exists() and not empty:
-        try:
-            old = read_json(state)
-        except ConfigError as e:  # what the folder's results belong to is unknown: refuse, naming it
-            raise ConfigError(f"{e}; delete {folder} to start afresh") from None
-        if old.get("fingerprint") != fp:
-            diff = differences(old["config"], config) if "config" in old else []
-            shown = [f"{k} = {abridged(a)} there, {abridged(b)} now" for k, a, b in diff[:4]]
-            more = f"; and {len(diff) - 4} more" if len(diff) > 4 else ""
-            what = "; ".join(shown) + more if diff else f"fingerprint {old.get('fingerprint')} there, {fp} now"
-            raise ConfigError(
-                f"{folder} holds a {kind} run of a different config ({what}): use another --out, "
-                f"or delete {folder} to start afresh"
-            )
-        return
-    folder.mkdir(parents=True, exist_ok=True)
-    write_json(state, {"kind": kind, "fingerprint": fp, "config": config})
-
-
-# ----------------------------------------------------------------------------------------------------
-# Manifests.
-
-
-def _git_commit() -> str | None:
-    try:
-        here = Path(__file__).resolve().parent
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5, check=True
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def machine_info() -> dict:
-    """Where a run ran: CPU model and count, platform, load average, JAX devices, versions."""
-    import jaxlib
-    import matplotlib
-    import optax
-    import scipy
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cpu_count": os.cpu_count(),
-        "platform": platform.platform(),
-        "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
-        "devices": [str(d) for d in jax.devices()],  # of every process of the run
-        "processes": jax.process_count(),
-        "gpu": any(d.platform == "gpu" for d in jax.devices()),
-        "versions": {
-            "omnijax": omnijax.__version__,
-            "python": platform.python_version(),
-            "jax": jax.__version__,
-            "jaxlib": jaxlib.__version__,
-            "numpy": np.__version__,
-            "scipy": scipy.__version__,
-            "optax": optax.__version__,
-            "matplotlib": matplotlib.__version__,
-        },
-    }
-
-
-def manifest(command: str, config: Any, seed: Any, argv: list | None = None) -> dict:
-    """What a run needs to be reproduced: command, resolved config, seed, versions and devices."""
-    machine = machine_info()
-    return {
-        "command": command,
-        "argv": list(sys.argv if argv is None else argv),
-        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "seed": seed,
-        "config": config,
-        "versions": machine["versions"],
-        "git_commit": _git_commit(),
-        "devices": machine["devices"],
-        "platform": machine["platform"],
-        "machine": machine,
-        "x64": bool(jax.config.read("jax_enable_x64")),
-        "compile_cache": compile_cache.counts(),
-    }
-
-
 def write_manifest(folder, command: str, config: Any, seed: Any) -> None:
-    """`folder/manifest.json` (`manifest`)."""
-    write_json(Path(folder) / "manifest.json", manifest(command, config, seed))
+    """`folder/manifest.json`: what the run needs to be reproduced (`tuning.provenance.manifest`)."""
+    write_json(Path(folder) / "manifest.json", provenance.manifest(command, config, seed))

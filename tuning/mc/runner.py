@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from omnijax.schema import ConfigError
-from tuning import cluster, io, lock
+from tuning import cluster, io, lock, runs
 from tuning.mc import memory
 from tuning.mc import outcomes as _outcomes
 from tuning.mc import scenarios as _scenarios
@@ -85,8 +85,8 @@ def _evaluate(mc: MonteCarlo, out: Path, devices, progress: bool, evaluator) -> 
 
     chunks_dir = out / "chunks"
     stored = {p.name for p in chunks_dir.glob("chunk_*.npz")}  # one listing, not one stat per chunk
-    fp = io.fingerprint(chunk_config(mc))  # also in each chunk: a chunk of another config is never used
-    io.claim(out, "mc", chunk_config(mc), empty=not stored)
+    fp = runs.fingerprint(chunk_config(mc))  # also in each chunk: a chunk of another config is never used
+    runs.claim(out, "mc", chunk_config(mc), empty=not stored)
     chunks_dir.mkdir(parents=True, exist_ok=True)
     size, n = mc.sampling.chunk_size, mc.sampling.n
     rows = memory.chunk_rows(n, size)

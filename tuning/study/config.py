@@ -197,7 +197,7 @@ class Study:
         return d
 
     def fingerprint_config(self) -> dict:
-        """What a study folder's results depend on (`tuning.io.claim`)."""
+        """What a study folder's results depend on (`tuning.runs.claim`)."""
         return {"raw": self.raw, "scale": self.scale}
 
 

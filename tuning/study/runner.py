@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from omnijax.schema import ConfigError
-from tuning import cluster, io, lock
+from tuning import cluster, io, lock, provenance, runs
 from tuning import readme as _readme
 from tuning.study import report as _report
 from tuning.study.config import PARTS, Study, export_configs
@@ -47,7 +47,7 @@ def _run(study: Study, out: Path, only, progress: bool) -> dict:
     for p in only:
         if p not in PARTS:
             raise ConfigError(f"--only {p!r} must be one of {PARTS}")
-    io.claim(out, "study", study.fingerprint_config(), empty=not any(out.glob("*/result.json")))
+    runs.claim(out, "study", study.fingerprint_config(), empty=not any(out.glob("*/result.json")))
     export_configs(study, out / "configs")
     with tqdm(only, desc="study", unit="part", disable=not progress) as bar:
         for name in bar:
@@ -58,7 +58,7 @@ def _run(study: Study, out: Path, only, progress: bool) -> dict:
         name: io.read_json(out / name / "result.json") for name in PARTS if (out / name / "result.json").exists()
     }
     timing = {name: r.get("wall_s") for name, r in results.items()}
-    machine = io.machine_info()
+    machine = provenance.machine_info()
     io.write_json(out / "study.json", {"scale": study.scale, "machine": machine, "parts": results, "wall_s": timing})
     io.write_text(out / "headline.md", _report.headline(results) + "\n")
     io.write_text(out / "report.md", _report.report(study, results, machine))

@@ -4,7 +4,7 @@ Validation follows the budget, the same for every method: the start, then the fi
 past each of `validations` equal shares of the training budget, and the last iterate. The best
 validated iterate is the result; `patience` validations in a row without improvement end the run.
 
-Files in the run folder: `tune_state.json` (the config the folder belongs to, `tuning.io.claim`),
+Files in the run folder: `tune_state.json` (the config the folder belongs to, `tuning.runs.claim`),
 `checkpoint.npz` (the oracle's log of every evaluation and the rows so far, one atomic file,
 rewritten after every iteration), `log.csv` (one row per iteration), `gains.toml` (the best
 validated gains), `summary.json`, `manifest.json` and, once finished, `comparison.md` and
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from omnijax.schema import ConfigError
-from tuning import io, lock
+from tuning import io, lock, runs
 from tuning.tune import methods as _methods
 from tuning.tune import report as _report
 from tuning.tune.oracle import Budget, Oracle, Stop
@@ -83,7 +83,7 @@ class _Run:
     def save(self) -> None:
         meta = {"log": self.oracle.log, "wall_s": self.wall_s(), "mode": self.mode, "mode_times": self.mode_times,
                 "fingerprint": self.fingerprint}  # fmt: skip
-        io.save_checkpoint(self.out / CHECKPOINT, [], meta)
+        runs.save_checkpoint(self.out / CHECKPOINT, [], meta)
 
     def wall_s(self) -> float:
         return self.base_wall + time.perf_counter() - self.t0
@@ -101,9 +101,9 @@ def _run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test
 
     out.mkdir(parents=True, exist_ok=True)
     path = out / CHECKPOINT
-    io.claim(out, "tune", tuner.guard_config(), empty=not path.exists())
-    loaded = io.load_checkpoint(path, [])
-    fp = io.fingerprint(tuner.guard_config())
+    runs.claim(out, "tune", tuner.guard_config(), empty=not path.exists())
+    loaded = runs.load_checkpoint(path, [])
+    fp = runs.fingerprint(tuner.guard_config())
     if loaded and loaded[1].get("fingerprint", fp) != fp:  # the state file replaced by hand, say
         raise ConfigError(f"{path} was written by another config than this run's (and than {out}/tune_state.json's): "
                           f"delete it to start the run afresh")  # fmt: skip

@@ -275,7 +275,7 @@ class Tuner:
         return r
 
     def guard_config(self) -> dict:
-        """What a run folder's files depend on (`tuning.io.claim`): the chunk-relevant Monte Carlo
+        """What a run folder's files depend on (`tuning.runs.claim`): the chunk-relevant Monte Carlo
         config, `[tune]`, `[cost]`, the start gains and the counterexamples."""
         r = chunk_config(self.mc)
         r["tune"] = dataclasses.asdict(self.settings)
