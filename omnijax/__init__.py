@@ -1,15 +1,30 @@
 """omnijax: a differentiable JAX simulator of the BLF-controlled omnidirectional robot of
 Zheng & Jia (2017), for Monte Carlo evaluation and gradient-based gain tuning.
 
-The model library, one concept per module: `robot` (eqs. 1-4), `reference`, `disturbance`,
-`barrier` (the BLFs' widths and guarded terms), `controller` (10, 12), `integrators`, `constraints`
-(full-state bounds, signed margins), `scenario` (what the world chooses), `sensing` (measurement
-noise, encoders and input delay of the sampled controller), `settings` (static `SimSettings`),
-`records` (what a rollout records, violations as data), `fusion` (how XLA's CPU backend fuses the
-step), `scan` (the time loop's checkpointed scan), `sampled` (the sampled-data loop), `rollout`
-(`simulate`), `vec3` and `trig` (the time loop's layout and sin/cos), `schema`
-(field parsers and `ConfigError`) and `config` (the TOML schema of a simulation, validation).
-It imports no optax, plotting or file output; the application layer (`tuning`) builds on it.
+The model library, one concept per module. It imports no optax, plotting or file output, and reads
+no environment variable; the application layer (`tuning`) builds on it.
+
+Modules:
+
+  robot        the plant, eqs. 1-4 (`RobotParams`, `coefficients`)
+  reference    the desired trajectories and their derivatives
+  disturbance  the disturbance d(t): bias, sines, step, band-limited noise, piecewise constant
+  barrier      the BLFs' widths and guarded terms
+  controller   the adaptive backstepping law, eqs. 10 and 12 (`Controller`, `Gains`)
+  integrators  RK4 and Euler steps
+  constraints  full-state bounds, signed margins (`StateBounds`, `FAMILIES`)
+  scenario     what the world chooses (`Scenario`, `InitialState`)
+  sensing      measurement noise, encoders and input delay of the sampled controller
+  settings     the static `SimSettings`
+  records      what a rollout records (`Trajectory`, `Summary`), violations as data
+  fusion       how XLA's CPU backend fuses the step: fusion boundaries
+  scan         the time loop's checkpointed scan
+  sampled      the sampled-data loop
+  rollout      `simulate`
+  vec3         the time loop's layout (`Vec3`)
+  trig         the time loop's sin/cos
+  schema       field parsers, `read_toml` and `ConfigError`
+  config       the TOML schema of a simulation, validation
 """
 
 from omnijax.barrier import Barrier

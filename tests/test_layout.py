@@ -1,4 +1,6 @@
-"""The shape of the code: small modules and functions, imports that flow one way, no import circle.
+"""The shape of the code: small modules and functions, imports that flow one way, no import circle,
+and lists of the code that are whole and true (package indexes, the README's Layout table, the
+options the docs name).
 
 `experiments` -> `tuning` -> `omnijax`: the simulator imports nothing of the application, no
 optimiser, plotting or progress bar; the application imports nothing of the experiments. The limits
@@ -9,6 +11,7 @@ with its reason, and the README names it too.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -81,45 +84,40 @@ def test_tuning_imports_nothing_from_experiments():
         assert '"experiments"' not in text and "'experiments'" not in text, f"{name} reads experiments/ files"
 
 
-def test_no_import_circle():
-    """Depth-first search for a cycle in the module graph (module and function-level imports)."""
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A cycle of `graph` (node -> the nodes it imports) as [a, b, ..., a], or None: depth-first search."""
     state: dict[str, int] = {}  # 1: on the current path, 2: done
     path: list[str] = []
 
-    def visit(m):
+    def visit(m) -> list[str] | None:
         state[m] = 1
         path.append(m)
-        for n in sorted(GRAPH.get(m, ())):
+        for n in sorted(graph.get(m, ())):
             if state.get(n) == 1:
-                cycle = path[path.index(n) :] + [n]
-                pytest.fail("import circle: " + " -> ".join(cycle))
-            if n not in state:
-                visit(n)
+                return path[path.index(n) :] + [n]
+            if n not in state and (cycle := visit(n)):
+                return cycle
         path.pop()
         state[m] = 2
+        return None
 
-    for m in sorted(GRAPH):
-        if m not in state:
-            visit(m)
+    for m in sorted(graph):
+        if m not in state and (cycle := visit(m)):
+            return cycle
+    return None
+
+
+def test_no_import_circle():
+    """No cycle in the module graph (module and function-level imports)."""
+    cycle = find_cycle(GRAPH)
+    assert cycle is None, "import circle: " + " -> ".join(cycle or [])
 
 
 def test_the_cycle_check_finds_a_cycle():
-    # The checker itself, on a graph with a known circle (a test that can fail).
-    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}}
-    seen, stack = set(), []
-
-    def has_cycle(m):
-        if m in stack:
-            return True
-        if m in seen:
-            return False
-        seen.add(m)
-        stack.append(m)
-        found = any(has_cycle(n) for n in graph[m])
-        stack.pop()
-        return found
-
-    assert has_cycle("a")
+    # The checker itself, on graphs with and without a known circle (a test that can fail).
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"x": {"y"}, "y": {"z", "z2"}, "z": set(), "z2": {"y"}}) == ["y", "z2", "y"]
+    assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None  # a diamond is no circle
     assert GRAPH["tuning.tune.tuner"] >= {"tuning.mc", "omnijax.schema"}  # the parser sees real edges
 
 
@@ -135,3 +133,209 @@ def test_modules_and_functions_are_small(name):
             key = f"{name}.{node.name}"
             if key not in LONG_FUNCTIONS:
                 assert length <= MAX_FUNCTION_LINES, f"{key}: {length} lines"
+
+
+# ----------------------------------------------------------------------------------------------------
+# Indexes: every module a package's docstring or the README's Layout table lists exists, and every
+# module is listed. A package's docstring ends with its index: a line `Modules:`, then one entry per
+# module (and subpackage) of the package, two spaces, its name, two spaces or more, what it is; a
+# description runs on over lines indented deeper than the name:
+#
+#     Modules:
+#
+#       config      the built-in study, `[study]`, the configs of its parts
+#       runner      the resumable run, the report's files,
+#                   the README block
+#
+# The README's Layout table has a row per package, `| `pkg/sub/` | ... |`, naming its modules (not its
+# subpackages, which have rows of their own) in backticks; what a parenthesis holds is description.
+
+INDEX_ENTRY = re.compile(r"^  ([A-Za-z_]\w*)  +\S")
+# A package not indexed yet, with its reason.
+UNINDEXED = {"tuning.bench": "moving to the top-level benchmarks/ (issue 26): it is indexed there"}
+
+
+def packages(root: Path, tops) -> list[str]:
+    """Every package under the top-level packages `tops` (folders with an __init__.py), dotted."""
+    found = []
+    for top in tops:
+        for init in sorted((root / top).rglob("__init__.py")):
+            found.append(".".join(init.parent.relative_to(root).parts))
+    return found
+
+
+def package_modules(root: Path, package: str, subpackages: bool = True) -> set[str]:
+    """The names of a package's modules (its .py files but __init__), and of its subpackages."""
+    folder = root.joinpath(*package.split("."))
+    names = {p.stem for p in folder.glob("*.py") if p.name != "__init__.py"}
+    if subpackages:
+        names |= {p.parent.name for p in folder.glob("*/__init__.py")}
+    return names
+
+
+def docstring_index(source: str) -> set[str] | None:
+    """The names a package's docstring indexes (after its `Modules:` line), None without an index."""
+    doc = ast.get_docstring(ast.parse(source)) or ""
+    lines = doc.splitlines()
+    if "Modules:" not in lines:
+        return None
+    return {m.group(1) for line in lines[lines.index("Modules:") + 1 :] if (m := INDEX_ENTRY.match(line))}
+
+
+def index_problems(root: Path, tops, unindexed=()) -> list[str]:
+    """What the packages' docstring indexes get wrong: no index, a listed module that does not
+    exist, a module that is not listed."""
+    out = []
+    for pkg in packages(root, tops):
+        if pkg in unindexed:
+            continue
+        listed = docstring_index(root.joinpath(*pkg.split("."), "__init__.py").read_text(encoding="utf-8"))
+        actual = package_modules(root, pkg)
+        if listed is None:
+            out.append(f"{pkg}: its docstring has no `Modules:` index")
+            continue
+        out += [f"{pkg}: the index lists {m}, which does not exist" for m in sorted(listed - actual)]
+        out += [f"{pkg}: the index leaves out {m}" for m in sorted(actual - listed)]
+    return out
+
+
+def layout_rows(readme: str) -> dict[str, set[str]]:
+    """Path -> the names a row of the README's Layout table lists (backticked identifiers outside
+    parentheses)."""
+    section = readme.split("\n## Layout\n", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        if m := re.match(r"^\| `([^`]+)/` \| (.*) \|$", line):
+            text = m.group(2)
+            while (shorter := re.sub(r"\([^()]*\)", "", text)) != text:
+                text = shorter
+            rows[m.group(1)] = set(re.findall(r"`([A-Za-z_]\w*)`", text))
+    return rows
+
+
+def layout_problems(root: Path, readme: str, tops) -> list[str]:
+    """What the README's Layout table gets wrong: a package without a row, a listed module that does
+    not exist, a module that is not listed. Rows of other folders (docs/, tests/) are not checked."""
+    rows = layout_rows(readme)
+    out = [
+        f"{pkg}: no row in the README's Layout table"
+        for pkg in packages(root, tops)
+        if pkg.replace(".", "/") not in rows
+    ]
+    for path, listed in rows.items():
+        if path.split("/")[0] not in tops or not (root / path / "__init__.py").exists():
+            continue
+        actual = package_modules(root, path.replace("/", "."), subpackages=False)
+        out += [f"{path}/: the Layout table lists {m}, which does not exist" for m in sorted(listed - actual)]
+        out += [f"{path}/: the Layout table leaves out {m}" for m in sorted(actual - listed)]
+    return out
+
+
+def test_every_package_docstring_indexes_exactly_its_modules():
+    assert index_problems(ROOT, PACKAGES, UNINDEXED) == []
+
+
+def test_the_readme_layout_table_lists_exactly_the_modules():
+    assert layout_problems(ROOT, (ROOT / "README.md").read_text(encoding="utf-8"), PACKAGES) == []
+
+
+def _made_up_tree(root: Path) -> str:
+    """A package `pkg` with modules a, b and a subpackage sub with module c, indexed; its README."""
+    (root / "pkg" / "sub").mkdir(parents=True)
+    (root / "pkg" / "__init__.py").write_text(
+        '"""A package.\n\nModules:\n\n  a    the a\n  b    the b,\n       on two lines\n  sub  the sub\n"""\n'
+    )
+    (root / "pkg" / "sub" / "__init__.py").write_text('"""Sub.\n\nModules:\n\n  c  the c\n"""\n')
+    for name in ("pkg/a.py", "pkg/b.py", "pkg/sub/c.py"):
+        (root / name).write_text("")
+    rows = [
+        "| path | what |",
+        "|---|---|",
+        "| `pkg/` | `a` (the `A`, `x`), `b` |",
+        "| `pkg/sub/` | `c` |",
+        "| `docs/` | `notes` |",
+    ]
+    return "# x\n\n## Layout\n\n" + "\n".join(rows) + "\n\n## Next\n"
+
+
+def test_the_index_checkers_find_a_module_left_out_or_gone(tmp_path):
+    readme = _made_up_tree(tmp_path)
+    assert index_problems(tmp_path, ("pkg",)) == [] and layout_problems(tmp_path, readme, ("pkg",)) == []
+    (tmp_path / "pkg" / "d.py").write_text("")  # a module added without being listed
+    assert index_problems(tmp_path, ("pkg",)) == ["pkg: the index leaves out d"]
+    assert layout_problems(tmp_path, readme, ("pkg",)) == ["pkg/: the Layout table leaves out d"]
+    assert index_problems(tmp_path, ("pkg",), {"pkg"}) == []  # an exception, with its reason
+    (tmp_path / "pkg" / "d.py").unlink()
+    (tmp_path / "pkg" / "sub" / "c.py").unlink()  # a listed module removed
+    assert index_problems(tmp_path, ("pkg",)) == ["pkg.sub: the index lists c, which does not exist"]
+    assert layout_problems(tmp_path, readme, ("pkg",)) == ["pkg/sub/: the Layout table lists c, which does not exist"]
+    (tmp_path / "pkg" / "sub" / "__init__.py").write_text('"""Sub, without an index."""\n')
+    assert index_problems(tmp_path, ("pkg",)) == ["pkg.sub: its docstring has no `Modules:` index"]
+    assert layout_problems(tmp_path, readme.replace("| `pkg/sub/` | `c` |\n", ""), ("pkg",)) == [
+        "pkg.sub: no row in the README's Layout table"
+    ]
+
+
+# ----------------------------------------------------------------------------------------------------
+# Options: every `--option` the docs name exists in a parser: the `omnijax` command's (every
+# subparser) or a script's (`add_argument("--x", ...)` in experiments/ and the top-level benchmarks/).
+# An XLA flag (`--xla_...`, with underscores) is no option; a line naming another tool, whose
+# options these are, is skipped.
+
+DOCS = ("README.md", "experiments/README.md", "docs/*.md")
+SCRIPTS = ("experiments/*.py", "benchmarks/**/*.py")
+OPTION = re.compile(r"(?<![\w-])--[a-z][a-z0-9]*(?:-[a-z0-9]+)*(?![\w])")
+OTHER_TOOLS = ("srun", "ruff", "pip ")
+
+
+def documented_options(text: str) -> dict[str, int]:
+    """Every `--option` a Markdown text names -> the first line naming it."""
+    found: dict[str, int] = {}
+    for number, line in enumerate(text.splitlines(), 1):
+        if any(tool in line for tool in OTHER_TOOLS):
+            continue
+        for m in OPTION.finditer(line):
+            found.setdefault(m.group(0), number)
+    return found
+
+
+def script_options(source: str) -> set[str]:
+    """The option strings a script's `add_argument` calls declare."""
+    out = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "add_argument":
+            out |= {a.value for a in node.args if isinstance(a, ast.Constant) and str(a.value).startswith("-")}
+    return out
+
+
+def option_problems(root: Path, parsers_options: set[str]) -> list[str]:
+    """Each option the docs under `root` name that no parser declares, with where."""
+    known = set(parsers_options)
+    for pattern in SCRIPTS:
+        for path in sorted(root.glob(pattern)):
+            known |= script_options(path.read_text(encoding="utf-8"))
+    out = []
+    for pattern in DOCS:
+        for path in sorted(root.glob(pattern)):
+            for option, line in documented_options(path.read_text(encoding="utf-8")).items():
+                if option not in known:
+                    out.append(f"{path.relative_to(root)}:{line}: {option} is no option of any parser")
+    return out
+
+
+def test_every_documented_option_exists():
+    from tuning import cli
+
+    assert option_problems(ROOT, cli.option_strings(cli.parser())) == []
+
+
+def test_the_option_checker_finds_a_removed_option(tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "experiments").mkdir()
+    (tmp_path / "README.md").write_text("Run `omnijax mc --n 10 --chunk-size 5`; XLA_FLAGS=--xla_cpu_x=1.\n")
+    (tmp_path / "docs" / "a.md").write_text("`srun --nodes=4 omnijax mc`;\nthen `--render JSON`.\n")
+    (tmp_path / "experiments" / "script.py").write_text('p.add_argument("--render", metavar="JSON")\n')
+    assert option_problems(tmp_path, {"--n", "--chunk-size"}) == []
+    assert option_problems(tmp_path, {"--n"}) == ["README.md:1: --chunk-size is no option of any parser"]
+    (tmp_path / "experiments" / "script.py").write_text("")
+    assert option_problems(tmp_path, {"--n", "--chunk-size"}) == ["docs/a.md:2: --render is no option of any parser"]

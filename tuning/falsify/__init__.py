@@ -1,11 +1,13 @@
 """Falsification: the worst scenario of a scenario set, found by gradients through the simulator.
 
-objective        the box in unit coordinates, the soft-minimum of the margins, the jitted PGD step
-search           `Falsifier`: gradient search, random search at the same budget, bisection over d_max
-outputs          worst.toml (replayed by `omnijax simulate`), result.json, figures
-counterexample   falsify -> tune -> falsify rounds
-plots            the best margin found against the budget
-command          `omnijax falsify`
+Modules:
+
+  objective        the box in unit coordinates, the soft-minimum of the margins, the jitted PGD step
+  search           `Falsifier`: gradient search, random search at the same budget, bisection over d_max
+  outputs          worst.toml (replayed by `omnijax simulate`), result.json, figures
+  counterexample   falsify -> tune -> falsify rounds
+  plots            the best margin found against the budget
+  command          `omnijax falsify`
 """
 
 from tuning.falsify.objective import M_FLOOR, FalsifySettings, SoftMin

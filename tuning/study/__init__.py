@@ -1,13 +1,16 @@
 """`omnijax study`: the paper reproduced, its open questions answered, one report.
 
-config    the built-in study (`DEFAULT`), `[study]`, the configs of its parts
-parts     the seven parts: paper, mc, tune, sweeps, baselines, saturation, sensing
-sensing   the sensing part (noise, delay, encoders) and, in sensing_report, its report section
-batches   the sweep every grid uses: G points on the same samples in equal blocks
-runner    the resumable run, the report's files, the README block
-report    the Markdown of the headline and the report, from the parts' results only
-plots     sweep heatmaps, baselines, saturation, sensing
-command   `omnijax study`
+Modules:
+
+  config    the built-in study (`DEFAULT`), `[study]`, the configs of its parts
+  parts     the seven parts: paper, mc, tune, sweeps, baselines, saturation, sensing
+  sensing         the sensing part: noise, delay, encoders
+  sensing_report  the sensing part's section of the report
+  batches   the sweep every grid uses: G points on the same samples in equal blocks
+  runner    the resumable run, the report's files, the README block
+  report    the Markdown of the headline and the report, from the parts' results only
+  plots     sweep heatmaps, baselines, saturation, sensing
+  command   `omnijax study`
 """
 
 from tuning.study.config import DEFAULT, PARTS, Study, StudySettings, from_dict, load
