@@ -391,7 +391,8 @@ def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
 
 
 def test_the_shipped_study_configs_are_the_built_in_ones():
-    folder = ROOT / "experiments" / "configs" / "study"
+    # The committed study's configs/ (the one copy of the built-in study's configs in the repository).
+    folder = ROOT / "docs" / "study" / "configs"
     assert C.read_toml(folder / "study.toml") == study.DEFAULT
     parts = study.part_configs(study.from_dict(study.DEFAULT))
     assert sorted(p.name for p in folder.glob("study_*.toml")) == sorted(parts)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 def add_parser(sub) -> None:
     st = sub.add_parser("study", help="reproduce the paper and answer its open questions; writes a report")
-    st.add_argument("--config", help="a study TOML (default: the built-in study, experiments/configs/study/study.toml)")
+    st.add_argument("--config", help="a study TOML (default: the built-in study, docs/study/configs/study.toml)")
     st.add_argument("--out", default="runs/study", help="output folder; a rerun resumes (default: runs/study)")
     st.add_argument("--scale", type=float, default=1.0, help="multiplies every sample count (default 1)")
     st.add_argument(

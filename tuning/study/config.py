@@ -2,8 +2,9 @@
 
 A study config is a Monte Carlo config (the scenario distribution, `[sim]`, `[sampling]`), plus the
 `[cost]` and `[tune]` tables of `tuning.tune` and a `[study]` table (`StudySettings`). `DEFAULT` is
-the built-in one; `experiments/configs/study/study.toml` is the same config written out, and its
-scenario distribution is `experiments/configs/mc_paper.toml`'s (a test ties the three together).
+the built-in one; every study writes its config and its parts' into its folder's `configs/`
+(`export_configs`; the built-in study's are committed in `docs/study/configs/`), and its scenario
+distribution is `experiments/configs/mc_paper.toml`'s (a test ties the three together).
 `scale` multiplies every sample count (not the tuner's steps): 0.01 for a smoke test, 100 for
 10^6 Monte Carlo samples on a GPU.
 """
@@ -242,9 +243,9 @@ def load(path, scale: float = 1.0) -> Study:
     return from_dict(_config.read_toml(path), scale)
 
 
-HEADER = """The built-in study of `omnijax study` (tuning.study.config.DEFAULT), written by
-omnijax study --export-configs experiments/configs/study
-Run: omnijax study --config experiments/configs/study/study.toml [--scale S] [--only PART ...]"""
+HEADER = """The built-in study of `omnijax study` (tuning.study.config.DEFAULT), as the study writes it
+into the configs/ of its folder (and `omnijax study --export-configs DIR` into DIR)
+Run: omnijax study --config FILE [--scale S] [--only PART ...]"""
 PART_HEADERS = {
     "paper": "Part 1 of the study: the paper's Sect. 4 scenario. Run: omnijax simulate --config FILE",
     "mc": "Part 2 of the study: Monte Carlo of the paper's gains. Run: omnijax mc --config FILE [--n N]",
