@@ -125,8 +125,8 @@ def random_search(oracle: Oracle, tuner, theta0) -> None:
         oracle.iterate(best, float(np.min(values)))
 
 
-# The one list of the methods: `[tune] method`, `omnijax tune --method`, the study report and
-# experiments/tune_benchmark.py take their names, display names and default from here.
+# The one list of the methods: `[tune] method`, `omnijax tune --method` and the study report take
+# their names, display names and default from here.
 METHODS = {"lbfgs": lbfgs, "adam": adam, "cma": cma_es, "random": random_search}
 NAMES = {"lbfgs": "L-BFGS", "adam": "Adam", "cma": "CMA-ES", "random": "random search"}  # as tables print them
 DEFAULT = "lbfgs"
