@@ -1,4 +1,4 @@
-"""`omnijax bench`: one quick run through the CLI, and what its JSON must say.
+"""`python -m benchmarks`: one quick run through its command line, and what its JSON must say.
 
 Timings are not asserted (the machine is shared); what is asserted: every row has a finite positive
 throughput, the NumPy loop (the same RK4) agrees with omnijax and with the DOP853 reference, the
@@ -12,17 +12,14 @@ import math
 import numpy as np
 import pytest
 
-from tuning import cli
-from tuning.bench import forward, timing
-
-pytestmark = pytest.mark.slow  # one quick bench run (about 35 s) shared by every test here
+from benchmarks import command, forward
+from tuning import timing
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     argv = [
-        "bench",
         "--quick",
         "--sizes",
         "16",
@@ -35,10 +32,11 @@ def quick(tmp_path_factory):
         str(out),
         "--quiet",
     ]
-    assert cli.main(argv) == 0
+    assert command.main(argv) == 0
     return out, json.loads((out / "bench.json").read_text())
 
 
+@pytest.mark.slow  # the module's one quick bench run (about 35 s)
 def test_writes_json_table_and_manifest(quick):
     out, r = quick
     assert (out / "table.md").read_text().startswith("Machine: ")
@@ -47,6 +45,7 @@ def test_writes_json_table_and_manifest(quick):
     assert r["machine"]["cpu_count"] >= 1 and r["machine"]["versions"]["jax"]  # tuning.io.machine_info
 
 
+@pytest.mark.slow  # the module's one quick bench run (about 35 s)
 def test_every_row_has_a_finite_positive_throughput(quick):
     _, r = quick
     rows = r["forward"] + [b for b in r["baselines"] if not b.get("skipped")]
@@ -59,6 +58,7 @@ def test_every_row_has_a_finite_positive_throughput(quick):
     assert all(f["violated"] == 0 for f in r["forward"])  # the NumPy loop's scenarios stay inside
 
 
+@pytest.mark.slow  # the module's one quick bench run (about 35 s)
 def test_numpy_baseline_is_the_same_rk4(quick):
     _, r = quick
     numpy_rows = [b for b in r["baselines"] if b["implementation"].startswith("numpy")]
@@ -69,6 +69,7 @@ def test_numpy_baseline_is_the_same_rk4(quick):
         assert b["final_state_error"] < 1e-5  # RK4 at dt = 0.01 over 0.5 s against DOP853
 
 
+@pytest.mark.slow  # the module's one quick bench run (about 35 s)
 def test_solve_ivp_rows_carry_their_accuracy(quick):
     _, r = quick
     ivp = [b for b in r["baselines"] if b["implementation"].startswith("solve_ivp RK45")]
@@ -80,10 +81,11 @@ def test_solve_ivp_rows_carry_their_accuracy(quick):
     assert len(control) == 1 and (control[0].get("skipped") or control[0]["final_state_error"] < 1e-5)
 
 
+@pytest.mark.slow  # the module's one quick bench run (about 35 s)
 def test_no_recompile_when_only_traced_values_change(quick):
     rc = quick[1]["recompiles"]
-    assert rc["batched"] == {"compilations": 0, "cache_entries_added": 0}
-    assert rc["simulate"] == {"compilations": 0, "cache_entries_added": 0}
+    assert rc["batched"] == {"compilations": 0}
+    assert rc["simulate"] == {"compilations": 0}
     goal = next(g for g in quick[1]["goals"] if g["goal"].startswith("recompiles"))
     assert goal["met"] and goal["value"] == 0
 
@@ -110,14 +112,14 @@ def test_loglog_slope_is_one_for_linear_growth():
 
 
 def test_the_readmes_bench_block_is_what_the_saved_result_writes(tmp_path, capsys):
-    """README's Performance block is `omnijax bench --table docs/bench.json --readme README.md`'s
+    """README's Performance block is `python -m benchmarks --table docs/bench.json --readme README.md`'s
     output, to the character: no number in it is typed by hand."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     readme = tmp_path / "README.md"
     readme.write_text((root / "README.md").read_text(encoding="utf-8"), encoding="utf-8")
-    assert cli.main(["bench", "--table", str(root / "docs" / "bench.json"), "--readme", str(readme)]) == 0
+    assert command.main(["--table", str(root / "docs" / "bench.json"), "--readme", str(readme)]) == 0
     assert readme.read_text(encoding="utf-8") == (root / "README.md").read_text(encoding="utf-8")
     text = capsys.readouterr().out
     assert text.startswith("Machine: ") and "| goal | measured | target | met |" in text
@@ -130,6 +132,6 @@ def test_a_readme_without_the_block_is_refused(tmp_path, capsys):
     saved = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
     readme = tmp_path / "README.md"
     readme.write_text("# no block here\n", encoding="utf-8")
-    assert cli.main(["bench", "--table", str(saved), "--readme", str(readme)]) == 2
+    assert command.main(["--table", str(saved), "--readme", str(readme)]) == 2
     assert "<!-- bench:begin -->" in capsys.readouterr().err
     assert readme.read_text(encoding="utf-8") == "# no block here\n"

@@ -1,4 +1,4 @@
-"""The diffrax section of `omnijax bench` (`tuning.bench.diffrax_baseline`), on 4 scenarios x 0.5 s.
+"""The diffrax section of `python -m benchmarks` (`benchmarks.diffrax_baseline`), on 4 scenarios x 0.5 s.
 
 The suite's strict dtype and rank promotion stay on: diffrax and the section's field run under them.
 What can fail: diffrax's RK4 on the section's vector field is omnijax's continuous mode to rounding
@@ -14,11 +14,11 @@ import jax
 import numpy as np
 import pytest
 
-from tuning.bench import batch as _batch
-from tuning.bench import diffrax_baseline as dfx
-from tuning.bench import forward as _forward
-from tuning.bench.report import markdown
-from tuning.bench.settings import BenchSettings
+from benchmarks import batch as _batch
+from benchmarks import diffrax_baseline as dfx
+from benchmarks import forward as _forward
+from benchmarks.report import markdown
+from benchmarks.settings import BenchSettings
 
 BS = BenchSettings(T=0.5, repeats=1, baseline_n=4, ivp_scenarios=4, grad_batch=4, grad_T=0.5)
 

@@ -1,4 +1,4 @@
-"""`tuning.bench.kernels`: kernels and element-ops per scan step, counted from the compiled HLO."""
+"""`benchmarks.kernels`: kernels and element-ops per scan step, counted from the compiled HLO."""
 
 import jax
 import jax.numpy as jnp
@@ -6,8 +6,8 @@ import pytest
 from jax import lax
 
 import omnijax as oj
-from tuning.bench import batch as _batch
-from tuning.bench import kernels
+from benchmarks import batch as _batch
+from benchmarks import kernels
 
 
 def test_a_known_loop_body_is_counted_exactly():

@@ -1,7 +1,9 @@
 """The shape of the code: small modules and functions, imports that flow one way, no import circle.
 
-`experiments` -> `tuning` -> `omnijax`: the simulator imports nothing of the application, no
-optimiser, plotting or progress bar; the application imports nothing of the experiments. The limits
+`experiments` -> `benchmarks` -> `tuning` -> `omnijax`: the simulator imports nothing of the
+application, no optimiser, plotting or progress bar; the application (`tuning`, installed with the
+simulator) imports nothing of the benchmark harness or the experiments (neither is installed); the
+harness imports nothing of the experiments. The limits
 (400 lines a module, 60 a function) are the README's Layout section's; an exception is listed here
 with its reason, and the README names it too.
 """
@@ -14,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("omnijax", "tuning")
+PACKAGES = ("omnijax", "tuning", "benchmarks", "experiments")  # experiments/: scripts, not a package
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 60
 LONG_MODULES: dict[str, str] = {}
@@ -51,7 +53,7 @@ def _imports(name: str, path: Path) -> set[str]:
             targets = [f"{module}.{a.name}" if f"{module}.{a.name}" in MODULES else module for a in node.names]
         else:
             continue
-        out |= {t for t in targets if t.split(".")[0] in PACKAGES + ("experiments",)}
+        out |= {t for t in targets if t.split(".")[0] in PACKAGES}
     return {t for t in out if t in MODULES}
 
 
@@ -74,11 +76,20 @@ def test_omnijax_imports_no_application_no_optimiser_no_plotting():
             assert f"import {lib}" not in text and f"from {lib}" not in text, (name, lib)
 
 
-def test_tuning_imports_nothing_from_experiments():
+def test_the_installed_packages_import_nothing_of_benchmarks_or_experiments():
     for name, path in MODULES.items():
+        if name.split(".")[0] not in ("omnijax", "tuning"):
+            continue
         text = path.read_text(encoding="utf-8")
-        assert "experiments" not in {m.split(".")[0] for m in _imports(name, path)}, name
+        assert not {"benchmarks", "experiments"} & {m.split(".")[0] for m in _imports(name, path)}, name
         assert '"experiments"' not in text and "'experiments'" not in text, f"{name} reads experiments/ files"
+        assert '"benchmarks' not in text and "'benchmarks" not in text, f"{name} names the benchmarks by a string"
+
+
+def test_benchmarks_import_nothing_of_experiments():
+    for name in MODULES:
+        if name.startswith("benchmarks"):
+            assert not {m for m in GRAPH[name] if m.startswith("experiments")}, name
 
 
 def test_no_import_circle():
@@ -121,6 +132,8 @@ def test_the_cycle_check_finds_a_cycle():
 
     assert has_cycle("a")
     assert GRAPH["tuning.tune.tuner"] >= {"tuning.mc", "omnijax.schema"}  # the parser sees real edges
+    assert GRAPH["benchmarks.run"] >= {"benchmarks.forward", "tuning.timing"}
+    assert GRAPH["experiments.bench"] == {"benchmarks.command"}
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

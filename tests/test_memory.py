@@ -56,10 +56,9 @@ def test_a_chunk_too_large_is_refused_with_a_size_that_is_accepted():
 
 
 def test_the_largest_chunk_that_fits_is_accepted_and_one_more_row_per_device_is_not():
-    """What `omnijax bench --gpu` chooses its Monte Carlo chunk by (`mc_chunk = 0`)."""
-    from tuning.bench import command
-    from tuning.bench.settings import check, mc_chunk, mc_tables
-    from tuning.cli import parser
+    """What `python -m benchmarks --gpu` chooses its Monte Carlo chunk by (`mc_chunk = 0`)."""
+    from benchmarks import command
+    from benchmarks.settings import check, mc_chunk, mc_tables
 
     settings = M.from_dict(BASE).cfg.settings
     per = memory.sample_bytes(settings)
@@ -68,7 +67,7 @@ def test_the_largest_chunk_that_fits_is_accepted_and_one_more_row_per_device_is_
     memory.check_rows("chunk", rows, per)
     with pytest.raises(ConfigError, match="use <= " + str(rows)):
         memory.check_rows("chunk", rows + len(jax.devices()), per, advice="use <= {fits}")
-    bs = command.settings(parser().parse_args(["bench", "--gpu"]))
+    bs = command.settings(command.parser().parse_args(["--gpu"]))
     check(bs)
     assert max(bs.sizes) == 10**6 and bs.mc_sizes == (10**6,) and bs.mc_chunk == 0
     d = mc_tables(bs)
@@ -76,7 +75,7 @@ def test_the_largest_chunk_that_fits_is_accepted_and_one_more_row_per_device_is_
     assert mc_chunk(bs, d, 10**6) == min(10**6, memory.largest_rows(per_sample))
     assert mc_chunk(bs, d, 10) == 10
     with pytest.raises(ConfigError, match="two presets"):
-        command.settings(parser().parse_args(["bench", "--gpu", "--quick"]))
+        command.settings(command.parser().parse_args(["--gpu", "--quick"]))
 
 
 @pytest.mark.slow
@@ -87,7 +86,7 @@ def test_the_gradient_estimate_bounds_xla_s_memory_analysis_of_a_checkpointed_gr
     import jax.numpy as jnp
 
     import omnijax as oj
-    from tuning.bench import batch as _batch
+    from benchmarks import batch as _batch
 
     settings = oj.SimSettings(T=45.0, dtype="float32", checkpoint=True)
     n = 64

@@ -6,11 +6,13 @@
     omnijax tune --config FILE.toml [--out DIR] [--steps N]
     omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
     omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
-    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--mc-config F] [--tune-config F] [--table BENCH_JSON]
     omnijax launch --local P [--port N] -- COMMAND ...   (P processes of one run on this machine)
 
 Every command but launch also takes --cpu-devices and the multi-process options of `tuning.cluster`:
 --coordinator HOST:PORT --num-processes P --process-id I, or --cluster (JAX detects SLURM & co.).
+
+The benchmark harness is not a command of the package: from a clone's root, `python -m benchmarks`
+(the `benchmarks/` folder, which runs through `add_runtime_options` and `run` here).
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 The command modules import JAX's heavy parts only when they run, after `_init_jax` has chosen the
@@ -32,7 +34,6 @@ COMMANDS = (
     "tuning.tune.command",
     "tuning.falsify.command",
     "tuning.study.command",
-    "tuning.bench.command",
     "tuning.launch",
 )
 
@@ -67,11 +68,12 @@ def parser() -> argparse.ArgumentParser:
         importlib.import_module(name).add_parser(sub)
     for name, sp in sub.choices.items():
         if name != "launch":
-            _add_runtime_options(sp)
+            add_runtime_options(sp)
     return p
 
 
-def _add_runtime_options(sp) -> None:
+def add_runtime_options(sp) -> None:
+    """--cpu-devices, the compile cache's options and the multi-process options, on the (sub)parser sp."""
     sp.add_argument("--cpu-devices", type=positive, help="JAX devices on the CPU (default: one per core)")
     sp.add_argument("--compile-cache", metavar="DIR", help="folder of compiled programs (default ~/.cache/omnijax/jax)")
     sp.add_argument("--no-compile-cache", action="store_true", help="compile every program anew")
@@ -107,7 +109,12 @@ def nonnegative(text: str) -> int:
 def main(argv=None) -> int:
     """Run one command: 0 on success, 2 on bad input or a failed write (one line on stderr), 130 on
     Ctrl-C (one line saying that the same command resumes the run)."""
-    args = parser().parse_args(argv)
+    return run(parser().parse_args(argv))
+
+
+def run(args) -> int:
+    """Run the parsed command `args` (its `func`; `prog`, else "omnijax `command`", names it in
+    messages) the way `main` does: JAX set up first (but for launch), the same exit statuses."""
     rc = _main(args)
     if rc and (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):
         # One process of several failed: end now. JAX's exit handler would wait for the others at its
@@ -121,13 +128,14 @@ def main(argv=None) -> int:
 def _main(args) -> int:
     from omnijax.schema import ConfigError
 
+    name = getattr(args, "prog", None) or f"omnijax {args.command}"  # what the messages call the command
     try:
         if args.command != "launch":
             _init_jax(args)
         return args.func(args)
     except (ConfigError, OSError) as e:
         what = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.filename and e.strerror else str(e)
-        print(f"omnijax {args.command}: error: {what}", file=sys.stderr)
+        print(f"{name}: error: {what}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         out = getattr(args, "out", None)
@@ -136,7 +144,7 @@ def _main(args) -> int:
             if out and os.path.isdir(out)
             else "nothing was written"
         )
-        print(f"omnijax {args.command}: interrupted; {where}", file=sys.stderr)
+        print(f"{name}: interrupted; {where}", file=sys.stderr)
         return 130
     except Exception:
         if not (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):

@@ -13,7 +13,8 @@ both write it; the first file stays). An entry that cannot be read (a truncated 
 version's) costs a warning and a compilation, never a wrong result or a failed run (tested).
 
 `counts()` says how many compilations the cache answered (hits) and how many it could not
-(misses), from JAX's monitoring events; the manifest of every run records them.
+(misses), from JAX's monitoring events; the manifest of every run records them. `compilations()`
+is the number of XLA compilations so far, from the same listener (`tuning.timing.CompileCounter`).
 """
 
 from __future__ import annotations
@@ -21,14 +22,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["configure", "counts", "default_folder", "folder"]
+__all__ = ["COMPILE_EVENT", "compilations", "configure", "counts", "default_folder", "folder", "listen"]
+
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # one per XLA compilation, with its seconds
 
 _COUNTS: dict[str, float] = {"hits": 0, "misses": 0, "compile_s": 0.0, "saved_s": 0.0}
 _FOLDER: list[str | None] = [None]
 _LISTENING = [False]
+_COMPILATIONS = [0]
 _EVENTS = {"/jax/compilation_cache/cache_hits": "hits", "/jax/compilation_cache/cache_misses": "misses"}
 _DURATIONS = {
-    "/jax/core/compile/backend_compile_duration": "compile_s",  # what XLA spent compiling
+    COMPILE_EVENT: "compile_s",  # what XLA spent compiling
     "/jax/compilation_cache/compile_time_saved_sec": "saved_s",  # what the hits saved
 }
 
@@ -59,7 +63,6 @@ def configure(directory: str | None = None, disabled: bool = False) -> str | Non
     import sys
 
     import jax
-    import jax.monitoring
 
     chosen = _chosen(directory, disabled)
     if chosen is not None:
@@ -72,12 +75,20 @@ def configure(directory: str | None = None, disabled: bool = False) -> str | Non
     if chosen is not None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    listen()
+    _FOLDER[0] = chosen
+    return chosen
+
+
+def listen() -> None:
+    """Register the listener of JAX's monitoring events that `counts` and `compilations` read (once
+    a process: jax has no public way to remove one)."""
+    import jax.monitoring
+
     if not _LISTENING[0]:
         jax.monitoring.register_event_listener(_count)
         jax.monitoring.register_event_duration_secs_listener(_duration)
         _LISTENING[0] = True
-    _FOLDER[0] = chosen
-    return chosen
 
 
 def _count(event: str, **_: str | int) -> None:
@@ -86,8 +97,15 @@ def _count(event: str, **_: str | int) -> None:
 
 
 def _duration(event: str, duration_secs: float, **_: str | int) -> None:
+    if event == COMPILE_EVENT:
+        _COMPILATIONS[0] += 1
     if event in _DURATIONS:
         _COUNTS[_DURATIONS[event]] += duration_secs
+
+
+def compilations() -> int:
+    """XLA compilations of this process since `listen` (or `configure`) first ran."""
+    return _COMPILATIONS[0]
 
 
 def folder() -> str | None:

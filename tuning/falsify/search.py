@@ -30,7 +30,6 @@ import math
 import time
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
@@ -39,7 +38,7 @@ import omnijax
 from omnijax import config as _config
 from omnijax.constraints import FAMILIES
 from omnijax.schema import ConfigError
-from tuning import cluster
+from tuning import cluster, timing
 from tuning import mc as _mc
 from tuning.falsify import objective as _objective
 from tuning.falsify.objective import FalsifySettings, check_settings
@@ -241,17 +240,8 @@ class Falsifier:
         u, seeds, d = self._put(u), self._put(seeds), jnp.asarray(self.settings.d_max, self.dtype)
         o, p = self.objective, self.problem
         state = _objective.init_search(o, u, seeds)
-        times = []
-        for f in (
-            lambda: _objective.pgd_step(o, p, state, d),
-            lambda: _objective.margins(o, p, u, d, seeds),
-        ):
-            jax.block_until_ready(f())  # compiled (already, after a search)
-            t0 = time.perf_counter()
-            for _ in range(repeats):
-                jax.block_until_ready(f())
-            times.append((time.perf_counter() - t0) / repeats)
-        return times[0] / times[1]
+        step = timing.mean_seconds(lambda: _objective.pgd_step(o, p, state, d), repeats)  # compiled after a search
+        return step / timing.mean_seconds(lambda: _objective.margins(o, p, u, d, seeds), repeats)
 
     def run(self, d_max=None, progress=False, baseline=True) -> dict:
         """Gradient search and (baseline=True) random search at the same budget; the worst of both."""

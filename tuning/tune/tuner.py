@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import time
 from pathlib import Path
 
 import jax
@@ -37,6 +36,7 @@ from tuning import mc as _mc
 from tuning.mc import start as _start
 from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
+from tuning.timing import best_seconds
 from tuning.tune import cost as _cost
 from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET, VAL_OFFSET
@@ -48,17 +48,6 @@ METHODS = ("lbfgs", "adam", "cma", "random")
 SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * SEED_BLOCK)
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 MAX_TEST = schema.MAX_SAMPLES + 1 - TEST_OFFSET  # test indices [TEST_OFFSET, TEST_OFFSET + n_test) fit int32
-
-
-def best_seconds(fn, repeats: int) -> float:
-    """The best wall time of `repeats` calls of fn (a jax computation), after one call that compiles it."""
-    jax.block_until_ready(fn())
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 @dataclasses.dataclass(frozen=True)

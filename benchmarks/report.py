@@ -1,11 +1,11 @@
 """The result of `omnijax bench` as Markdown tables (`table.md`, what README's Performance
-section shows; the goals are `tuning.bench.goals`). `markdown` reads a result of any version:
+section shows; the goals are `benchmarks.goals`). `markdown` reads a result of any version:
 the machine info of `tuning.io.machine_info` or the older bench's own keys (cpu_model, jax,
 jax_devices)."""
 
 from __future__ import annotations
 
-from tuning.bench.forward import find
+from benchmarks.forward import find
 
 
 def _fmt(x, digits=3) -> str:
@@ -79,7 +79,7 @@ def _side_by_side(result: dict) -> list:
 
 def _kernels_table(result: dict) -> list:
     """Kernels and element-ops per scan step of the one-device forward rows at N = baseline_n
-    (`tuning.bench.kernels`)."""
+    (`benchmarks.kernels`)."""
     n = result.get("settings", {}).get("baseline_n")
     rows = [r for r in result["forward"] if "per_step" in r and r["n"] == n and r["devices"] == 1]
     if not rows:

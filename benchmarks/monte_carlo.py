@@ -11,8 +11,8 @@ from pathlib import Path
 
 import jax
 
-from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables
-from tuning.bench.timing import aot, load_average
+from benchmarks.settings import BenchSettings, mc_chunk, mc_tables
+from tuning.timing import aot, load_average
 
 MC_EXTRAPOLATE_TO = 1_000_000
 

@@ -1,6 +1,6 @@
-"""The compile section of `omnijax bench`: the compile time of every entry point, and the recompile
-check (the compiled rollout called again with other gains, disturbances and initial states, XLA
-compilations and jit cache entries counted before and after)."""
+"""The compile section of `python -m benchmarks`: the compile time of every entry point, and the
+recompile check (the compiled rollout called again with other gains, disturbances and initial
+states, XLA compilations counted before and after from `jax.monitoring`'s events)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import omnijax
-from omnijax import rollout as _rollout
-from tuning.bench import batch as _batch
-from tuning.bench.settings import BenchSettings, sim_settings
-from tuning.bench.timing import CompileCounter, aot
+from benchmarks import batch as _batch
+from benchmarks.settings import BenchSettings, sim_settings
+from tuning.timing import CompileCounter, aot
 
 
 def _perturbed(args, dtype):
@@ -33,11 +32,11 @@ def _perturbed(args, dtype):
     }
 
 
-def _counted(counter: CompileCounter, fn, calls) -> dict:
-    """Compilations and jit cache entries of the jitted `fn` added while running calls()."""
-    c0, k0 = counter.count, fn._cache_size()
+def _counted(counter: CompileCounter, calls) -> dict:
+    """XLA compilations while running calls()."""
+    c0 = counter.count
     calls()
-    return dict(compilations=counter.count - c0, cache_entries_added=fn._cache_size() - k0)
+    return dict(compilations=counter.count - c0)
 
 
 def _batched(bs: BenchSettings, batch: dict, counter: CompileCounter) -> dict:
@@ -51,7 +50,7 @@ def _batched(bs: BenchSettings, batch: dict, counter: CompileCounter) -> dict:
         for a in _perturbed(args, np.dtype(dtype)).values():
             jax.block_until_ready(fn(*a))
 
-    return _counted(counter, fn, calls)
+    return _counted(counter, calls)
 
 
 def _public(bs: BenchSettings, counter: CompileCounter) -> dict:
@@ -76,16 +75,16 @@ def _public(bs: BenchSettings, counter: CompileCounter) -> dict:
         for kw in variants:
             jax.block_until_ready(omnijax.simulate(settings=s, save_trajectory=False, **kw))
 
-    return _counted(counter, _rollout._simulate, calls)
+    return _counted(counter, calls)
 
 
 def recompiles(bs: BenchSettings, batch: dict) -> dict:
     """Call the batched rollout and the public `simulate` again with changed gains, disturbances and
-    initial states; count XLA compilations (jax.monitoring) and jit cache entries around the calls."""
+    initial states; count XLA compilations (jax.monitoring) around the calls."""
     counter = CompileCounter()
     out: dict[str, Any] = dict(batched=_batched(bs, batch, counter), simulate=_public(bs, counter))
     out["changed"] = ["gains (ka, kb, eps, gamma_d)", "disturbance (amp, freq)", "initial state (pose, twist, d_hat)"]
-    out["method"] = f"jax.monitoring event {CompileCounter.EVENT} counted, and jit _cache_size()"
+    out["method"] = f"jax.monitoring event {CompileCounter.EVENT} counted"
     out["total_recompiles"] = out["batched"]["compilations"] + out["simulate"]["compilations"]
     return out
 
@@ -97,7 +96,8 @@ def compile_times(bs: BenchSettings, forward: list, grad: dict | None, mc: list 
         omnijax.as_arrays(x, jnp.float64)
         for x in (omnijax.Controller(), omnijax.Scenario(), omnijax.FigureEight(), omnijax.StateBounds())
     )
-    _, simulate_s = aot(_rollout._simulate, *args, omnijax.SimSettings(T=bs.T, dt=bs.dt), True, None)
+    simulate = jax.jit(omnijax.simulate, static_argnames=("settings", "save_trajectory", "running_cost"))
+    _, simulate_s = aot(simulate, *args, settings=omnijax.SimSettings(T=bs.T, dt=bs.dt), save_trajectory=True)
     out = {"simulate (one scenario, trajectory, float64)": simulate_s}
     for r in forward:
         if r["devices"] == 1:

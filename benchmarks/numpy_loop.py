@@ -1,5 +1,5 @@
 """The NumPy baseline of `omnijax bench`: the closed loop a user would otherwise write, on the same
-scenarios (`tuning.bench.batch`).
+scenarios (`benchmarks.batch`).
 
 `numpy_rollout` is the same RK4 loop on omnijax's grid in plain single-threaded NumPy, vectorised
 over the batch as a structure of arrays: (7, N) states with contiguous rows, the batch the minor
@@ -23,7 +23,7 @@ its rows at cache bandwidth, so the loop is written for few calls and few passes
 
 Elementwise operations keep omnijax's order (clip to the barrier, (k - |z|)(k + |z|), saturation);
 the products sum in BLAS's order, so the results agree with a term-by-term loop to round-off
-(~1e-15 in float64), not bit for bit. `ClosedLoop` is the vector field; `tuning.bench.ivp`
+(~1e-15 in float64), not bit for bit. `ClosedLoop` is the vector field; `benchmarks.ivp`
 integrates it one scenario at a time with scipy and python-control.
 """
 

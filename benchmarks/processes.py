@@ -21,9 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.settings import BenchSettings, mc_chunk, mc_tables
 from tuning import io
-from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables
-from tuning.bench.timing import load_average
+from tuning.timing import load_average
 
 __all__ = ["layouts", "processes"]
 

@@ -8,10 +8,10 @@ import jax.tree_util as jtu
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from tuning.bench import batch as _batch
-from tuning.bench import kernels as _kernels
-from tuning.bench.settings import BenchSettings, sim_settings
-from tuning.bench.timing import aot, first_then_best, interleaved, load_average
+from benchmarks import batch as _batch
+from benchmarks import kernels as _kernels
+from benchmarks.settings import BenchSettings, sim_settings
+from tuning.timing import aot, first_then_best, interleaved, load_average
 
 
 def find(rows: list, dtype: str, n: int, mode: str = "continuous", devices: int = 1) -> dict | None:

@@ -3,7 +3,7 @@ whether it is met. Goals whose section was not run are left out."""
 
 from __future__ import annotations
 
-from tuning.bench.forward import find
+from benchmarks.forward import find
 
 
 def _goal(goal: str, value, target: str, met, note: str = "") -> dict:
@@ -72,7 +72,7 @@ def _gradient_goals(grad: dict | None) -> list:
 def _diffrax_goals(dx: dict | None) -> list:
     """omnijax's value-and-gradient of the plain cost (its default, checkpointed) against
     diffrax's RK4 on the same cost, batch and horizon: peak memory within 2x, compile time no
-    longer (`tuning.bench.diffrax_baseline`)."""
+    longer (`benchmarks.diffrax_baseline`)."""
     rows = ((dx or {}).get("gradient") or {}).get("results", {})
     ours, theirs = rows.get("omnijax checkpoint=True value_and_grad"), rows.get("diffrax RK4 value_and_grad")
     if not (ours and theirs) or ours.get("peak_bytes") is None or theirs.get("peak_bytes") is None:

@@ -5,9 +5,9 @@ a step and every goal."""
 
 from __future__ import annotations
 
-from tuning.bench import report
-from tuning.bench.forward import find
-from tuning.bench.goals import numpy_row
+from benchmarks import report
+from benchmarks.forward import find
+from benchmarks.goals import numpy_row
 
 
 def _s(r: dict | None, key: str = "run_s") -> str:
@@ -81,5 +81,5 @@ def headline(result: dict) -> str:
     lines += _forward_lines(result)
     lines += _gradient_lines(result)
     lines += report.cache_table(result.get("cache"))
-    lines += ["", "Goals (`tuning.bench.goals`):", ""] + report.goals_table(result["goals"])
+    lines += ["", "Goals (`benchmarks.goals`):", ""] + report.goals_table(result["goals"])
     return "\n".join(lines) + "\n"

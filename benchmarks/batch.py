@@ -3,7 +3,7 @@
 The scenarios (`draw_batch`) are the paper's robot (continuous mode, figure-eight reference, BLF
 controller (10), (12), plant = the nominal model) with a per-sample initial pose and disturbance
 bias + amp cos(freq t + phase). They are drawn to stay inside the barriers, so that the NumPy loop
-(`tuning.bench.numpy_loop`), which does not implement omnijax's violation freezing or non-finite
+(`benchmarks.numpy_loop`), which does not implement omnijax's violation freezing or non-finite
 refusal, is the same computation. The full-state families (pose, twist) are unbounded (margins
 identically 1) and are not tracked here.
 

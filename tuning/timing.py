@@ -1,5 +1,12 @@
-"""How the bench times and counts: best-of runs, side-by-side rounds, ahead-of-time compilation,
-XLA's peak memory, the XLA compilation counter and the load average."""
+"""How the project times and counts: best-of runs, side-by-side rounds, ahead-of-time compilation,
+XLA's peak memory, the XLA compilation counter and the load average.
+
+One module for every measurement: the benchmarks (`benchmarks/`), the tuner's measured gradient
+cost (`tuning.tune.tuner.Tuner.measure_grad_cost`, `best_seconds`), the falsifier's
+(`tuning.falsify.search`, `mean_seconds`) and the experiments' scripts (`timed`, `rounds`). Every
+timed call runs with Python's garbage collector off; wall time is `time.perf_counter`, CPU time
+the process's (user + system, every thread).
+"""
 
 from __future__ import annotations
 
@@ -8,9 +15,10 @@ import math
 import os
 import resource
 import time
-from typing import ClassVar
 
 import jax
+
+from tuning import compile_cache
 
 LONG_RUN_S = 20.0  # a timed run longer than this is not repeated (the 65536 x 45 s rows)
 
@@ -20,7 +28,7 @@ def load_average() -> list:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def _cpu_s() -> float:
+def cpu_s() -> float:
     """This process's CPU seconds so far (user + system, every thread)."""
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
@@ -37,9 +45,9 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     gc.disable()
     try:
         while len(times) < repeats and (not times or max(times) < long_s):
-            c0, t0 = _cpu_s(), time.perf_counter()
+            c0, t0 = cpu_s(), time.perf_counter()
             out = fn()
-            wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+            wall, cpu = time.perf_counter() - t0, cpu_s() - c0
             if not times or wall < min(times):
                 load = cpu / wall
             times.append(wall)
@@ -58,9 +66,9 @@ def rounds(fns: dict, repeats: int) -> dict:
     try:
         for _ in range(repeats):
             for k, fn in fns.items():
-                c0, t0 = _cpu_s(), time.perf_counter()
+                c0, t0 = cpu_s(), time.perf_counter()
                 fn()
-                wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+                wall, cpu = time.perf_counter() - t0, cpu_s() - c0
                 if wall < best[k]["best_s"]:
                     best[k] = dict(best_s=wall, cpu_s=cpu)
     finally:
@@ -105,28 +113,44 @@ def peak_bytes(compiled) -> int | None:
     return int(mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes)
 
 
+def timed(fn) -> tuple:
+    """(fn(), seconds): one call, timed (a first call: what compiling and running cost)."""
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def best_seconds(fn, repeats: int) -> float:
+    """The best wall time of `repeats` calls of fn (a jax computation, waited for), after one call
+    that compiles it; every call is timed in full, however long (`best_of` with no LONG_RUN_S)."""
+    jax.block_until_ready(fn())
+    return best_of(lambda: jax.block_until_ready(fn()), repeats, long_s=math.inf)["best_s"]
+
+
+def mean_seconds(fn, repeats: int) -> float:
+    """The mean wall time of `repeats` back-to-back calls of fn (a jax computation, waited for),
+    after one call that compiles it."""
+    jax.block_until_ready(fn())
+    gc.collect()
+    gc.disable()
+    try:
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            jax.block_until_ready(fn())
+        return (time.perf_counter() - t0) / repeats
+    finally:
+        gc.enable()
+
+
 class CompileCounter:
-    """Counts XLA backend compilations, from `jax.monitoring`'s duration events.
+    """Counts XLA backend compilations, from `jax.monitoring`'s duration events (`EVENT`): the one
+    listener of `tuning.compile_cache`, whose running total every counter reads."""
 
-    jax has no public way to remove a listener, so one listener is registered per process and
-    every counter reads its running total.
-    """
-
-    EVENT = "/jax/core/compile/backend_compile_duration"
-    _total: ClassVar[list[int]] = [0]
-    _registered: ClassVar[list[bool]] = [False]
+    EVENT = compile_cache.COMPILE_EVENT
 
     def __init__(self):
-        if not self._registered[0]:
-            total = self._total
-
-            def listener(event: str, duration_secs: float, **kwargs: str | int) -> None:
-                if event == self.EVENT:
-                    total[0] += 1
-
-            jax.monitoring.register_event_duration_secs_listener(listener)
-            self._registered[0] = True
+        compile_cache.listen()
 
     @property
     def count(self) -> int:
-        return self._total[0]
+        return compile_cache.compilations()

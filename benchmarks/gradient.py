@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tuning.bench import batch as _batch
-from tuning.bench.settings import BenchSettings, sim_settings, tune_tables
-from tuning.bench.timing import aot, compiled_call, interleaved, load_average
+from benchmarks import batch as _batch
+from benchmarks.settings import BenchSettings, sim_settings, tune_tables
+from tuning.timing import aot, compiled_call, interleaved, load_average
 
 
 def gradient_tuner(bs: BenchSettings):

@@ -1,21 +1,48 @@
-"""`omnijax bench`: what rollouts, gradients and Monte Carlo cost on this machine, against NumPy and scipy.
+"""`python -m benchmarks`: what rollouts, gradients and Monte Carlo cost on this machine, against NumPy and scipy.
 
-    omnijax bench [--out runs/bench] [--quick] [--sizes 1 256 4096] [--T 45] [--repeats 3]
-    omnijax bench --table docs/bench.json      # the tables of a saved result
-    omnijax bench ... --readme README.md       # also rewrite the README's Performance block
+    python -m benchmarks [--out runs/bench] [--quick] [--sizes 1 256 4096] [--T 45] [--repeats 3]
+    python -m benchmarks --table docs/bench.json      # the tables of a saved result
+    python -m benchmarks ... --readme README.md       # also rewrite the README's Performance block
 
-Writes bench.json (`tuning.bench.run.run`), table.md (`tuning.bench.report.markdown`) and
+Run from a clone's root (the harness is not installed with the package). The runtime options of
+`omnijax` (--cpu-devices, the compile cache, the multi-process options) apply, and so do its exit
+statuses (`tuning.cli.run`): 2 and one line on stderr for bad input.
+
+Writes bench.json (`benchmarks.run.run`), table.md (`benchmarks.report.markdown`) and
 manifest.json into --out, and prints the tables.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from pathlib import Path
 
+PROG = "python -m benchmarks"
 
-def add_parser(sub) -> None:
-    b = sub.add_parser("bench", help="benchmark rollouts, gradients and Monte Carlo against NumPy and scipy baselines")
+
+def parser() -> argparse.ArgumentParser:
+    """The command line: the bench's options and `tuning.cli.add_runtime_options`."""
+    from tuning import cli
+
+    b = argparse.ArgumentParser(
+        prog=PROG, description="benchmark rollouts, gradients and Monte Carlo against NumPy and scipy baselines"
+    )
+    add_options(b)
+    cli.add_runtime_options(b)
+    b.set_defaults(func=command, command="bench", prog=PROG)
+    return b
+
+
+def main(argv=None) -> int:
+    """Parse argv and run (`tuning.cli.run`: JAX set up as for every `omnijax` command)."""
+    from tuning import cli
+
+    return cli.run(parser().parse_args(argv))
+
+
+def add_options(b) -> None:
+    """The bench's own options, on the parser b."""
     b.add_argument("--out", default="runs/bench", help="output folder for bench.json, table.md, manifest.json")
     b.add_argument("--quick", action="store_true", help="tiny sizes and a 0.5 s horizon (a smoke run of every section)")
     b.add_argument(
@@ -53,10 +80,9 @@ def add_parser(sub) -> None:
     b.add_argument(
         "--readme",
         metavar="FILE",
-        help="rewrite the bench block of this README from the result (`tuning.bench.headline`)",
+        help="rewrite the bench block of this README from the result (`benchmarks.headline`)",
     )
     b.add_argument("--quiet", action="store_true", help="no progress bar")
-    b.set_defaults(func=command)
 
 
 def _tuple(v):
@@ -65,7 +91,7 @@ def _tuple(v):
 
 def settings(args):
     """The `BenchSettings` of the command line (--quick: `BenchSettings.quick` with the options given)."""
-    from tuning.bench.settings import BenchSettings
+    from benchmarks.settings import BenchSettings
 
     overrides = dict(
         sizes=_tuple(args.sizes),
@@ -88,25 +114,25 @@ def settings(args):
 
         raise ConfigError("bench: --quick and --gpu are two presets; give one")
     if args.gpu:
-        from tuning.bench.settings import gpu
+        from benchmarks.settings import gpu
 
         return gpu(**overrides)
     return BenchSettings.quick(**overrides) if args.quick else BenchSettings(**overrides)
 
 
 def command(args) -> int:
-    """`omnijax bench` (see `tuning.cli`): run, print the tables, write bench.json, table.md and
+    """`python -m benchmarks`: run, print the tables, write bench.json, table.md and
     manifest.json into args.out; with --table, print the tables of a saved bench.json."""
+    from benchmarks.report import markdown
     from tuning import io
-    from tuning.bench.report import markdown
 
     if args.table:
         result = io.read_json(args.table)
         print(markdown(result), end="")
         _readme(args.readme, result)
         return 0
-    from tuning.bench.run import run
-    from tuning.bench.settings import check
+    from benchmarks.run import run
+    from benchmarks.settings import check
 
     bs = settings(args)
     check(bs)
@@ -126,8 +152,8 @@ def command(args) -> int:
 def _readme(readme: str | None, result: dict) -> None:
     """Rewrite the README's bench block from `result`, if asked."""
     if readme:
+        from benchmarks.headline import headline
         from tuning import readme as _blocks
-        from tuning.bench.headline import headline
 
         _blocks.replace_block(readme, "bench", headline(result))
         print(f"wrote the bench block of {readme}")

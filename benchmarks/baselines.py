@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from tuning.bench import forward as _forward
-from tuning.bench import ivp as _ivp
-from tuning.bench.batch import row_head, size, sub_batch
-from tuning.bench.numpy_loop import numpy_rollout
-from tuning.bench.settings import BenchSettings
-from tuning.bench.timing import load_average, rounds
+from benchmarks import forward as _forward
+from benchmarks import ivp as _ivp
+from benchmarks.batch import row_head, size, sub_batch
+from benchmarks.numpy_loop import numpy_rollout
+from benchmarks.settings import BenchSettings
+from tuning.timing import load_average, rounds
 
 REFERENCE: dict[str, Any] = dict(method="DOP853", rtol=1e-10, atol=1e-12)  # the accuracy reference
 # solve_ivp rows: scipy's default tolerances, and tolerances near RK4's accuracy

@@ -1,5 +1,5 @@
 """The one-scenario-at-a-time baselines of `omnijax bench`, on the NumPy vector field
-(`tuning.bench.numpy_loop`) of the same scenarios:
+(`benchmarks.numpy_loop`) of the same scenarios:
 
   * `solve_ivp_final`: scipy's `solve_ivp`;
   * `control_final`: python-control's `NonlinearIOSystem` + `input_output_response` (optional:
@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from tuning.bench.batch import sub_batch
-from tuning.bench.numpy_loop import ClosedLoop
+from benchmarks.batch import sub_batch
+from benchmarks.numpy_loop import ClosedLoop
 
 
 def scenario_rhs(batch: dict, i: int):

@@ -1,4 +1,4 @@
-"""`run`: the sections of `omnijax bench` in order, into one JSON-able result (see `tuning.bench`
+"""`run`: the sections of `omnijax bench` in order, into one JSON-able result (see `benchmarks`
 for what each section measures)."""
 
 from __future__ import annotations
@@ -8,19 +8,19 @@ import resource
 import time
 from typing import Any
 
+from benchmarks import forward as _forward
+from benchmarks.baselines import baselines
+from benchmarks.batch import draw_batch, sub_batch
+from benchmarks.cache import second_runs
+from benchmarks.compilation import compile_times, recompiles
+from benchmarks.diffrax_baseline import diffrax_section
+from benchmarks.goals import goals
+from benchmarks.gradient import gradient, levers
+from benchmarks.monte_carlo import monte_carlo
+from benchmarks.processes import processes
+from benchmarks.settings import BenchSettings
 from tuning import io
-from tuning.bench import forward as _forward
-from tuning.bench.baselines import baselines
-from tuning.bench.batch import draw_batch, sub_batch
-from tuning.bench.cache import second_runs
-from tuning.bench.compilation import compile_times, recompiles
-from tuning.bench.diffrax_baseline import diffrax_section
-from tuning.bench.goals import goals
-from tuning.bench.gradient import gradient, levers
-from tuning.bench.monte_carlo import monte_carlo
-from tuning.bench.processes import processes
-from tuning.bench.settings import BenchSettings
-from tuning.bench.timing import load_average
+from tuning.timing import load_average
 
 
 def _sections(bs: BenchSettings, batch: dict, forward: list, bar) -> dict:

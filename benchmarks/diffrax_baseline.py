@@ -31,15 +31,15 @@ import jax.numpy as jnp
 import numpy as np
 
 import omnijax
+from benchmarks import batch as _batch
+from benchmarks import ivp as _ivp
+from benchmarks.settings import BenchSettings
 from omnijax import reference as _reference
 from omnijax import robot as _robot
 from omnijax import trig as _trig
 from omnijax import vec3
 from omnijax.controller import blf_law, saturate
-from tuning.bench import batch as _batch
-from tuning.bench import ivp as _ivp
-from tuning.bench.settings import BenchSettings
-from tuning.bench.timing import aot, compiled_call, first_then_best, interleaved, load_average
+from tuning.timing import aot, compiled_call, first_then_best, interleaved, load_average
 
 SOLVERS = ("rk4", "tsit5", "tsit5_adaptive")
 LABELS = {
@@ -168,7 +168,7 @@ def batched_final(name: str, T: float, dt: float, dtype: str):
 def reference_final(bs: BenchSettings, batch: dict) -> np.ndarray:
     """The accuracy reference (7, ivp_scenarios): `baselines.REFERENCE` (DOP853) on the first
     scenarios, what the baselines section computes (pass that one to `diffrax_section` to reuse it)."""
-    from tuning.bench.baselines import REFERENCE
+    from benchmarks.baselines import REFERENCE
 
     return _ivp.solve_ivp_final(batch, range(bs.ivp_scenarios), bs.T, **REFERENCE)["final_state"]
 

@@ -16,8 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.settings import BenchSettings, mc_chunk, mc_tables, tune_tables
 from tuning import io
-from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables, tune_tables
 
 __all__ = ["COMMANDS", "second_runs"]
 
