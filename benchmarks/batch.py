@@ -1,4 +1,4 @@
-"""The batch of scenarios every implementation of the bench rolls out, and omnijax's side of it.
+"""The batch of scenarios every implementation of the benchmarks rolls out, and omnijax's side of it.
 
 The scenarios (`draw_batch`) are the paper's robot (continuous mode, figure-eight reference, BLF
 controller (10), (12), plant = the nominal model) with a per-sample initial pose and disturbance
@@ -7,8 +7,10 @@ bias + amp cos(freq t + phase). They are drawn to stay inside the barriers, so t
 refusal, is the same computation. The full-state families (pose, twist) are unbounded (margins
 identically 1) and are not tracked here.
 
-For omnijax the batch is `jax_inputs` (the drawn leaves batched along `SCENARIO_AXES`, everything
-else shared) rolled out by `batched_simulate`, jit(vmap(simulate)).
+For omnijax the batch is `jax_inputs` (`omnijax.as_arrays` of the defaults, the drawn leaves batched
+along `SCENARIO_AXES`, everything else shared) rolled out by `batched_simulate`, jit(vmap(simulate)).
+The draws are NumPy's generator, not `tuning.mc.scenarios`' (a Monte Carlo sample's u from its
+index by jax.random): the NumPy and scipy baselines roll out the same scenarios from the same seed.
 """
 
 from __future__ import annotations
@@ -46,15 +48,6 @@ def sub_batch(batch: dict, idx) -> dict:
     return {k: v[idx] for k, v in batch.items()}
 
 
-def _arrays(tree, dtype):
-    """Every leaf of a (nested) NamedTuple as a NumPy array of `dtype`, so that vmap sees one array
-    per field (a tuple default like (0.0, 0.0, 0.0) would otherwise be three pytree leaves, and
-    ((), (), ()) none at all)."""
-    if isinstance(tree, tuple) and hasattr(tree, "_fields"):
-        return type(tree)(*(_arrays(v, dtype) for v in tree))
-    return None if tree is None else np.asarray(tree, dtype=dtype)
-
-
 # The ignores: an in_axes prefix tree has the scenario's structure with an axis or None for its
 # leaves, which the fields' annotations (parameter values) cannot express.
 SCENARIO_AXES = omnijax.Scenario(
@@ -65,20 +58,23 @@ SCENARIO_AXES = omnijax.Scenario(
 
 
 def jax_inputs(batch: dict, dtype):
-    """(controller, scenario, reference, bounds) of the batch for omnijax, as NumPy arrays of dtype.
+    """(controller, scenario, reference, bounds) of the batch for omnijax, as arrays of dtype
+    (`omnijax.as_arrays`: one array per field, so that vmap sees one leaf per field).
 
     Batched leaves (initial pose, disturbance bias/amp/freq/phase) carry a leading axis of size N
     (vmap in_axes `SCENARIO_AXES`); everything else is unbatched and stays so inside the rollout.
     """
-    scenario = _arrays(omnijax.Scenario(), dtype)
+    scenario = omnijax.as_arrays(omnijax.Scenario(), dtype)
     scenario = scenario._replace(
         disturbance=scenario.disturbance._replace(
             **{k: batch[k].astype(dtype) for k in ("bias", "amp", "freq", "phase")}
         ),
         initial=scenario.initial._replace(pose=batch["pose"].astype(dtype)),
     )
-    controller = _arrays(omnijax.Controller(), dtype)
-    return controller, scenario, _arrays(omnijax.FigureEight(), dtype), _arrays(omnijax.StateBounds(), dtype)
+    controller, reference, bounds = (
+        omnijax.as_arrays(x, dtype) for x in (omnijax.Controller(), omnijax.FigureEight(), omnijax.StateBounds())
+    )
+    return controller, scenario, reference, bounds
 
 
 def batched_simulate(settings: omnijax.SimSettings, save_trajectory: bool = False):
