@@ -1,6 +1,6 @@
 """What sensing costs a Monte Carlo batch: the sampled rollout of the paper's scenario with each sensor
 of `[sensing]` alone (pose noise, twist noise, 1024-count encoders, a delay of one period), all of them,
-and none, N samples at once, timed in alternating rounds (`tuning.bench.timing.rounds`, wall and
+and none, N samples at once, timed in alternating rounds (`tuning.timing.rounds`, wall and
 process CPU seconds) in one process.
 
     python experiments/sensing_cost.py [--n 4096] [--T 45] [--out docs/sensing_cost.json]
@@ -9,15 +9,13 @@ process CPU seconds) in one process.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import omnijax as oj
-from tuning import io
-from tuning.bench import timing
+from tuning import io, timing
 
 POSE, TWIST = (0.002, 0.002, 0.005), (0.01, 0.01, 0.01)
 VARIANTS = {
@@ -59,9 +57,7 @@ def main(argv=None) -> int:
     fns, compile_s = {}, {}
     for name, sensing in VARIANTS.items():
         fns[name] = batch_run(args.n, settings, sensing)
-        t0 = time.perf_counter()
-        fns[name]()
-        compile_s[name] = time.perf_counter() - t0
+        _, compile_s[name] = timing.timed(fns[name])
     load = timing.load_average()
     best = timing.rounds(fns, args.repeats)
     base = best["true state"]["best_s"]

@@ -2,21 +2,19 @@
 interval whose two printed ends differ, each printed number within half a unit of its last digit of
 scipy's value, and never P(hold) = 1.0000 while violations exist (`tuning.mc.fmt`)."""
 
-import importlib.util
 import math
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from benchmarks import tune_benchmark
 from omnijax.constraints import FAMILIES
 from tuning.mc import command, fmt, outcomes
 from tuning.mc import stats as S
 from tuning.study import report as study_report
 from tuning.tune.report import comparison_table
 
-ROOT = Path(__file__).resolve().parents[1]
 CASES = [(0, 10**6), (2, 10**6), (500, 1000), (10**6, 10**6)]  # successes (constraints held), n
 INTERVAL = re.compile(r"(?<![\w.\-])(\d[\d.e\-]*) \[(\d[\d.e\-]*), (\d[\d.e\-]*)\]")
 
@@ -71,14 +69,6 @@ def _row(successes: int, n: int) -> dict:
     }
 
 
-def _tune_benchmark():
-    spec = importlib.util.spec_from_file_location("tune_benchmark", ROOT / "experiments" / "tune_benchmark.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _tables(successes: int, n: int) -> dict:
     """Every table the project prints, each of rows with these counts."""
     row = _row(successes, n)
@@ -101,7 +91,7 @@ def _tables(successes: int, n: int) -> dict:
         "study baselines": "\n".join(study_report._baselines(results)),
         "study saturation": "\n".join(study_report._saturation({"saturation": {"n_per_level": n, "levels": rows}})),
         "comparison.md": comparison_table(test),
-        "tune benchmark": _tune_benchmark()._p(row),
+        "tune benchmark": tune_benchmark.p_violation_cell(row),
     }
 
 

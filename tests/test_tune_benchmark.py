@@ -1,12 +1,13 @@
-"""The tuning benchmark's bookkeeping (experiments/tune_benchmark.py) on cases with known answers,
-and the README's table as the rendering of the committed docs/tune_benchmark.json."""
+"""The tuning benchmark's bookkeeping (`benchmarks.tune_benchmark`, which experiments/tune_benchmark.py
+runs) on cases with known answers, and the README's table as the rendering of the committed
+docs/tune_benchmark.json."""
 
-import importlib.util
 import re
 from pathlib import Path
 
 import pytest
 
+from benchmarks import tune_benchmark
 from tuning import io
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,11 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def tb():
-    spec = importlib.util.spec_from_file_location("tune_benchmark", ROOT / "experiments" / "tune_benchmark.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return tune_benchmark
 
 
 def _points(pairs):
@@ -28,14 +25,14 @@ def _points(pairs):
 def test_a_run_is_worth_its_best_validated_iterate_so_far(tb):
     # The third iterate validates worse than the second: stopping there returns the second's gains.
     points = _points([(0, 1.0, 0.9), (10, 0.5, 0.6), (20, 0.7, 0.1), (30, 0.4, 0.5)])
-    tb._incumbents(points)
+    tb.incumbents(points)
     assert [p["result_test_cost"] for p in points] == [0.9, 0.6, 0.6, 0.5]
 
 
 def test_the_goals_read_the_first_budget_at_which_lbfgs_reaches_cmas_result(tb):
     def run(method, pairs, rollouts):
         points = _points(pairs)
-        tb._incumbents(points)
+        tb.incumbents(points)
         return {"method": method, "seed": 0, "factor": 1.0, "points": points, "summary": {"rollouts": rollouts}}
 
     cma = run("cma", [(0, 1.0, 0.9), (300, 0.6, 0.5), (600, 0.5, 0.4)], 600)
