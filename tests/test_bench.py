@@ -135,3 +135,16 @@ def test_a_readme_without_the_block_is_refused(tmp_path, capsys):
     assert command.main(["--table", str(saved), "--readme", str(readme)]) == 2
     assert "<!-- bench:begin -->" in capsys.readouterr().err
     assert readme.read_text(encoding="utf-8") == "# no block here\n"
+
+
+def test_the_package_docstring_indexes_exactly_its_modules():
+    """`benchmarks`' module index names every module of the folder, and no other."""
+    import re
+    from pathlib import Path
+
+    import benchmarks
+
+    folder = Path(benchmarks.__file__).parent
+    index = (benchmarks.__doc__ or "").split("\nModules:\n", 1)[1]
+    listed = set(re.findall(r"^  (\w+) ", index, re.M))
+    assert listed == {p.stem for p in folder.glob("*.py")} - {"__init__"}
