@@ -1,4 +1,4 @@
-"""The baselines section of `omnijax bench`: the hand-vectorised NumPy RK4 loop against omnijax's
+"""The baselines section of `python -m benchmarks`: the hand-vectorised NumPy RK4 loop against omnijax's
 rollout of the same batch (timed in the same rounds), scipy's `solve_ivp` and python-control one
 scenario at a time, and each row's accuracy against a float64 DOP853 reference."""
 

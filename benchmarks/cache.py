@@ -1,4 +1,4 @@
-"""The compile-cache section of `omnijax bench`: `omnijax simulate`, `mc` and `tune` each run twice
+"""The compile-cache section of `python -m benchmarks`: `omnijax simulate`, `mc` and `tune` each run twice
 as fresh processes on one new, empty persistent compilation cache (`tuning.compile_cache`), the
 second run finding every program the first compiled.
 

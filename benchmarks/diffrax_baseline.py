@@ -1,4 +1,4 @@
-"""The diffrax section of `omnijax bench` (opt-in: `--sections diffrax`): the same closed loop on
+"""The diffrax section of `python -m benchmarks` (opt-in: `--sections diffrax`): the same closed loop on
 diffrax (`pip install 'omnijax[bench]'`; rows marked skipped without it).
 
 The vector field is omnijax's continuous mode, written the way a JAX user on diffrax would write it

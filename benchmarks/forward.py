@@ -1,4 +1,4 @@
-"""The forward rows of `omnijax bench`: `jit(vmap(simulate))` of a batch, summary only, on one JAX
+"""The forward rows of `python -m benchmarks`: `jit(vmap(simulate))` of a batch, summary only, on one JAX
 device or sharded over all of them; and the scaling of their run time with N and T."""
 
 from __future__ import annotations

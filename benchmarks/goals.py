@@ -1,4 +1,4 @@
-"""The goals of `omnijax bench` against the measurement: each goal's measured value, its target and
+"""The goals of `python -m benchmarks` against the measurement: each goal's measured value, its target and
 whether it is met. Goals whose section was not run are left out."""
 
 from __future__ import annotations

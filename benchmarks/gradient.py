@@ -1,4 +1,4 @@
-"""The gradient section and the levers of `omnijax bench`.
+"""The gradient section and the levers of `python -m benchmarks`.
 
 gradient: on the tuning config (`settings.tune_tables`), one forward evaluation of the tuning cost
 against one value-and-gradient, reverse and forward mode (`tuning.tune.objective`), timed in the

@@ -1,4 +1,4 @@
-"""The README's Performance block of a bench result (`omnijax bench --readme README.md`, also from a
+"""The README's Performance block of a bench result (`python -m benchmarks --readme README.md`, also from a
 saved result with --table): omnijax against the strongest NumPy loop and diffrax on the same batch,
 in wall time and per CPU-second, the gradient's cost and memory against diffrax's, the kernels of
 a step and every goal."""

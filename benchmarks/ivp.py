@@ -1,4 +1,4 @@
-"""The one-scenario-at-a-time baselines of `omnijax bench`, on the NumPy vector field
+"""The one-scenario-at-a-time baselines of `python -m benchmarks`, on the NumPy vector field
 (`benchmarks.numpy_loop`) of the same scenarios:
 
   * `solve_ivp_final`: scipy's `solve_ivp`;

@@ -1,4 +1,4 @@
-"""The mc section of `omnijax bench`: `omnijax mc` end to end (`tuning.mc.run`, no plots, no
+"""The mc section of `python -m benchmarks`: `omnijax mc` end to end (`tuning.mc.run`, no plots, no
 progress bar) on the Monte Carlo config (`settings.mc_tables`) at each N of `mc_sizes`, and the time
 10^6 scenarios would take at the largest N's throughput."""
 

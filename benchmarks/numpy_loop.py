@@ -1,4 +1,4 @@
-"""The NumPy baseline of `omnijax bench`: the closed loop a user would otherwise write, on the same
+"""The NumPy baseline of `python -m benchmarks`: the closed loop a user would otherwise write, on the same
 scenarios (`benchmarks.batch`).
 
 `numpy_rollout` is the same RK4 loop on omnijax's grid in plain single-threaded NumPy, vectorised

@@ -1,4 +1,4 @@
-"""The processes section of `omnijax bench`: the same `omnijax mc` run as 1 process holding every
+"""The processes section of `python -m benchmarks`: the same `omnijax mc` run as 1 process holding every
 core's device, as one process per core with one device each, and as one process per core with
 every core's device each (`omnijax launch --local`, JAX's multi-process runtime over gloo); same
 config, same N, one after the other in this run.

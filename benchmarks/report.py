@@ -1,4 +1,4 @@
-"""The result of `omnijax bench` as Markdown tables (`table.md`, what README's Performance
+"""The result of `python -m benchmarks` as Markdown tables (`table.md`, what README's Performance
 section shows; the goals are `benchmarks.goals`). `markdown` reads a result of any version:
 the machine info of `tuning.io.machine_info` or the older bench's own keys (cpu_model, jax,
 jax_devices)."""

@@ -1,4 +1,4 @@
-"""`run`: the sections of `omnijax bench` in order, into one JSON-able result (see `benchmarks`
+"""`run`: the sections of `python -m benchmarks` in order, into one JSON-able result (see `benchmarks`
 for what each section measures)."""
 
 from __future__ import annotations

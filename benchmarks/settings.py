@@ -1,4 +1,4 @@
-"""What `omnijax bench` measures (`BenchSettings`), its range check, and the configs it runs on.
+"""What `python -m benchmarks` measures (`BenchSettings`), its range check, and the configs it runs on.
 
 The Monte Carlo and tuning configs are files given with --mc-config / --tune-config, or (None, the
 default) the built-in study's (`tuning.study.config.DEFAULT`); the sections override their horizon,

@@ -3,7 +3,7 @@ is off.
 
 XLA fuses a cheap elementwise producer into every one of its consumers and recomputes it in each.
 In a vector field whose seven outputs each feed all seven inputs of the next RK stage, and whose
-reverse pass mirrors that, the copies multiply. Two remedies, measured by `omnijax bench`:
+reverse pass mirrors that, the copies multiply. Two remedies, measured by `python -m benchmarks`:
 
 - **Multi-output fusion** (`enable_multi_output_fusion`): one fusion computes several outputs that
   share their producers, so each producer is computed once. It is an XLA backend option, read when

@@ -19,7 +19,7 @@ Layout: inside the time loop every 3-vector is a `omnijax.vec3.Vec3` of three co
 under `vmap` the whole step is elementwise work on (N,) arrays (structure of arrays); the outputs
 are stacked back into (..., 3) arrays. `omnijax.fusion` keeps XLA's CPU fusion from copying each RK
 stage into all of its consumers (multi-output fusion, or fusion boundaries where it is off). Both
-are measured by `omnijax bench`.
+are measured by `python -m benchmarks`.
 """
 
 from __future__ import annotations

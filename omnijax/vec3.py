@@ -4,7 +4,7 @@ Every vector of the model has three components (x, y, theta; one per wheel; one 
 Held as one array of shape (3,), a vmapped batch of them is an (N, 3) array: every component is a
 strided slice of it, every `jnp.stack` a scatter into it, and XLA's CPU backend spends the step
 moving data instead of computing (measured: 2.5x slower than the same maths on components; see
-`omnijax bench`'s levers). A `Vec3` holds the three components as separate leaves, so that under
+`python -m benchmarks`'s levers). A `Vec3` holds the three components as separate leaves, so that under
 `vmap` each is a contiguous (N,) array and the whole step is elementwise work over the batch --
 the structure-of-arrays layout a hand-vectorised NumPy loop would use, written per sample.
 

@@ -6,9 +6,10 @@
   tune      gain tuning through the simulator: the cost, the parameterisation, the tuner, baselines
   falsify   the worst scenario of a scenario set, by gradients; counterexample-guided tuning
   study     `omnijax study`: the paper reproduced and its open questions answered in one report
-  bench     `omnijax bench`: what rollouts, gradients and Monte Carlo cost, against NumPy and scipy
 
-and three modules that every job uses: `io` (atomic files, JSON, checkpoints, run-folder guards,
-manifests), `plots` (the figures of one rollout) and `cli` (dispatch; `simulate` is the one-run
-command). `python -m tuning` is the `omnijax` command.
+and the modules that every job uses: `io` (atomic files, JSON, checkpoints, run-folder guards,
+manifests), `plots` (the figures of one rollout), `timing` (how the tuner, the falsifier and the
+benchmarks time and count compilations) and `cli` (dispatch; `simulate` is the one-run command).
+`python -m tuning` is the `omnijax` command. The benchmark harness is not here: `benchmarks/` in a
+clone (`python -m benchmarks`), which imports this package and is never imported by it.
 """

@@ -1,5 +1,5 @@
 """The README's blocks that commands write: everything between a `<!-- NAME:begin -->` and a
-`<!-- NAME:end -->` line, replaced as a whole (`omnijax study --readme`, `omnijax bench --readme`,
+`<!-- NAME:end -->` line, replaced as a whole (`omnijax study --readme`, `python -m benchmarks --readme`,
 `experiments/tune_benchmark.py --readme`), so that no number in them is typed by hand."""
 
 from __future__ import annotations
