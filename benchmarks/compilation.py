@@ -46,8 +46,10 @@ def _batched(bs: BenchSettings, batch: dict, counter: CompileCounter) -> dict:
     args = _batch.jax_inputs(batch, dtype)
     jax.block_until_ready(fn(*args))
 
+    variants = list(_perturbed(args, np.dtype(dtype)).values())  # made first: their own ops compile
+
     def calls():
-        for a in _perturbed(args, np.dtype(dtype)).values():
+        for a in variants:
             jax.block_until_ready(fn(*a))
 
     return _counted(counter, calls)
