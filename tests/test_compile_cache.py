@@ -56,12 +56,17 @@ def test_a_second_run_compiles_from_the_cache_and_a_corrupted_entry_costs_only_a
     _same_trajectory(tmp_path / "first", tmp_path / "third")
 
 
-def test_no_compile_cache_writes_nothing_and_the_environment_chooses_the_folder(tmp_path, monkeypatch):
+@pytest.mark.slow  # a fresh `omnijax simulate` process
+def test_no_compile_cache_writes_nothing(tmp_path):
     (tmp_path / "c.toml").write_text(CONFIG)
     env_folder = tmp_path / "from_env"
     env = {**os.environ, "OMNIJAX_COMPILE_CACHE": str(env_folder)}
     off, _ = _simulate(tmp_path, "off", "--no-compile-cache", env=env)
     assert off["folder"] is None and off["hits"] == 0 and not env_folder.exists()
+
+
+def test_the_environment_chooses_the_folder(tmp_path, monkeypatch):
+    env_folder = tmp_path / "from_env"
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     monkeypatch.setenv("OMNIJAX_COMPILE_CACHE", "off")
     assert compile_cache._chosen(None, False) is None
