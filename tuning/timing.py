@@ -3,9 +3,10 @@ XLA's peak memory, the XLA compilation counter and the load average.
 
 One module for every measurement: the benchmarks (`benchmarks/`), the tuner's measured gradient
 cost (`tuning.tune.tuner.Tuner.measure_grad_cost`, `best_seconds`), the falsifier's
-(`tuning.falsify.search`, `mean_seconds`) and the experiments' scripts (`timed`, `rounds`). Every
-timed call runs with Python's garbage collector off; wall time is `time.perf_counter`, CPU time
-the process's (user + system, every thread).
+(`tuning.falsify.search`, `mean_seconds`) and the experiments' scripts (`timed`, `rounds`). The
+repeated timings (`best_of`, `rounds`, `best_seconds`, `mean_seconds`) run with Python's garbage
+collector off; wall time is `time.perf_counter`, CPU time the process's (user + system, every
+thread).
 """
 
 from __future__ import annotations
