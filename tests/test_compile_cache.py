@@ -56,7 +56,7 @@ def test_a_second_run_compiles_from_the_cache_and_a_corrupted_entry_costs_only_a
     _same_trajectory(tmp_path / "first", tmp_path / "third")
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a fresh `omnijax simulate` process
 def test_no_compile_cache_writes_nothing(tmp_path):
     (tmp_path / "c.toml").write_text(CONFIG)
     env_folder = tmp_path / "from_env"

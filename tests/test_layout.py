@@ -2,8 +2,10 @@
 and lists of the code that are whole and true (package indexes, the README's Layout table, the
 options the docs name).
 
-`experiments` -> `tuning` -> `omnijax`: the simulator imports nothing of the application, no
-optimiser, plotting or progress bar; the application imports nothing of the experiments. The limits
+`experiments` -> `benchmarks` -> `tuning` -> `omnijax`: the simulator imports nothing of the
+application, no optimiser, plotting or progress bar; the application (`tuning`, installed with the
+simulator) imports nothing of the benchmark harness or the experiments (neither is installed); the
+harness imports nothing of the experiments. The limits
 (400 lines a module, 60 a function) are the README's Layout section's; an exception is listed here
 with its reason, and the README names it too.
 """
@@ -17,7 +19,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("omnijax", "tuning")
+PACKAGES = ("omnijax", "tuning", "benchmarks", "experiments")  # experiments/: scripts, not a package
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 60
 LONG_MODULES: dict[str, str] = {}
@@ -54,7 +56,7 @@ def _imports(name: str, path: Path) -> set[str]:
             targets = [f"{module}.{a.name}" if f"{module}.{a.name}" in MODULES else module for a in node.names]
         else:
             continue
-        out |= {t for t in targets if t.split(".")[0] in PACKAGES + ("experiments",)}
+        out |= {t for t in targets if t.split(".")[0] in PACKAGES}
     return {t for t in out if t in MODULES}
 
 
@@ -77,11 +79,20 @@ def test_omnijax_imports_no_application_no_optimiser_no_plotting():
             assert f"import {lib}" not in text and f"from {lib}" not in text, (name, lib)
 
 
-def test_tuning_imports_nothing_from_experiments():
+def test_the_installed_packages_import_nothing_of_benchmarks_or_experiments():
     for name, path in MODULES.items():
+        if name.split(".")[0] not in ("omnijax", "tuning"):
+            continue
         text = path.read_text(encoding="utf-8")
-        assert "experiments" not in {m.split(".")[0] for m in _imports(name, path)}, name
+        assert not {"benchmarks", "experiments"} & {m.split(".")[0] for m in _imports(name, path)}, name
         assert '"experiments"' not in text and "'experiments'" not in text, f"{name} reads experiments/ files"
+        assert '"benchmarks' not in text and "'benchmarks" not in text, f"{name} names the benchmarks by a string"
+
+
+def test_benchmarks_import_nothing_of_experiments():
+    for name in MODULES:
+        if name.startswith("benchmarks"):
+            assert not {m for m in GRAPH[name] if m.startswith("experiments")}, name
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -119,6 +130,8 @@ def test_the_cycle_check_finds_a_cycle():
     assert find_cycle({"x": {"y"}, "y": {"z", "z2"}, "z": set(), "z2": {"y"}}) == ["y", "z2", "y"]
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None  # a diamond is no circle
     assert GRAPH["tuning.tune.tuner"] >= {"tuning.mc", "omnijax.schema"}  # the parser sees real edges
+    assert GRAPH["benchmarks.run"] >= {"benchmarks.forward", "tuning.timing"}
+    assert GRAPH["experiments.bench"] == {"benchmarks.command"}
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
@@ -152,7 +165,7 @@ def test_modules_and_functions_are_small(name):
 
 INDEX_ENTRY = re.compile(r"^  ([A-Za-z_]\w*)  +\S")
 # A package not indexed yet, with its reason.
-UNINDEXED = {"tuning.bench": "moving to the top-level benchmarks/ (issue 26): it is indexed there"}
+UNINDEXED: dict[str, str] = {}  # a package whose docstring has no index, with the reason
 
 
 def packages(root: Path, tops) -> list[str]:

@@ -9,7 +9,6 @@ Modules:
   tune           gain tuning through the simulator: the cost, the parameterisation, the tuner, baselines
   falsify        the worst scenario of a scenario set, by gradients; counterexample-guided tuning
   study          `omnijax study`: the paper reproduced and its open questions answered in one report
-  bench          `omnijax bench`: what rollouts, gradients and Monte Carlo cost, against NumPy and scipy
   cli            the `omnijax` command: dispatch, the synopses, the process's start
   __main__       `python -m tuning`
   simulate       `omnijax simulate`, the one-run command
@@ -20,8 +19,12 @@ Modules:
   lock           one process per run folder
   cluster        several processes: JAX's multi-process runtime, gathers, the writing process
   launch         `omnijax launch --local P`
-  compile_cache  JAX's persistent compilation cache
+  compile_cache  JAX's persistent compilation cache, and the one listener that counts compilations
+  timing         how the tuner, the falsifier and the benchmarks time calls and count compilations
   readme         the README blocks that commands write
   plots          the figures of one rollout
   optim          optax's update under strict dtype promotion
+
+The benchmark harness is not here: `benchmarks/` in a clone (`python -m benchmarks`), which imports
+this package and is never imported by it.
 """

@@ -2,7 +2,10 @@
 
 `omnijax --help` lists every command's synopsis, generated from its parser (`synopses`), and
 `omnijax COMMAND --help` its options. Every command but launch also takes --cpu-devices, the
-compile-cache options and the multi-process options of `tuning.cluster` (`_add_runtime_options`).
+compile-cache options and the multi-process options of `tuning.cluster` (`add_runtime_options`).
+
+The benchmark harness is not a command of the package: from a clone's root, `python -m benchmarks`
+(the `benchmarks/` folder, which runs through `add_runtime_options` and `run` here).
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 The command modules import JAX's heavy parts only when they run, after `_init_jax` has chosen the
@@ -24,7 +27,6 @@ COMMANDS = (
     "tuning.tune.command",
     "tuning.falsify.command",
     "tuning.study.command",
-    "tuning.bench.command",
     "tuning.launch",
 )
 
@@ -64,7 +66,7 @@ def parser() -> argparse.ArgumentParser:
     p.epilog = synopses(p)  # before the options every command shares, which it names once
     for name, sp in sub.choices.items():
         if name != "launch":
-            _add_runtime_options(sp)
+            add_runtime_options(sp)
     return p
 
 
@@ -98,7 +100,8 @@ def option_strings(p: argparse.ArgumentParser) -> set[str]:
     return out
 
 
-def _add_runtime_options(sp) -> None:
+def add_runtime_options(sp) -> None:
+    """--cpu-devices, the compile cache's options and the multi-process options, on the (sub)parser sp."""
     sp.add_argument("--cpu-devices", type=positive, help="JAX devices on the CPU (default: one per core)")
     sp.add_argument("--compile-cache", metavar="DIR", help="folder of compiled programs (default ~/.cache/omnijax/jax)")
     sp.add_argument("--no-compile-cache", action="store_true", help="compile every program anew")
@@ -134,7 +137,12 @@ def nonnegative(text: str) -> int:
 def main(argv=None) -> int:
     """Run one command: 0 on success, 2 on bad input or a failed write (one line on stderr), 130 on
     Ctrl-C (one line saying that the same command resumes the run)."""
-    args = parser().parse_args(argv)
+    return run(parser().parse_args(argv))
+
+
+def run(args) -> int:
+    """Run the parsed command `args` (its `func`; `prog`, else "omnijax `command`", names it in
+    messages) the way `main` does: JAX set up first (but for launch), the same exit statuses."""
     rc = _main(args)
     if rc and (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):
         # One process of several failed: end now. JAX's exit handler would wait for the others at its
@@ -148,13 +156,14 @@ def main(argv=None) -> int:
 def _main(args) -> int:
     from omnijax.schema import ConfigError
 
+    name = getattr(args, "prog", None) or f"omnijax {args.command}"  # what the messages call the command
     try:
         if args.command != "launch":
             _init_jax(args)
         return args.func(args)
     except (ConfigError, OSError) as e:
         what = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.filename and e.strerror else str(e)
-        print(f"omnijax {args.command}: error: {what}", file=sys.stderr)
+        print(f"{name}: error: {what}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         out = getattr(args, "out", None)
@@ -163,7 +172,7 @@ def _main(args) -> int:
             if out and os.path.isdir(out)
             else "nothing was written"
         )
-        print(f"omnijax {args.command}: interrupted; {where}", file=sys.stderr)
+        print(f"{name}: interrupted; {where}", file=sys.stderr)
         return 130
     except Exception:
         if not (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):

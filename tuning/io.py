@@ -32,7 +32,6 @@ import numpy as np
 import omnijax
 from omnijax.schema import ConfigError
 from tuning import cluster, provenance
-from tuning.provenance import machine_info  # noqa: F401 - tuning.bench and experiments/ still call io.machine_info
 
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 

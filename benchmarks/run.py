@@ -1,4 +1,4 @@
-"""`run`: the sections of `omnijax bench` in order, into one JSON-able result (see `tuning.bench`
+"""`run`: the sections of `python -m benchmarks` in order, into one JSON-able result (see `benchmarks`
 for what each section measures)."""
 
 from __future__ import annotations
@@ -8,19 +8,19 @@ import resource
 import time
 from typing import Any
 
-from tuning import io
-from tuning.bench import forward as _forward
-from tuning.bench.baselines import baselines
-from tuning.bench.batch import draw_batch, sub_batch
-from tuning.bench.cache import second_runs
-from tuning.bench.compilation import compile_times, recompiles
-from tuning.bench.diffrax_baseline import diffrax_section
-from tuning.bench.goals import goals
-from tuning.bench.gradient import gradient, levers
-from tuning.bench.monte_carlo import monte_carlo
-from tuning.bench.processes import processes
-from tuning.bench.settings import BenchSettings
-from tuning.bench.timing import load_average
+from benchmarks import forward as _forward
+from benchmarks.baselines import baselines
+from benchmarks.batch import draw_batch, sub_batch
+from benchmarks.cache import second_runs
+from benchmarks.compilation import compile_times, recompiles
+from benchmarks.diffrax_baseline import diffrax_section
+from benchmarks.goals import goals
+from benchmarks.gradient import gradient, levers
+from benchmarks.monte_carlo import monte_carlo
+from benchmarks.processes import processes
+from benchmarks.settings import BenchSettings
+from tuning import provenance
+from tuning.timing import load_average
 
 
 def _sections(bs: BenchSettings, batch: dict, forward: list, bar) -> dict:
@@ -64,7 +64,9 @@ def run(bs: BenchSettings, progress: bool = True) -> dict:
     batch = draw_batch(max(max(bs.sizes), bs.baseline_n, bs.scaling_n), bs.seed)
     n_rows = len(bs.dtypes) * len(bs.modes) * len(bs.sizes)
     bar = tqdm(total=n_rows + 1 + len(set(bs.sections) - {"forward"}), desc="bench", unit="step", disable=not progress)
-    result: dict[str, Any] = dict(settings=dataclasses.asdict(bs), machine=io.machine_info(), load_start=load_average())
+    result: dict[str, Any] = dict(
+        settings=dataclasses.asdict(bs), machine=provenance.machine_info(), load_start=load_average()
+    )
     t_start = time.perf_counter()
     forward = _forward.rows(bs, batch, bar)
     sections = _sections(bs, batch, forward, bar)

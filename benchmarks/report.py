@@ -1,11 +1,11 @@
-"""The result of `omnijax bench` as Markdown tables (`table.md`, what README's Performance
-section shows; the goals are `tuning.bench.goals`). `markdown` reads a result of any version:
-the machine info of `tuning.io.machine_info` or the older bench's own keys (cpu_model, jax,
+"""The result of `python -m benchmarks` as Markdown tables (`table.md`, what README's Performance
+section shows; the goals are `benchmarks.goals`). `markdown` reads a result of any version:
+the machine info of `tuning.provenance.machine_info` or the older bench's own keys (cpu_model, jax,
 jax_devices)."""
 
 from __future__ import annotations
 
-from tuning.bench.forward import find
+from benchmarks.forward import find
 
 
 def _fmt(x, digits=3) -> str:
@@ -21,7 +21,7 @@ def mib(b) -> str:
 
 
 def machine_line(m: dict, load_start) -> str:
-    """The caption: CPU, cores, JAX version and devices (`tuning.io.machine_info`'s keys, or the
+    """The caption: CPU, cores, JAX version and devices (`tuning.provenance.machine_info`'s keys, or the
     older bench.json's cpu_model, jax, jax_devices)."""
     cpu = m.get("cpu", m.get("cpu_model"))
     jax_version = m.get("versions", {}).get("jax", m.get("jax"))
@@ -79,7 +79,7 @@ def _side_by_side(result: dict) -> list:
 
 def _kernels_table(result: dict) -> list:
     """Kernels and element-ops per scan step of the one-device forward rows at N = baseline_n
-    (`tuning.bench.kernels`)."""
+    (`benchmarks.kernels`)."""
     n = result.get("settings", {}).get("baseline_n")
     rows = [r for r in result["forward"] if "per_step" in r and r["n"] == n and r["devices"] == 1]
     if not rows:

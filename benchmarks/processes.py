@@ -1,4 +1,4 @@
-"""The processes section of `omnijax bench`: the same `omnijax mc` run as 1 process holding every
+"""The processes section of `python -m benchmarks`: the same `omnijax mc` run as 1 process holding every
 core's device, as one process per core with one device each, and as one process per core with
 every core's device each (`omnijax launch --local`, JAX's multi-process runtime over gloo); same
 config, same N, one after the other in this run.
@@ -21,9 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.settings import BenchSettings, mc_chunk, mc_tables
 from tuning import io
-from tuning.bench.settings import BenchSettings, mc_chunk, mc_tables
-from tuning.bench.timing import load_average
+from tuning.timing import load_average
 
 __all__ = ["layouts", "processes"]
 

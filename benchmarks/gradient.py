@@ -1,4 +1,4 @@
-"""The gradient section and the levers of `omnijax bench`.
+"""The gradient section and the levers of `python -m benchmarks`.
 
 gradient: on the tuning config (`settings.tune_tables`), one forward evaluation of the tuning cost
 against one value-and-gradient, reverse and forward mode (`tuning.tune.objective`), timed in the
@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tuning.bench import batch as _batch
-from tuning.bench.settings import BenchSettings, sim_settings, tune_tables
-from tuning.bench.timing import aot, compiled_call, interleaved, load_average
+from benchmarks import batch as _batch
+from benchmarks.settings import BenchSettings, sim_settings, tune_tables
+from tuning.timing import aot, compiled_call, interleaved, load_average
 
 
 def gradient_tuner(bs: BenchSettings):

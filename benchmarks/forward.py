@@ -1,4 +1,4 @@
-"""The forward rows of `omnijax bench`: `jit(vmap(simulate))` of a batch, summary only, on one JAX
+"""The forward rows of `python -m benchmarks`: `jit(vmap(simulate))` of a batch, summary only, on one JAX
 device or sharded over all of them; and the scaling of their run time with N and T."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ import jax.tree_util as jtu
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from tuning.bench import batch as _batch
-from tuning.bench import kernels as _kernels
-from tuning.bench.settings import BenchSettings, sim_settings
-from tuning.bench.timing import aot, first_then_best, interleaved, load_average
+from benchmarks import batch as _batch
+from benchmarks import kernels as _kernels
+from benchmarks.settings import BenchSettings, sim_settings
+from tuning.timing import aot, first_then_best, interleaved, load_average
 
 
 def find(rows: list, dtype: str, n: int, mode: str = "continuous", devices: int = 1) -> dict | None:
