@@ -83,7 +83,11 @@ def _main(argv, capsys) -> tuple[int, str]:
     return rc, capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", list(CASES))
+# Two cases spend seconds building their input (a 10^6-entry list, a chunk estimate compiled): slow.
+SLOW_CASES = ("a 10^6-entry list", "trajectories larger than memory")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_CASES else n for n in CASES])
 def test_bad_input_is_refused_with_the_field_named_and_nothing_written(name, tmp_path, capsys):
     text, argv, expected = CASES[name]
     cfg = tmp_path / "config.toml"

@@ -111,6 +111,7 @@ def test_loglog_slope_is_one_for_linear_growth():
     assert forward.loglog_slope([1], [1]) is None
 
 
+@pytest.mark.artifacts
 def test_the_readmes_bench_block_is_what_the_saved_result_writes(tmp_path, capsys):
     """README's Performance block is `python -m benchmarks --table docs/bench.json --readme README.md`'s
     output, to the character: no number in it is typed by hand."""

@@ -33,6 +33,7 @@ def ref(batch):
     return dfx.reference_final(BS, batch)
 
 
+@pytest.mark.slow  # diffrax compiles its own loop
 def test_rk4_on_diffrax_is_omnijax_continuous_mode(batch):
     pytest.importorskip("diffrax")
     args = _batch.jax_inputs(batch, "float64")[:3]
@@ -41,6 +42,7 @@ def test_rk4_on_diffrax_is_omnijax_continuous_mode(batch):
     np.testing.assert_allclose(np.asarray(final).T, _forward.final_states(BS, batch, "float64"), rtol=0, atol=1e-10)
 
 
+@pytest.mark.slow  # diffrax compiles its own loop
 def test_adaptive_tsit5_row_is_accurate(batch, ref):
     pytest.importorskip("diffrax")
     row = dfx.forward_row(BS, batch, "tsit5_adaptive", "float64", ref)

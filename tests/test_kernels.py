@@ -68,6 +68,7 @@ ENTRY %main (p: (s32[], f32[4])) -> (s32[], f32[4]) {
     assert k == dict(kernels=1 + 2 + 1 + 3, fusions=1 + 3, copies=1, conditionals=1, element_ops=2 * 4, other=1)
 
 
+@pytest.mark.slow  # four float32 rollouts compiled, two of them with the boundaries (the slow programs)
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_fusion_boundaries_are_the_steps_conditionals(mode):
     """Forced on, each vector field's outputs and each reference evaluation sit behind one

@@ -390,6 +390,7 @@ def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.artifacts
 def test_the_shipped_study_configs_are_the_built_in_ones():
     # The committed study's configs/ (the one copy of the built-in study's configs in the repository).
     folder = ROOT / "docs" / "study" / "configs"
@@ -411,6 +412,7 @@ def test_the_shipped_monte_carlo_config_is_the_studys_distribution():
             assert shipped[table] == json.loads(json.dumps(built_in[table])), table
 
 
+@pytest.mark.artifacts
 def test_readme_shows_the_study_that_the_command_wrote():
     docs = ROOT / "docs" / "study"
     readme = (ROOT / "README.md").read_text()
@@ -430,12 +432,14 @@ def _shipped_study():
     return saved, study.from_dict(study.DEFAULT, saved["scale"])
 
 
+@pytest.mark.artifacts
 def test_the_shipped_headline_is_rendered_from_the_shipped_study_json():
     saved, _ = _shipped_study()
     assert study_report.headline(saved["parts"]) + "\n" == (ROOT / "docs" / "study" / "headline.md").read_text()
     assert saved["wall_s"] == {name: r["wall_s"] for name, r in saved["parts"].items()}
 
 
+@pytest.mark.artifacts
 def test_the_shipped_report_is_rendered_from_the_shipped_study_json():
     saved, built_in = _shipped_study()
     again = study_report.report(built_in, saved["parts"], saved["machine"])

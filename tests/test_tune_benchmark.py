@@ -44,6 +44,7 @@ def test_the_goals_read_the_first_budget_at_which_lbfgs_reaches_cmas_result(tb):
     assert goal["within_a_third"] and goal["faster_in_wall_time"] and goal["never_worse_1x"]
 
 
+@pytest.mark.artifacts
 def test_the_readme_table_is_the_rendering_of_the_committed_benchmark(tb):
     result = io.read_json(ROOT / "docs" / "tune_benchmark.json")
     table = tb.markdown(result)
