@@ -165,8 +165,9 @@ def test_quantise_rounds_forward_and_passes_the_gradient_straight_through():
 OFF_MODEL = oj.RobotParams(L=0.19, r=0.026)
 
 
-@pytest.mark.parametrize("plant", [pytest.param(MODEL, marks=SLOW), OFF_MODEL], ids=["plant=model", "plant-off-model"])
-@pytest.mark.parametrize("counts", [pytest.param(256, marks=SLOW), 4096])
+@pytest.mark.slow  # a program of its own (encoders alone); the quantiser's and the kinematics' tests above are fast
+@pytest.mark.parametrize("plant", [MODEL, OFF_MODEL], ids=["plant=model", "plant-off-model"])
+@pytest.mark.parametrize("counts", [256, 4096])
 def test_encoder_reads_integer_counts_of_the_plants_wheels_through_the_model(counts, plant):
     traj, summary = run(oj.Sensing(encoder_counts=counts), plant=plant)
     assert not bool(summary.violated)
