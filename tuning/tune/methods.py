@@ -14,9 +14,13 @@
              clipping and a cosine schedule over the steps the budget buys.
     cma      CMA-ES (Hansen's `cma`, the reference implementation) with `population` candidates
              per generation, all scored on the generation's minibatch in one vmapped call, from a
-             step size `sigma` in the parameter space (log-gains).
+             step size `sigma` in the parameter space (one number, or one per coordinate:
+             `Tuner.sigmas`, given to `cma` as sigma0 times CMA_stds). With fresh_batches =
+             "stages" each generation is scored on L-BFGS's training set of the stage the budget
+             spent so far is in (`Tuner.stage`: equal budget shares).
     random   random search: the incumbent and `population` Gaussian perturbations of it (scale
-             `sigma`) scored on the step's minibatch, the best kept.
+             `sigma`, per coordinate the same way) scored on the step's minibatch (or stage set),
+             the best kept.
 
 Every method is a function (oracle, tuner, theta0) that runs until the oracle's budget stops it
 (`Budget`) or it has converged; its randomness comes from `[tune] seed`, so a replayed run retraces
@@ -105,12 +109,20 @@ def cma_es(oracle: Oracle, tuner, theta0) -> None:
 
     s = tuner.settings
     opts = {"popsize": s.population, "seed": np.nan, "randn": _Normal(s.seed), "verbose": -9, "tolfun": 0.0}
-    es = cma.CMAEvolutionStrategy(np.asarray(theta0, np.float64), s.sigma, opts)
+    sigma0 = s.sigma
+    if not tuner.isotropic_sigma():  # per coordinate: sigma0 the largest, CMA_stds the others' ratios to it
+        sigmas = tuner.sigmas()
+        sigma0 = float(np.max(sigmas))
+        opts["CMA_stds"] = sigmas / sigma0
+    es = cma.CMAEvolutionStrategy(np.asarray(theta0, np.float64), sigma0, opts)
+    stages = tuner.settings.fresh_batches == "stages"
     for k in itertools.count():
         candidates = np.asarray(es.ask())
-        values = oracle.values(candidates, tuner.train_indices(k))
+        idx = tuner.train_indices(k, oracle.spent)
+        values = oracle.values(candidates, idx)
         es.tell(list(candidates), values.tolist())
-        oracle.iterate(es.mean, float(np.min(values)), sigma=float(es.sigma))
+        extra = {"n_train": len(idx)} if stages else {}
+        oracle.iterate(es.mean, float(np.min(values)), sigma=float(es.sigma), **extra)
 
 
 def random_search(oracle: Oracle, tuner, theta0) -> None:
@@ -118,11 +130,14 @@ def random_search(oracle: Oracle, tuner, theta0) -> None:
     s = tuner.settings
     rng = np.random.default_rng(s.seed)
     best = np.asarray(theta0, np.float64)
+    sigma = s.sigma if tuner.isotropic_sigma() else tuner.sigmas()  # one number, or one per coordinate
+    stages = s.fresh_batches == "stages"
     for k in itertools.count():
-        candidates = np.vstack([best, best + s.sigma * rng.standard_normal((s.population, best.size))])
-        values = oracle.values(candidates, tuner.train_indices(k))
+        candidates = np.vstack([best, best + sigma * rng.standard_normal((s.population, best.size))])
+        idx = tuner.train_indices(k, oracle.spent)
+        values = oracle.values(candidates, idx)
         best = candidates[int(np.argmin(values))]
-        oracle.iterate(best, float(np.min(values)))
+        oracle.iterate(best, float(np.min(values)), **({"n_train": len(idx)} if stages else {}))
 
 
 METHODS = {"lbfgs": lbfgs, "adam": adam, "cma": cma_es, "random": random_search}

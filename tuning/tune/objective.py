@@ -119,36 +119,65 @@ class Objective:
                             out_specs=replicated, check_vma=False)(problem, gains, padded)  # fmt: skip
         return jax.tree.map(lambda a: a[:n], out)
 
-    def value(self, theta, problem, indices, extra: Fixed | None = None):
-        """(loss (), aux dict) of the minibatch `indices` (n,) (and the fixed scenarios `extra`)."""
+    def value(self, theta, problem, indices, extra: Fixed | None = None, count=None):
+        """(loss (), aux dict) of the minibatch `indices` (n,) (and the fixed scenarios `extra`).
+
+        count (a traced int, or None: n): only the first `count` samples count, the others are
+        padding (`Tuner.value_and_grad` pads L-BFGS's smaller stages to the largest one's shape, so
+        that one compiled program serves every stage): weighted by zero through `where` (their
+        value and tangent are never multiplied in) and the means divided by the true count."""
         gains = self.param.to_gains(theta)
         integrals, violated, margin = self.rows(problem, gains, indices)
         terms = _cost.combine(integrals, self.weights)
+        mean, total_of, lowest, b = _reducers(indices.shape[0], count, terms.total.dtype)
+        if count is not None and self.risk != "mean":
+            raise ValueError("a padded batch (count) needs risk = 'mean'")
         if self.risk == "cvar_cost":
             value = _cost.cvar(terms.total, self.alpha)
         elif self.risk == "cvar_margin":
             value = jnp.mean(terms.total) + self.margin_weight * _cost.cvar(-margin, self.alpha)
         else:
-            value = jnp.mean(terms.total)
+            value = mean(terms.total)
         aux = {
-            **{name: jnp.mean(getattr(terms, name)) for name in _cost.TERMS},
-            "violating": jnp.sum(violated),
-            "worst_margin": jnp.min(margin),
+            **{name: mean(getattr(terms, name)) for name in _cost.TERMS},
+            "violating": total_of(violated),
+            "worst_margin": lowest(margin),
         }
         if extra is not None:
             one = functools.partial(self._one, problem, gains, pwc_interval=extra.pwc_interval)
             fixed, _, fixed_margin = jax.vmap(one)(extra.x, extra.noise_seed, extra.pwc)
             total = _cost.combine(fixed, self.weights).total
-            b, e = indices.shape[0], extra.x.shape[0]
+            e = extra.x.shape[0]
             value = (b * value + jnp.sum(total)) / (b + e)
             aux["worst_margin"] = jnp.minimum(aux["worst_margin"], jnp.min(fixed_margin))
         return value, aux
 
 
+def _reducers(n: int, count, dtype):
+    """(mean, sum, min, number of samples) over a batch of n: of all of it (count None: jnp's own
+    reductions), or of its first `count` only, the others selected out by `where` (never multiplied
+    in, so that neither their value nor their tangent reaches the result) and the mean divided by
+    the true count."""
+    if count is None:
+        return jnp.mean, jnp.sum, jnp.min, n
+    kept = jnp.arange(n, dtype=count.dtype) < count
+
+    def total_of(a):
+        return jnp.sum(jnp.where(kept, a, jnp.zeros_like(a)))
+
+    def mean(a):
+        return total_of(a) / count.astype(dtype)
+
+    def lowest(a):
+        return jnp.min(jnp.where(kept, a, jnp.full_like(a, jnp.inf)))
+
+    return mean, total_of, lowest, count.astype(dtype)
+
+
 @functools.partial(jax.jit, static_argnames="objective")
-def loss(objective: Objective, theta, problem, indices, extra=None):
+def loss(objective: Objective, theta, problem, indices, extra=None, count=None):
     """(value, aux) of `Objective.value`, jitted."""
-    return objective.value(theta, problem, indices, extra)
+    return objective.value(theta, problem, indices, extra, count)
 
 
 @functools.partial(jax.jit, static_argnames="objective")
@@ -172,18 +201,19 @@ def sample_costs(objective: Objective, thetas, problem, indices):
 
 
 @functools.partial(jax.jit, static_argnames="objective")
-def value_and_grad(objective: Objective, theta, problem, indices, extra=None):
-    """(value, aux, d value / d theta) by reverse mode."""
-    (value, aux), grad = jax.value_and_grad(objective.value, has_aux=True)(theta, problem, indices, extra)
+def value_and_grad(objective: Objective, theta, problem, indices, extra=None, count=None):
+    """(value, aux, d value / d theta) by reverse mode (count: `Objective.value`'s)."""
+    (value, aux), grad = jax.value_and_grad(objective.value, has_aux=True)(theta, problem, indices, extra, count)
     return value, aux, grad
 
 
 @functools.partial(jax.jit, static_argnames="objective")
-def value_and_grad_forward(objective: Objective, theta, problem, indices, extra=None):
-    """(value, aux, d value / d theta) by forward mode (one tangent per parameter)."""
+def value_and_grad_forward(objective: Objective, theta, problem, indices, extra=None, count=None):
+    """(value, aux, d value / d theta) by forward mode (one tangent per parameter; count:
+    `Objective.value`'s)."""
 
     def value_and_aux(t):
-        value, aux = objective.value(t, problem, indices, extra)
+        value, aux = objective.value(t, problem, indices, extra, count)
         return value, (value, aux)
 
     grad, (value, aux) = jax.jacfwd(value_and_aux, has_aux=True)(theta)

@@ -24,6 +24,7 @@ __all__ = [
     "gains_from_columns",
     "parse_bounds",
     "parse_params",
+    "parse_sigma",
     "write_gains_toml",
 ]
 
@@ -50,6 +51,26 @@ def parse_bounds(path, v):
         if not lo < hi:
             fail(f"{path}.{name}", lohi, "needs lo < hi")
         out.append((name, lo, hi))
+    return tuple(out)
+
+
+def parse_sigma(path, v):
+    """`[tune] sigma`: one number > 0 (every coordinate), or a table name = number (or, for k_a
+    and k_b, a list of three: one per axis), each > 0; a float or ((name, float | (3 floats)), ...)."""
+    if not isinstance(v, dict):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            fail(path, v, "must be a number > 0 or a table name = number (ka, kb: or a list of 3 numbers)")
+        return Real(lo=0.0)(path, v)
+    out: list[tuple] = []
+    for name, x in v.items():
+        if name not in GAIN_NAMES:
+            fail(f"{path}.{name}", x, f"names no gain; gains are {list(GAIN_NAMES)}")
+        if isinstance(x, list) and name in _VECTOR:
+            out.append((name, tuple(Vector(Real(lo=0.0), 3)(f"{path}.{name}", x))))
+        elif isinstance(x, list):
+            fail(f"{path}.{name}", x, "must be one number > 0 (a list only for ka and kb)")
+        else:
+            out.append((name, Real(lo=0.0)(f"{path}.{name}", x)))
     return tuple(out)
 
 
@@ -105,6 +126,37 @@ class Parameterisation:
                 g = lo + (hi - lo) * jax.nn.sigmoid(t)
             values[name] = jnp.broadcast_to(g, (3,)) if name in _VECTOR else g[0]
         return Gains(**values)
+
+    def relative_slope(self, theta) -> np.ndarray:
+        """(d gain_i / d theta_i) / gain_i at theta (P,): the relative change of each gain per unit
+        step of its parameter; 1 for a log gain, (hi - lo) s (1 - s) / gain for a bounded one."""
+        theta = np.asarray(theta, float)
+        out, i = [], 0
+        for name, size in zip(self.params, self.sizes()):
+            t = theta[i : i + size]
+            i += size
+            b = self._bound(name, size)
+            if b is None:
+                out.append(np.ones(size))
+                continue
+            lo, hi = b
+            sig = 1.0 / (1.0 + np.exp(-t))
+            out.append((hi - lo) * sig * (1.0 - sig) / (lo + (hi - lo) * sig))
+        return np.concatenate(out)
+
+    def per_coordinate(self, table: tuple, default: float, path: str) -> np.ndarray:
+        """A value per parameter (P,) from a table ((name, float | (3 floats)), ...) (`[tune] sigma`):
+        a gain left out takes `default`; a list of three needs that gain untied."""
+        given = dict(table)
+        out = []
+        for name, size in zip(self.params, self.sizes()):
+            v = given.get(name, default)
+            if isinstance(v, tuple) and size == 1:
+                raise ConfigError(
+                    f"{path}.{name} = {list(v)} must be one number with tune.tie_axes = true (one parameter, all axes)"
+                )
+            out.append(np.broadcast_to(np.asarray(v, float), (size,)))
+        return np.concatenate(out)
 
     def from_gains(self, gains: Gains) -> np.ndarray:
         out = []

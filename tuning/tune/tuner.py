@@ -30,7 +30,7 @@ from jax.sharding import Mesh
 
 from omnijax import config as _config
 from omnijax import schema
-from omnijax.schema import field
+from omnijax.schema import fail, field
 from omnijax.settings import SimSettings
 from tuning import cluster, io
 from tuning import mc as _mc
@@ -40,7 +40,7 @@ from tuning.mc.sample import Problem
 from tuning.tune import cost as _cost
 from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET, VAL_OFFSET
-from tuning.tune.params import GAIN_NAMES, Parameterisation, parse_bounds, parse_params
+from tuning.tune.params import GAIN_NAMES, Parameterisation, parse_bounds, parse_params, parse_sigma
 
 __all__ = ["METHODS", "TEST_OFFSET", "VAL_OFFSET", "TuneSettings", "Tuner"]
 
@@ -48,6 +48,15 @@ METHODS = ("lbfgs", "adam", "cma", "random")
 SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * SEED_BLOCK)
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 MAX_TEST = schema.MAX_SAMPLES + 1 - TEST_OFFSET  # test indices [TEST_OFFSET, TEST_OFFSET + n_test) fit int32
+SIGMA = 0.3  # `[tune] sigma`'s default, and that of a gain a sigma table leaves out
+STAGES = "stages"  # fresh_batches = "stages": CMA-ES and random search on L-BFGS's nested training sets
+
+
+def parse_batches(path, v):
+    """`[tune] fresh_batches`: true, false or "stages"."""
+    if isinstance(v, bool) or v == STAGES:
+        return v
+    fail(path, v, f"must be true, false or {STAGES!r}")
 
 
 def best_seconds(fn, repeats: int) -> float:
@@ -72,7 +81,7 @@ class TuneSettings:
     budget: int = field(4800, schema.Integer(lo=1))  # training rollouts, forward-equivalent
     grad_cost: float = field(5.0, schema.Real(lo=0.0))  # rollouts one value-and-gradient row counts for
     batch: int = field(32, schema.Integer(lo=1, hi=SEED_BLOCK // 2))
-    fresh_batches: bool = field(True, schema.Boolean())
+    fresh_batches: bool | str = field(True, parse_batches)  # or "stages" (cma, random)
     n_train: int = field(
         8, schema.Integer(lo=1, hi=SEED_BLOCK)
     )  # L-BFGS's first training set (and fresh_batches = false's)
@@ -85,7 +94,9 @@ class TuneSettings:
     clip_norm: float = field(1.0, schema.POSITIVE)
     schedule: str = field("cosine", schema.Choice(("cosine", "constant")))
     population: int = field(10, schema.Integer(lo=2))
-    sigma: float = field(0.3, schema.POSITIVE)
+    sigma: float | tuple = field(SIGMA, parse_sigma)  # or ((name, value), ...): per gain
+    sigma_units: str = field("theta", schema.Choice(("theta", "relative")))  # "relative": fractions of the gains
+    pad_stages: bool = field(False, schema.Boolean())  # L-BFGS: one gradient program for every stage
     risk: str = field("mean", schema.Choice(_objective.RISKS))
     alpha: float = field(0.9, schema.Real(lo=0.0, strict=False, hi=1.0))
     margin_weight: float = field(1.0, schema.NONNEGATIVE)  # of CVaR of -min margin (risk = "cvar_margin")
@@ -112,6 +123,13 @@ class Tuner:
             raise schema.ConfigError(f"tune.risk = {s.risk!r}: counterexample rounds need risk = 'mean'")
         if s.n_train_max < s.n_train:
             raise schema.ConfigError(f"tune.n_train_max = {s.n_train_max} must be >= tune.n_train = {s.n_train}")
+        if s.fresh_batches == STAGES and s.method == "adam":
+            raise schema.ConfigError(
+                f"tune.fresh_batches = {STAGES!r} is for method = 'cma' or 'random' (L-BFGS always runs on "
+                "the stages); Adam takes true or false"
+            )
+        if s.pad_stages and s.risk != "mean":
+            raise schema.ConfigError(f"tune.pad_stages = true needs risk = 'mean', not {s.risk!r}")
 
     @classmethod
     def from_dict(cls, d: dict, optimizer=None, **overrides) -> Tuner:
@@ -122,6 +140,7 @@ class Tuner:
         weights = schema.parse_into(_cost.CostWeights, "cost", d.pop("cost", {}))
         tuner = cls(_mc.from_dict(d), settings, weights, optimizer)
         tuner.param.from_gains(tuner.mc.cfg.controller.gains)  # the start must be representable
+        tuner.sigmas()  # and the step sizes fit the parameters
         return tuner
 
     @classmethod
@@ -195,15 +214,34 @@ class Tuner:
         (default `[tune] gradient`; "auto": forward here, a run chooses once by `choose_gradient_mode`)."""
         mode = mode or ("forward" if self.settings.gradient == "auto" else self.settings.gradient)
         fn = _objective.GRADIENTS[mode]
-        return fn(self.objective, jnp.asarray(theta, self.dtype), self.problem, jnp.asarray(indices), self.fixed)
+        theta = jnp.asarray(theta, self.dtype)
+        size = self.padded_size(len(indices))
+        if size is None:
+            return fn(self.objective, theta, self.problem, jnp.asarray(indices), self.fixed)
+        idx = np.asarray(indices, np.int32)
+        idx = np.concatenate([idx, np.full(size - idx.size, idx[0], np.int32)])  # copies of a sample of the set
+        count = jnp.asarray(len(indices), jnp.int32)
+        return fn(self.objective, theta, self.problem, jnp.asarray(idx), self.fixed, count)
+
+    def padded_size(self, n: int) -> int | None:
+        """The shape L-BFGS's value-and-gradient of n samples runs at: with pad_stages, every stage
+        padded to the largest (zero-weighted copies of the stage's first sample: one compiled
+        program for every stage, `Objective.value`'s count); None: unpadded."""
+        s = self.settings
+        if s.pad_stages and s.method == "lbfgs" and n <= s.n_train_max:
+            return s.n_train_max
+        return None
 
     # -- indices ----------------------------------------------------------------------------------
 
-    def train_indices(self, step: int) -> np.ndarray:
+    def train_indices(self, step: int, spent: float = 0.0) -> np.ndarray:
         """The minibatch of step `step` (Adam, CMA-ES, random search): `batch` fresh samples, or a
-        subset of the fixed training set (fresh_batches = false)."""
+        subset of the fixed training set (fresh_batches = false), or (fresh_batches = "stages") the
+        whole training set of L-BFGS's stage `stage(spent)` after `spent` training rollouts."""
         s = self.settings
         base = s.seed * SEED_BLOCK
+        if s.fresh_batches == STAGES:
+            return self.train_set(self.train_sizes()[self.stage(spent)])
         if s.fresh_batches:
             start = (step * s.batch) % (SEED_BLOCK - s.batch)
             return np.arange(base + start, base + start + s.batch, dtype=np.int32)
@@ -217,6 +255,30 @@ class Tuner:
         while sizes[-1] < s.n_train_max:
             sizes.append(min(4 * sizes[-1], s.n_train_max))
         return sizes
+
+    def stage(self, spent: float) -> int:
+        """The stage a population method's generation runs on (fresh_batches = "stages") after
+        `spent` training rollouts: each of L-BFGS's K stages gets an equal share of the budget
+        (stage k from k/K of it, the last until the end): its generations cost n_k rows each, so a
+        small set gets more of them."""
+        k = len(self.train_sizes())
+        return min(k - 1, int(spent * k // self.settings.budget))
+
+    def sigmas(self) -> np.ndarray:
+        """The step sizes (P,) in theta of CMA-ES (its sigma0 per coordinate) and random search:
+        `[tune] sigma` (one number, or per gain: a gain left out takes SIGMA), in theta or
+        (sigma_units = "relative") as fractions of the start gains, converted by the slope of each
+        parameter's map at the start (`Parameterisation.relative_slope`: 1 for a log gain)."""
+        s = self.settings
+        table, default = (s.sigma, SIGMA) if isinstance(s.sigma, tuple) else ((), s.sigma)
+        sigma = self.param.per_coordinate(table, default, "tune.sigma")
+        if s.sigma_units == "relative":
+            sigma = sigma / self.param.relative_slope(np.asarray(self.theta0(), float))
+        return sigma
+
+    def isotropic_sigma(self) -> bool:
+        """Whether `sigmas` is one number in theta for every coordinate (the scalar `[tune] sigma`)."""
+        return not isinstance(self.settings.sigma, tuple) and self.settings.sigma_units == "theta"
 
     def train_set(self, n: int | None = None) -> np.ndarray:
         """A fixed training set (L-BFGS): the first n (default n_train) samples of the seed's block;
