@@ -2,6 +2,7 @@
 L-BFGS's nested fixed training sets (`fresh_batches = "stages"`), sigma per coordinate (in theta or
 as fractions of the gains), and one padded gradient program for every L-BFGS stage (`pad_stages`)."""
 
+import csv
 import json
 
 import jax
@@ -192,3 +193,34 @@ def test_the_padded_mean_is_the_mean_of_the_counted_samples_only():
     assert float(mean(x)) == 7.0 / 3 and float(total(x)) == 7.0 and float(lowest(x)) == 1.0 and float(b) == 3.0
     grad = jax.grad(lambda y: mean(y * y))(jnp.asarray([1.0, 2.0, 4.0, 1e308, 1.0]))
     np.testing.assert_allclose(grad, [2 / 3, 4 / 3, 8 / 3, 0.0, 0.0], rtol=1e-15, atol=0)
+
+
+def _log(folder):
+    with open(folder / "log.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_a_padded_lbfgs_run_retraces_the_unpadded_one(tmp_path):
+    tune = {"method": "lbfgs", "tie_axes": True, "budget": 1500, "validations": 2, "patience": 100}
+    plain = _tuner(**tune).run(tmp_path / "plain", progress=False, evaluate_test=False)
+    padded = _tuner(pad_stages=True, **tune).run(tmp_path / "padded", progress=False, evaluate_test=False)
+    rows, padded_rows = _log(tmp_path / "plain"), _log(tmp_path / "padded")
+    assert [r["n_train"] for r in rows] == [r["n_train"] for r in padded_rows] and {r["n_train"] for r in rows} == {
+        "4",
+        "16",
+    }
+    np.testing.assert_allclose([float(r["loss"]) for r in padded_rows], [float(r["loss"]) for r in rows], rtol=1e-10)
+    for name, value in plain["last_gains"].items():
+        np.testing.assert_allclose(padded["last_gains"][name], value, rtol=1e-8)
+    assert padded["gradient_rows_by_batch"] == plain["gradient_rows_by_batch"]  # the budget counts real rows
+
+
+@pytest.mark.slow
+def test_cma_runs_on_the_stages_with_relative_per_gain_steps(tmp_path):
+    tuner = _tuner(method="cma", fresh_batches="stages", sigma={"ka": 0.1, "kb": 0.2}, sigma_units="relative",
+                   budget=640, validations=2, patience=100)  # fmt: skip
+    result = tuner.run(tmp_path, progress=False, evaluate_test=False)
+    stages = [int(r["n_train"]) for r in _log(tmp_path)]
+    assert stages == [4] * 20 + [16] * 5  # 320 rollouts on each stage's set, 16 and 64 a generation
+    assert result["stopped_by"] == "budget" and result["best_validation_cost"] <= result["initial_validation_cost"]
