@@ -64,6 +64,20 @@ def test_population_methods_on_stages_evaluate_exactly_the_stage_sets_by_budget_
     assert len(sets) == first + (640 - first * rows * 4) // (rows * 16)
 
 
+def test_a_replayed_run_on_stages_retraces_the_logged_one(monkeypatch):
+    tuner = _tuner(method="cma", fresh_batches="stages", budget=640, sigma={"ka": 0.1})
+    calls = _record(monkeypatch, tuner)
+    theta0 = np.asarray(tuner.theta0(), np.float64)
+    first = Oracle(tuner)
+    with pytest.raises(Budget):
+        M.cma_es(first, tuner, theta0)
+    n = len(calls)
+    replay = Oracle(tuner, log=first.log[:10])  # a run killed after 10 generations, resumed
+    with pytest.raises(Budget):
+        M.cma_es(replay, tuner, theta0)
+    assert len(calls) == 2 * n - 10 and replay.log == first.log and replay.spent == first.spent
+
+
 def test_fresh_batches_stays_what_it_was():
     tuner = _tuner(method="cma")
     assert list(tuner.train_indices(1, spent=1e9)) == list(range(32, 64))  # fresh: the step's, not the stage's
