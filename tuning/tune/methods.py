@@ -115,7 +115,7 @@ def cma_es(oracle: Oracle, tuner, theta0) -> None:
         sigma0 = float(np.max(sigmas))
         opts["CMA_stds"] = sigmas / sigma0
     es = cma.CMAEvolutionStrategy(np.asarray(theta0, np.float64), sigma0, opts)
-    stages = tuner.settings.fresh_batches == "stages"
+    stages = s.fresh_batches == "stages"
     for k in itertools.count():
         candidates = np.asarray(es.ask())
         idx = tuner.train_indices(k, oracle.spent)

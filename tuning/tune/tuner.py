@@ -211,7 +211,8 @@ class Tuner:
 
     def value_and_grad(self, theta, indices, mode: str | None = None):
         """(loss, aux, gradient) at theta on the samples `indices`; mode "forward" or "reverse"
-        (default `[tune] gradient`; "auto": forward here, a run chooses once by `choose_gradient_mode`)."""
+        (default `[tune] gradient`; "auto": forward here, a run chooses once by `choose_gradient_mode`);
+        with pad_stages, L-BFGS's batch padded to one shape (`padded_size`)."""
         mode = mode or ("forward" if self.settings.gradient == "auto" else self.settings.gradient)
         fn = _objective.GRADIENTS[mode]
         theta = jnp.asarray(theta, self.dtype)
@@ -259,8 +260,8 @@ class Tuner:
     def stage(self, spent: float) -> int:
         """The stage a population method's generation runs on (fresh_batches = "stages") after
         `spent` training rollouts: each of L-BFGS's K stages gets an equal share of the budget
-        (stage k from k/K of it, the last until the end): its generations cost n_k rows each, so a
-        small set gets more of them."""
+        (stage k from k/K of it, the last until the end): a generation costs population x n_k rows,
+        so a small set gets more of them."""
         k = len(self.train_sizes())
         return min(k - 1, int(spent * k // self.settings.budget))
 
