@@ -98,6 +98,31 @@ def test_sigma_per_coordinate_reaches_the_first_generation(monkeypatch, method):
     np.testing.assert_allclose(spread, expected, rtol=0.05)
 
 
+def test_auto_sigma_pilots_three_step_sizes_on_common_samples_and_goes_on_from_the_best(monkeypatch):
+    tuner = _tuner(method="cma", sigma="auto", batch=4, budget=2000)
+    calls = _record(monkeypatch, tuner)
+    made: list = []
+    real = M._cma
+    monkeypatch.setattr(M, "_cma", lambda *a: made.append(real(*a)) or made[-1])
+    oracle = Oracle(tuner)
+    theta0 = np.asarray(tuner.theta0(), np.float64)
+    with pytest.raises(Budget):
+        M.cma_es(oracle, tuner, theta0)
+    g = M.PILOT_GENERATIONS
+    for k in range(g):  # every pilot's generation k on step k's samples
+        for i in range(3):
+            assert list(calls[3 * k + i][1]) == list(tuner.train_indices(k))
+    first = [c[0] - theta0 for c in calls[:3]]  # generation 0: the same draws at 1/3, 1 and 3 times the base
+    np.testing.assert_allclose(3 * first[0], first[1], rtol=1e-12)
+    np.testing.assert_allclose(first[2], 3 * first[1], rtol=1e-12)
+    means, val = calls[3 * g]
+    assert list(val) == list(tuner.val_indices()) and means.shape[0] == 3  # the pilots' means, validated
+    assert list(calls[3 * g + 1][1]) == list(tuner.train_indices(g))  # then the run goes on from step g
+    best = int(np.argmin(np.sum((means - 1.0) ** 2, axis=1)))
+    assert [es.countiter > g for es in made] == [i == best for i in range(3)]  # ... with the best pilot
+    assert oracle.spent == sum(t.shape[0] * len(i) for t, i in calls)  # the validation rows counted too
+
+
 def test_relative_sigma_moves_each_gain_by_that_fraction():
     tuner = _tuner(method="cma", sigma={"ka": 0.01, "kb": 0.02}, sigma_units="relative")
     theta0, sigmas = np.asarray(tuner.theta0(), float), tuner.sigmas()
@@ -116,7 +141,8 @@ def test_relative_sigma_moves_each_gain_by_that_fraction():
     "tune, message",
     [
         ({"sigma": -1}, "tune.sigma = -1 must be > 0"),
-        ({"sigma": "wide"}, "tune.sigma = 'wide' must be a number > 0 or a table"),
+        ({"sigma": "wide"}, "tune.sigma = 'wide' must be a number > 0, \"auto\" or a table"),
+        ({"sigma": "auto", "method": "random"}, "tune.sigma = 'auto' is for method = 'cma'"),
         ({"sigma": {"kx": 0.1}}, "tune.sigma.kx = 0.1 names no gain"),
         ({"sigma": {"ka": 0}}, "tune.sigma.ka = 0 must be > 0"),
         ({"sigma": {"ka": [0.1, 0.2]}}, "tune.sigma.ka = [0.1, 0.2] must have exactly 3 entries"),
@@ -238,3 +264,14 @@ def test_cma_runs_on_the_stages_with_relative_per_gain_steps(tmp_path):
     stages = [int(r["n_train"]) for r in _log(tmp_path)]
     assert stages == [4] * 20 + [16] * 5  # 320 rollouts on each stage's set, 16 and 64 a generation
     assert result["stopped_by"] == "budget" and result["best_validation_cost"] <= result["initial_validation_cost"]
+
+
+@pytest.mark.slow
+def test_cma_with_the_auto_pilot_runs_on_the_stages_end_to_end(tmp_path):
+    tuner = _tuner(method="cma", fresh_batches="stages", sigma="auto", sigma_units="relative", budget=640,
+                   validations=2, patience=100)  # fmt: skip
+    result = tuner.run(tmp_path, progress=False, evaluate_test=False)
+    # The pilot: 3 x 3 generations of 4 x 4 rows and 3 x 4 validation rows (156 rollouts), then stage 0
+    # until 320 rollouts and stage 1 (64 a generation) until the budget.
+    assert [int(r["n_train"]) for r in _log(tmp_path)] == [4] * 11 + [16] * 4
+    assert result["rollouts"] == 156 + 11 * 16 + 4 * 64 and result["forward_rows"] == result["rollouts"]

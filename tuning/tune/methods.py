@@ -15,7 +15,8 @@
     cma      CMA-ES (Hansen's `cma`, the reference implementation) with `population` candidates
              per generation, all scored on the generation's minibatch in one vmapped call, from a
              step size `sigma` in the parameter space (one number, or one per coordinate:
-             `Tuner.sigmas`, given to `cma` as sigma0 times CMA_stds). With fresh_batches =
+             `Tuner.sigmas`, given to `cma` as sigma0 times CMA_stds; "auto": chosen by a short
+             pilot scored on the validation set, `_pilot`). With fresh_batches =
              "stages" each generation is scored on L-BFGS's training set of the stage the budget
              spent so far is in (`Tuner.stage`: equal budget shares).
     random   random search: the incumbent and `population` Gaussian perturbations of it (scale
@@ -104,25 +105,60 @@ class _Normal:
 
 
 def cma_es(oracle: Oracle, tuner, theta0) -> None:
-    """CMA-ES, one generation per minibatch, its mean the iterate, until the budget."""
+    """CMA-ES, one generation per minibatch, its mean the iterate, until the budget (sigma =
+    "auto": from the pilot's best run, `_pilot`)."""
+    s = tuner.settings
+    if s.sigma == "auto":
+        es, start = _pilot(oracle, tuner, theta0)
+    else:
+        es, start = _cma(tuner, theta0, None if tuner.isotropic_sigma() else tuner.sigmas()), 0
+    stages = s.fresh_batches == "stages"
+    for k in itertools.count(start):
+        idx, values = _generation(oracle, tuner, es, k)
+        extra = {"n_train": len(idx)} if stages else {}
+        oracle.iterate(es.mean, float(np.min(values)), sigma=float(es.sigma), **extra)
+
+
+def _cma(tuner, theta0, sigmas):
+    """A CMA-ES from theta0 with step size `[tune] sigma` (sigmas None) or `sigmas` (P,) per
+    coordinate (sigma0 the largest, `cma`'s CMA_stds the others' ratios to it)."""
     import cma
 
     s = tuner.settings
     opts = {"popsize": s.population, "seed": np.nan, "randn": _Normal(s.seed), "verbose": -9, "tolfun": 0.0}
     sigma0 = s.sigma
-    if not tuner.isotropic_sigma():  # per coordinate: sigma0 the largest, CMA_stds the others' ratios to it
-        sigmas = tuner.sigmas()
+    if sigmas is not None:
         sigma0 = float(np.max(sigmas))
         opts["CMA_stds"] = sigmas / sigma0
-    es = cma.CMAEvolutionStrategy(np.asarray(theta0, np.float64), sigma0, opts)
-    stages = s.fresh_batches == "stages"
-    for k in itertools.count():
-        candidates = np.asarray(es.ask())
-        idx = tuner.train_indices(k, oracle.spent)
-        values = oracle.values(candidates, idx)
-        es.tell(list(candidates), values.tolist())
-        extra = {"n_train": len(idx)} if stages else {}
-        oracle.iterate(es.mean, float(np.min(values)), sigma=float(es.sigma), **extra)
+    return cma.CMAEvolutionStrategy(np.asarray(theta0, np.float64), sigma0, opts)
+
+
+def _generation(oracle: Oracle, tuner, es, k: int):
+    """One generation of `es` on the training samples of step k: (indices, values)."""
+    candidates = np.asarray(es.ask())
+    idx = tuner.train_indices(k, oracle.spent)
+    values = oracle.values(candidates, idx)
+    es.tell(list(candidates), values.tolist())
+    return idx, values
+
+
+PILOT = (1 / 3, 1.0, 3.0)  # sigma = "auto": the multipliers of the base step sizes the pilot tries
+PILOT_GENERATIONS = 3
+
+
+def _pilot(oracle: Oracle, tuner, theta0):
+    """sigma = "auto": a CMA-ES from theta0 for each multiplier of PILOT times the base step sizes
+    (`Tuner.sigmas`: 0.3 in sigma_units), PILOT_GENERATIONS generations each on the same training
+    samples as the others (and the same normal draws), then their means scored on the validation
+    set in one batch (those rows counted in the budget like the training rows); the best run goes
+    on: (its CMA-ES, the next step)."""
+    base = tuner.sigmas()
+    runs = [_cma(tuner, theta0, m * base) for m in PILOT]
+    for k in range(PILOT_GENERATIONS):
+        for es in runs:
+            _generation(oracle, tuner, es, k)
+    scores = oracle.values(np.stack([es.mean for es in runs]), tuner.val_indices())
+    return runs[int(np.argmin(scores))], PILOT_GENERATIONS
 
 
 def random_search(oracle: Oracle, tuner, theta0) -> None:

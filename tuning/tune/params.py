@@ -55,11 +55,14 @@ def parse_bounds(path, v):
 
 
 def parse_sigma(path, v):
-    """`[tune] sigma`: one number > 0 (every coordinate), or a table name = number (or, for k_a
-    and k_b, a list of three: one per axis), each > 0; a float or ((name, float | (3 floats)), ...)."""
+    """`[tune] sigma`: one number > 0 (every coordinate), "auto" (CMA-ES's pilot), or a table name =
+    number (or, for k_a and k_b, a list of three: one per axis), each > 0; a float, "auto" or
+    ((name, float | (3 floats)), ...)."""
+    if v == "auto":
+        return v
     if not isinstance(v, dict):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            fail(path, v, "must be a number > 0 or a table name = number (ka, kb: or a list of 3 numbers)")
+            fail(path, v, 'must be a number > 0, "auto" or a table name = number (ka, kb: or a list of 3 numbers)')
         return Real(lo=0.0)(path, v)
     out: list[tuple] = []
     for name, x in v.items():

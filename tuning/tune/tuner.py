@@ -94,7 +94,7 @@ class TuneSettings:
     clip_norm: float = field(1.0, schema.POSITIVE)
     schedule: str = field("cosine", schema.Choice(("cosine", "constant")))
     population: int = field(10, schema.Integer(lo=2))
-    sigma: float | tuple = field(SIGMA, parse_sigma)  # or ((name, value), ...): per gain
+    sigma: float | str | tuple = field(SIGMA, parse_sigma)  # or "auto", or ((name, value), ...): per gain
     sigma_units: str = field("theta", schema.Choice(("theta", "relative")))  # "relative": fractions of the gains
     pad_stages: bool = field(False, schema.Boolean())  # L-BFGS: one gradient program for every stage
     risk: str = field("mean", schema.Choice(_objective.RISKS))
@@ -127,6 +127,10 @@ class Tuner:
             raise schema.ConfigError(
                 f"tune.fresh_batches = {STAGES!r} is for method = 'cma' or 'random' (L-BFGS always runs on "
                 "the stages); Adam takes true or false"
+            )
+        if s.sigma == "auto" and s.method == "random":
+            raise schema.ConfigError(
+                "tune.sigma = 'auto' is for method = 'cma' (its pilot); random search takes a number"
             )
         if s.pad_stages and s.risk != "mean":
             raise schema.ConfigError(f"tune.pad_stages = true needs risk = 'mean', not {s.risk!r}")
@@ -267,11 +271,15 @@ class Tuner:
 
     def sigmas(self) -> np.ndarray:
         """The step sizes (P,) in theta of CMA-ES (its sigma0 per coordinate) and random search:
-        `[tune] sigma` (one number, or per gain: a gain left out takes SIGMA), in theta or
+        `[tune] sigma` (one number, or per gain: a gain left out takes SIGMA; "auto": SIGMA, the
+        base of CMA-ES's pilot), in theta or
         (sigma_units = "relative") as fractions of the start gains, converted by the slope of each
         parameter's map at the start (`Parameterisation.relative_slope`: 1 for a log gain)."""
         s = self.settings
-        table, default = (s.sigma, SIGMA) if isinstance(s.sigma, tuple) else ((), s.sigma)
+        if isinstance(s.sigma, tuple):
+            table, default = s.sigma, SIGMA
+        else:
+            table, default = (), (SIGMA if s.sigma == "auto" else float(s.sigma))
         sigma = self.param.per_coordinate(table, default, "tune.sigma")
         if s.sigma_units == "relative":
             sigma = sigma / self.param.relative_slope(np.asarray(self.theta0(), float))
@@ -279,7 +287,7 @@ class Tuner:
 
     def isotropic_sigma(self) -> bool:
         """Whether `sigmas` is one number in theta for every coordinate (the scalar `[tune] sigma`)."""
-        return not isinstance(self.settings.sigma, tuple) and self.settings.sigma_units == "theta"
+        return isinstance(self.settings.sigma, (int, float)) and self.settings.sigma_units == "theta"
 
     def train_set(self, n: int | None = None) -> np.ndarray:
         """A fixed training set (L-BFGS): the first n (default n_train) samples of the seed's block;
