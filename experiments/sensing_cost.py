@@ -1,6 +1,6 @@
 """What sensing costs a Monte Carlo batch: the sampled rollout of the paper's scenario with each sensor
 of `[sensing]` alone (pose noise, twist noise, 1024-count encoders, a delay of one period), all of them,
-and none, N samples at once, timed in alternating rounds (`tuning.bench.timing.rounds`, wall and
+and none, N samples at once, timed in alternating rounds (`tuning.timing.rounds`, wall and
 process CPU seconds) in one process.
 
     python experiments/sensing_cost.py [--n 4096] [--T 45] [--out docs/sensing_cost.json]
@@ -9,15 +9,13 @@ process CPU seconds) in one process.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import omnijax as oj
-from tuning import io
-from tuning.bench import timing
+from tuning import io, provenance, timing, xla
 
 POSE, TWIST = (0.002, 0.002, 0.005), (0.01, 0.01, 0.01)
 VARIANTS = {
@@ -53,15 +51,13 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    oj.fusion.enable_multi_output_fusion()
+    xla.enable_multi_output_fusion()
     jax.config.update("jax_enable_x64", True)
     settings = oj.SimSettings(T=args.T, mode="sampled", control_period=0.02, dtype="float32", max_delay_periods=1)
     fns, compile_s = {}, {}
     for name, sensing in VARIANTS.items():
         fns[name] = batch_run(args.n, settings, sensing)
-        t0 = time.perf_counter()
-        fns[name]()
-        compile_s[name] = time.perf_counter() - t0
+        _, compile_s[name] = timing.timed(fns[name])
     load = timing.load_average()
     best = timing.rounds(fns, args.repeats)
     base = best["true state"]["best_s"]
@@ -71,7 +67,7 @@ def main(argv=None) -> int:
         b["ratio"] = b["best_s"] / base
         print(f"| {name} | {b['best_s']:.3f} | {b['cpu_s']:.3f} | {b['ratio']:.2f} | {compile_s[name]:.1f} |")
     if args.out:
-        meta = {"n": args.n, "T": args.T, "machine": io.machine_info(), "load_average": load}
+        meta = {"n": args.n, "T": args.T, "machine": provenance.machine_info(), "load_average": load}
         io.write_json(args.out, {**meta, "rows": best, "first_call_s": compile_s})
     return 0
 

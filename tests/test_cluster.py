@@ -5,14 +5,12 @@ the uninterrupted result; a coordinator that cannot be reached is named within t
 Each test starts real processes (`python -m tuning launch --local 2 -- ...`), each holding one CPU
 device, with a bounded time; every process started is ended by the test."""
 
-import atexit
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -64,17 +62,14 @@ validations = 2
 """  # every set of 4 samples: one compiled shape per entry point
 
 
-_CACHE = tempfile.mkdtemp(prefix="omnijax_test_cluster_cache_")
-atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
-
-
 def _env() -> dict:
     """The children's environment: the suite's forced host devices removed (--cpu-devices decides),
-    and one persistent compilation cache for every process these tests start (the same programs
-    are compiled by every launch; the cache is JAX's, keyed by program and devices)."""
+    and the session's persistent compilation cache (tests/conftest.py) for every process these
+    tests start (the same programs are compiled by every launch; the cache is JAX's, keyed by
+    program and devices)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
-    env["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    env["JAX_COMPILATION_CACHE_DIR"] = os.environ["OMNIJAX_COMPILE_CACHE"]
     return env
 
 
@@ -98,6 +93,7 @@ def _without_timing(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k != "timing"}
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_single_process_monte_carlo_and_write_it_once(tmp_path):
     config = _config(tmp_path, MC)
     r = _launch("mc", "--config", str(config), "--out", str(tmp_path / "two"))
@@ -181,6 +177,7 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{folder}: {k}")
 
 
+@pytest.mark.slow
 def test_a_coordinator_that_cannot_be_reached_is_named_within_the_timeout(tmp_path):
     """Also: --cluster where JAX detects no cluster is refused, naming the option."""
     config = _config(tmp_path, MC)
@@ -278,6 +275,7 @@ def test_cluster_detects_slurm_and_the_command_line_wins(tmp_path):
     assert _without_timing(io.read_json(tmp_path / "one" / "summary.json")) == _without_timing(two)
 
 
+@pytest.mark.slow
 def test_a_folder_in_use_ends_every_process_of_the_run(tmp_path):
     """Process 0 is refused the lock; process 1 follows its verdict instead of waiting for it."""
     from tuning import lock
@@ -290,6 +288,7 @@ def test_a_folder_in_use_ends_every_process_of_the_run(tmp_path):
     assert "another process of this run could not take the folder" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_process_that_is_not_the_writer_writes_nothing(tmp_path, monkeypatch):
     """What every process but the first does with a run's files: nothing (no file, no temporary),
     and the run still ends with its result (it never reads back what it would have written)."""

@@ -1,16 +1,11 @@
 """The `omnijax` command line: dispatch only; each command registers its own subparser.
 
-    omnijax simulate [--config FILE.toml] [--out DIR]
-    omnijax mc --config FILE.toml [--out DIR] [--n N] [--chunk-size C] [--seed S]
-    omnijax export-sample RUN_DIR INDEX [--out FILE.toml]
-    omnijax tune --config FILE.toml [--out DIR] [--steps N]
-    omnijax falsify --config FILE.toml [--out DIR] [--starts N] [--steps K] [--family F] [--d-max D]
-    omnijax study [--config FILE.toml] [--out DIR] [--scale S] [--only PART ...] [--readme README.md]
-    omnijax bench [--out DIR] [--quick] [--sizes N ...] [--mc-config F] [--tune-config F] [--table BENCH_JSON]
-    omnijax launch --local P [--port N] -- COMMAND ...   (P processes of one run on this machine)
+`omnijax --help` lists every command's synopsis, generated from its parser (`synopses`), and
+`omnijax COMMAND --help` its options. Every command but launch also takes --cpu-devices, the
+compile-cache options and the multi-process options of `tuning.cluster` (`add_runtime_options`).
 
-Every command but launch also takes --cpu-devices and the multi-process options of `tuning.cluster`:
---coordinator HOST:PORT --num-processes P --process-id I, or --cluster (JAX detects SLURM & co.).
+The benchmark harness is not a command of the package: from a clone's root, `python -m benchmarks`
+(the `benchmarks/` folder, which runs through `add_runtime_options` and `run` here).
 
 Bad input ends the command with a one-line message on stderr and exit status 2, never a traceback.
 The command modules import JAX's heavy parts only when they run, after `_init_jax` has chosen the
@@ -32,7 +27,6 @@ COMMANDS = (
     "tuning.tune.command",
     "tuning.falsify.command",
     "tuning.study.command",
-    "tuning.bench.command",
     "tuning.launch",
 )
 
@@ -41,10 +35,10 @@ def _init_jax(args) -> None:
     """Before any array exists: 64-bit JAX (float32 runs cast explicitly), on the CPU one JAX
     device per core, so that a sharded batch uses every core (a GPU backend ignores this), and the
     multi-process runtime where the options ask for it (`tuning.cluster.initialize`), and XLA's
-    multi-output fusion on the CPU (`omnijax.fusion`)."""
-    from omnijax import fusion
+    multi-output fusion on the CPU (`tuning.xla`, the process-start hook)."""
+    from tuning import xla
 
-    fusion.enable_multi_output_fusion()  # read when JAX starts its backend: before any array
+    xla.enable_multi_output_fusion()  # read when JAX starts its backend: before any array
     import jax
 
     from tuning import cluster, compile_cache
@@ -61,17 +55,53 @@ def _init_jax(args) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="omnijax", description=(__doc__ or "").splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="omnijax",
+        description=(__doc__ or "").splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(name).add_parser(sub)
+    p.epilog = synopses(p)  # before the options every command shares, which it names once
     for name, sp in sub.choices.items():
         if name != "launch":
-            _add_runtime_options(sp)
+            add_runtime_options(sp)
     return p
 
 
-def _add_runtime_options(sp) -> None:
+def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    return next(a.choices for a in p._actions if isinstance(a, argparse._SubParsersAction))
+
+
+def synopses(p: argparse.ArgumentParser) -> str:
+    """Every command's usage line as its parser prints it: the synopses are never written by hand."""
+    indent = len("usage: ")
+    lines = [
+        line[indent:] if k else line.removeprefix("usage: ")
+        for sp in _subparsers(p).values()
+        for k, line in enumerate(sp.format_usage().rstrip().splitlines())
+    ]
+    return (
+        "commands (`omnijax COMMAND --help` for the options):\n\n  "
+        + "\n  ".join(lines)
+        + "\n\nEvery command but launch also takes --cpu-devices N, --compile-cache DIR, --no-compile-cache"
+        + "\nand the multi-process options --coordinator HOST:PORT --num-processes P --process-id I"
+        + "\n--cluster-timeout S, or --cluster (docs/cluster.md)."
+    )
+
+
+def option_strings(p: argparse.ArgumentParser) -> set[str]:
+    """Every option string (`--out`, `-h`, ...) of `p` and of all its subparsers."""
+    out = {s for a in p._actions for s in a.option_strings}
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            out = out.union(*(option_strings(sp) for sp in a.choices.values()))
+    return out
+
+
+def add_runtime_options(sp) -> None:
+    """--cpu-devices, the compile cache's options and the multi-process options, on the (sub)parser sp."""
     sp.add_argument("--cpu-devices", type=positive, help="JAX devices on the CPU (default: one per core)")
     sp.add_argument("--compile-cache", metavar="DIR", help="folder of compiled programs (default ~/.cache/omnijax/jax)")
     sp.add_argument("--no-compile-cache", action="store_true", help="compile every program anew")
@@ -107,7 +137,12 @@ def nonnegative(text: str) -> int:
 def main(argv=None) -> int:
     """Run one command: 0 on success, 2 on bad input or a failed write (one line on stderr), 130 on
     Ctrl-C (one line saying that the same command resumes the run)."""
-    args = parser().parse_args(argv)
+    return run(parser().parse_args(argv))
+
+
+def run(args) -> int:
+    """Run the parsed command `args` (its `func`; `prog`, else "omnijax `command`", names it in
+    messages) the way `main` does: JAX set up first (but for launch), the same exit statuses."""
     rc = _main(args)
     if rc and (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):
         # One process of several failed: end now. JAX's exit handler would wait for the others at its
@@ -121,13 +156,14 @@ def main(argv=None) -> int:
 def _main(args) -> int:
     from omnijax.schema import ConfigError
 
+    name = getattr(args, "prog", None) or f"omnijax {args.command}"  # what the messages call the command
     try:
         if args.command != "launch":
             _init_jax(args)
         return args.func(args)
     except (ConfigError, OSError) as e:
         what = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.filename and e.strerror else str(e)
-        print(f"omnijax {args.command}: error: {what}", file=sys.stderr)
+        print(f"{name}: error: {what}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         out = getattr(args, "out", None)
@@ -136,7 +172,7 @@ def _main(args) -> int:
             if out and os.path.isdir(out)
             else "nothing was written"
         )
-        print(f"omnijax {args.command}: interrupted; {where}", file=sys.stderr)
+        print(f"{name}: interrupted; {where}", file=sys.stderr)
         return 130
     except Exception:
         if not (getattr(args, "coordinator", None) or getattr(args, "cluster", False)):

@@ -40,7 +40,7 @@ import optax
 from tuning import optim
 from tuning.tune.oracle import Oracle
 
-__all__ = ["METHODS", "adam", "cma_es", "lbfgs", "random_search"]
+__all__ = ["DEFAULT", "METHODS", "NAMES", "adam", "cma_es", "lbfgs", "random_search"]
 
 
 STAGE_FTOL = 1e-4  # a stage's end: relative loss reduction of an iteration below this (scipy's ftol)
@@ -176,4 +176,8 @@ def random_search(oracle: Oracle, tuner, theta0) -> None:
         oracle.iterate(best, float(np.min(values)), **({"n_train": len(idx)} if stages else {}))
 
 
+# The one list of the methods: `[tune] method`, `omnijax tune --method` and the study report take
+# their names, display names and default from here.
 METHODS = {"lbfgs": lbfgs, "adam": adam, "cma": cma_es, "random": random_search}
+NAMES = {"lbfgs": "L-BFGS", "adam": "Adam", "cma": "CMA-ES", "random": "random search"}  # as tables print them
+DEFAULT = "lbfgs"
