@@ -1,20 +1,26 @@
 """The tuning benchmark: every method of `omnijax tune` on the same problems, budgets and test samples.
 
     python experiments/tune_benchmark.py --out runs/tune_benchmark [--seeds 3] [--budgets 1 3]
-        [--readme README.md]     # also rewrite the README's block from the result
+        [--problems tune_paper study] [--methods lbfgs adam cma random] [--variants cma_fixed ...]
+        [--cost-repeats 3] [--readme README.md]     # also rewrite the README's block from the result
 
 Problems: `experiments/configs/tune_paper.toml` (10 s, continuous, float64) and the study's tuning
 problem (`tuning.study.config.DEFAULT`: 45 s, sampled at 50 Hz, 4 N m, float32), each with its own
 `[tune] budget` (1x) and three times it (3x), seeds 0, 1, 2 (the training samples and the methods'
-randomness). Methods: lbfgs, adam, cma, random, all from the paper's gains, with the parameterisation,
-validation schedule and test samples of the config.
+randomness). Methods: lbfgs, adam, cma, random, and the variants of `benchmarks.tune_benchmark.VARIANTS`
+(a method with `[tune]` overrides: CMA-ES and random search on L-BFGS's nested fixed sets with relative
+or "auto" step sizes), all from the paper's gains, with the parameterisation, validation schedule and
+test samples of the config. `--problems`, `--methods` and `--variants` select a subset (the JSON's
+"selection" records what ran).
 
 Budgets are counted by measured cost: before the runs, one value-and-gradient is timed against one
 forward evaluation of the same samples (compiled, best of 3) at every batch size a gradient method
-uses (L-BFGS's stages, Adam's minibatch), and those ratios are the runs' `Tuner.grad_costs`, so that
-a gradient row counts for what it costs on this machine, in the budget and in every reported count.
-Every program is compiled by a warm-up run of each method before the timed runs (the situation of a
-persistent compilation cache); the warm-up seconds are reported apart.
+uses (L-BFGS's stages, Adam's minibatch), `--cost-repeats` times, and the medians are the runs'
+`Tuner.grad_costs`, so that a gradient row counts for what it costs on this machine, in the budget and
+in every reported count (all the repeats are in the JSON, their range in the table's caption).
+Every program is compiled by a warm-up run of each row (seed 0 at the smallest budget) before the
+timed runs (the situation of a persistent compilation cache); its seconds are the row's "cold" ones,
+beside the "cached" ones of the same run timed again.
 
 Results: each run's best validated gains on the config's fresh test samples (the tuning cost with
 paired standard errors, P(all constraints hold) with Clopper-Pearson, mean RMS position error), and
@@ -49,9 +55,22 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the clone's root: `benchmarks` is not installed
 
-from benchmarks.tune_benchmark import METHODS, figure, goals, incumbents, markdown, paired, update_readme
+from benchmarks.tune_benchmark import (
+    FORMAT,
+    METHODS,
+    ROWS,
+    VARIANTS,
+    cost_medians,
+    figure,
+    goals,
+    incumbents,
+    markdown,
+    overrides,
+    paired,
+    update_readme,
+)
 from omnijax import config as _config
-from tuning import io, provenance, timing
+from tuning import io, provenance
 from tuning.study import config as _study
 from tuning.tune import objective as _objective
 from tuning.tune import report as _report
@@ -75,15 +94,17 @@ def tuner_of(tables: dict, grad_costs: tuple = (), **tune) -> Tuner:
     return dataclasses.replace(Tuner.from_dict(d), grad_costs=grad_costs)
 
 
-def grad_costs(tables: dict) -> dict:
-    """The measured cost of a value-and-gradient row at each batch size a gradient method uses:
-    method -> ((batch size, ratio), ...)."""
+def grad_costs(tables: dict, repeats: int = 3) -> tuple[dict, dict]:
+    """The measured cost of a value-and-gradient row at each batch size a gradient method uses,
+    measured `repeats` times: method -> ((batch size, median ratio), ...), and batch size -> the ratios."""
     t = tuner_of(tables)
     sizes = {"lbfgs": t.train_sizes(), "adam": [t.settings.batch]}
-    measured = {
-        n: t.measure_grad_cost(t.theta0(), t.train_set(n))["grad_cost"] for n in {*sizes["lbfgs"], *sizes["adam"]}
+    reps = {
+        n: [t.measure_grad_cost(t.theta0(), t.train_set(n))["grad_cost"] for _ in range(repeats)]
+        for n in sorted({*sizes["lbfgs"], *sizes["adam"]})
     }
-    return {m: tuple((n, measured[n]) for n in ns) for m, ns in sizes.items()}
+    med = cost_medians(reps)
+    return {m: tuple((n, med[n]) for n in ns) for m, ns in sizes.items()}, {str(n): r for n, r in reps.items()}
 
 
 def _read_rows(folder: Path) -> list:
@@ -94,15 +115,18 @@ def _read_rows(folder: Path) -> list:
 
 
 def run_one(tables: dict, method: str, seed: int, budget: int, costs: tuple) -> dict:
-    """One tuning run in a temporary folder: its summary and its validated iterates."""
-    t = tuner_of(tables, costs, method=method, seed=seed, budget=budget)
+    """One tuning run of a row (a method or a variant) in a temporary folder: its summary, its
+    validated iterates and its seconds from the tuner's construction to the end (`elapsed_s`)."""
+    t0 = time.perf_counter()
+    tune = overrides(method)
+    t = tuner_of(tables, costs, **tune, seed=seed, budget=budget)
     with tempfile.TemporaryDirectory() as tmp:
         summary = t.run(tmp, progress=False, evaluate_test=False)
         rows = _read_rows(Path(tmp))
     start = {"rollouts": 0.0, "wall_s": 0.0, "validation": summary["initial_validation_cost"], "gains": _start_gains(t)}
     points = [start] + [_point(r) for r in rows if r["validation"]]
-    return {"method": method, "seed": seed, "budget": budget, "grad_costs": costs, "summary": summary,
-            "points": points}  # fmt: skip
+    return {"method": method, "tune": tune, "seed": seed, "budget": budget, "grad_costs": costs, "summary": summary,
+            "points": points, "elapsed_s": time.perf_counter() - t0}  # fmt: skip
 
 
 def _point(row: dict) -> dict:
@@ -132,42 +156,51 @@ def test_costs(tuner: Tuner, gains: list, n: int, chunk: int = 8) -> np.ndarray:
     return np.concatenate(out)
 
 
-def benchmark(name: str, tables: dict, seeds: int, factors: list, curve_n: int, out: Path, log) -> dict:
-    """Every method, seed and budget on one problem. Each run's record is written to `out/runs/` as
-    it ends, and a rerun into the same folder reuses the records there (and the measured costs, so
-    that every run of a problem counts gradients alike): a killed benchmark resumes."""
+def _setup(tables: dict, path: Path, repeats: int) -> dict:
+    """The measured gradient costs of a problem: those a killed run's folder holds, else measured."""
+    if path.exists():
+        setup = io.read_json(path)
+        setup["grad_costs"] = {m: tuple(tuple(c) for c in pairs) for m, pairs in setup["grad_costs"].items()}
+        return setup
+    costs, reps = grad_costs(tables, repeats)
+    return {"grad_costs": costs, "grad_cost_repeats": reps, "warmup_s": {}}
+
+
+def benchmark(name: str, tables: dict, rows: list, seeds: int, factors: list, curve_n: int, out: Path, log,
+              repeats: int = 3) -> dict:  # fmt: skip
+    """Every row (method or variant), seed and budget on one problem. Each run's record is written
+    to `out/runs/` as it ends, and a rerun into the same folder reuses the records there (and the
+    measured costs, so that every run of a problem counts gradients alike): a killed benchmark resumes."""
     base = tuner_of(tables)
     budget = base.settings.budget
     setup_path = out / "runs" / f"{name}.setup.json"
-    if setup_path.exists():
-        setup = io.read_json(setup_path)
-        costs = {m: tuple(tuple(c) for c in pairs) for m, pairs in setup["grad_costs"].items()}
-    else:
-        setup = {"grad_costs": grad_costs(tables), "warmup_s": {}}
-        costs = setup["grad_costs"]
-    log(f"{name}: measured value-and-gradient cost (batch size, ratio) {costs}")
+    setup = _setup(tables, setup_path, repeats)
+    costs = setup["grad_costs"]
+    log(f"{name}: measured value-and-gradient cost (batch size, median ratio) {costs}")
+    cost_of = {m: costs.get(overrides(m)["method"], ()) for m in rows}
     warmup_s = {}
-    for method in METHODS:  # compile every program once (and time it): a warm-up run that reaches each stage
-        _, warmup_s[method] = timing.timed(lambda m=method: run_one(tables, m, 0, budget, costs.get(m, ())))
-    if not setup["warmup_s"]:  # the first process's warm-up: the one that compiled from nothing
-        setup["warmup_s"] = warmup_s
-        io.write_json(setup_path, setup)
+    for m in rows:  # compile every program once (and time it): a warm-up run that reaches each stage
+        warmup_s[m] = run_one(tables, m, 0, int(budget * min(factors)), cost_of[m])["elapsed_s"]
+    # the warm-up of the process that compiled a row from nothing (a resumed one keeps the first's)
+    setup["warmup_s"] = {**warmup_s, **setup["warmup_s"]}
+    io.write_json(setup_path, setup)
     runs = []
     for f in factors:
         for seed in range(seeds):
-            for method in METHODS:
-                path = out / "runs" / f"{name}.{method}.{seed}.{f:g}x.json"
+            for m in rows:
+                path = out / "runs" / f"{name}.{m}.{seed}.{f:g}x.json"
                 if path.exists():
                     runs.append(io.read_json(path))
                     continue
-                r = run_one(tables, method, seed, int(budget * f), costs.get(method, ()))
+                r = run_one(tables, m, seed, int(budget * f), cost_of[m])
                 r["factor"] = f
                 io.write_json(path, r)
                 runs.append(r)
-                m = r["summary"]
-                log(f"  {name} {f:g}x seed {seed} {method}: {m['rollouts']:.0f} rollouts, {m['wall_s']:.1f} s, "
-                    f"stopped by {m['stopped_by']}")  # fmt: skip
-    return {"budget": budget, "grad_costs": costs, "warmup_s": setup["warmup_s"], "runs": runs,
+                s = r["summary"]
+                log(f"  {name} {f:g}x seed {seed} {m}: {s['rollouts']:.0f} rollouts, {s['wall_s']:.1f} s, "
+                    f"stopped by {s['stopped_by']}")  # fmt: skip
+    return {"budget": budget, "grad_costs": costs, "grad_cost_repeats": setup.get("grad_cost_repeats", {}),
+            "warmup_s": {m: setup["warmup_s"][m] for m in rows}, "runs": runs,
             **evaluate(base, runs, curve_n)}  # fmt: skip
 
 
@@ -198,7 +231,10 @@ def main(argv=None) -> dict:
     p.add_argument("--out", default="runs/tune_benchmark")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--budgets", type=float, nargs="+", default=[1.0, 3.0])
-    p.add_argument("--problems", nargs="+", default=list(problems()))
+    p.add_argument("--problems", nargs="+", default=list(problems()), choices=list(problems()))
+    p.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
+    p.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--cost-repeats", type=int, default=3, help="measurements of each gradient cost ratio")
     p.add_argument("--curve-n", type=int, default=500, help="test samples of the learning curves")
     p.add_argument("--readme", help="rewrite the benchmark block of this README")
     p.add_argument("--render", metavar="JSON", help="only render the tables, figure and README block of a result")
@@ -208,10 +244,14 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    result: dict = {"machine": provenance.machine_info(), "problems": {}}
+    rows = [m for m in ROWS if m in {*args.methods, *args.variants}]
+    selection = {"problems": args.problems, "rows": rows, "budgets": args.budgets, "seeds": args.seeds,
+                 "cost_repeats": args.cost_repeats}  # fmt: skip
+    result: dict = {"format": FORMAT, "machine": provenance.machine_info(), "selection": selection, "problems": {}}
     for name in args.problems:
-        result["problems"][name] = benchmark(name, problems()[name], args.seeds, args.budgets, args.curve_n, out,
-                                             lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
+        result["problems"][name] = benchmark(name, problems()[name], rows, args.seeds, args.budgets, args.curve_n,
+                                             out, lambda s: print(s, file=sys.stderr, flush=True),
+                                             args.cost_repeats)  # fmt: skip
         io.write_json(out / "tune_benchmark.partial.json", result)  # what is done so far, if a later step fails
     result["goals"] = goals(result)
     result["wall_s"] = time.perf_counter() - t0

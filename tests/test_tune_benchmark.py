@@ -2,9 +2,11 @@
 runs) on cases with known answers, and the README's table as the rendering of the committed
 docs/tune_benchmark.json."""
 
+import dataclasses
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmarks import tune_benchmark
@@ -52,3 +54,64 @@ def test_the_readme_table_is_the_rendering_of_the_committed_benchmark(tb):
     block = re.search(re.escape(tb.README_BEGIN) + r"\n\n(.*?)\n" + re.escape(tb.README_END), readme, re.S)
     assert block is not None and block.group(1) == table
     assert (ROOT / "docs" / "tune_benchmark.md").read_text(encoding="utf-8") == table
+
+
+def test_every_row_has_a_label_and_valid_tune_overrides(tb):
+    from tuning.tune.tuner import STAGES, TuneSettings
+
+    assert tb.ROWS[: len(tb.METHODS)] == tb.METHODS and set(tb.METHODS) == set(tb.NAMES)
+    assert len({tb.label(m) for m in tb.ROWS}) == len(tb.ROWS)  # one name a row
+    assert tb.overrides("cma") == {"method": "cma"}
+    auto = tb.overrides("cma_fixed_auto")
+    assert auto == {"method": "cma", "fresh_batches": STAGES, "sigma": "auto", "sigma_units": "relative"}
+    for m in tb.VARIANTS:
+        o = tb.overrides(m)
+        assert o["method"] in tb.NAMES and set(o) <= {f.name for f in dataclasses.fields(TuneSettings)}
+        assert not (o["method"] == "random" and o.get("sigma") == "auto")  # the tuner refuses it
+    tb.overrides("cma_fixed")["sigma"] = 1.0  # a copy: the list stays as it is
+    assert tb.VARIANTS["cma_fixed"][1]["sigma"] == 0.1
+
+
+def test_the_spread_the_cost_medians_and_the_cold_table(tb):
+    assert tb.spread([0.5, 0.2, 0.3]) == "0.2000-0.5000" and tb.spread([0.5]) == "-"
+    assert tb.cost_medians({"8": [3.0, 9.0, 4.0], 32: [5.0]}) == {8: 4.0, 32: 5.0}
+    runs = [
+        {"method": m, "seed": s, "factor": f, "elapsed_s": 10.0 * s + f}
+        for m in ("random_fixed", "lbfgs")
+        for s in (0, 1)
+        for f in (1.0, 3.0)
+    ]
+    b = {"runs": runs, "warmup_s": {"lbfgs": 30.0}}
+    # in the order of ROWS; the cached run is seed 0 at the smallest budget, the warm-up's own
+    assert tb.cold_cached(b) == [("lbfgs", 30.0, 1.0), ("random_fixed", None, 1.0)]
+
+
+def _made_up_result(fmt: int) -> dict:
+    hold = {"successes": 2, "n": 2, "p_hat": 1.0, "confidence": 0.95}
+    sat = {"satisfaction": hold, "rms_position_error_mean": 0.01}
+    runs, per_sample, test = [], {"initial": np.array([1.0, 1.0])}, {"initial": sat}
+    for m, c in (("lbfgs", 0.4), ("cma", 0.5), ("cma_fixed", 0.45)):
+        for seed in (0, 1):
+            pts = _points([(0, 1.0, 1.0), (50, 0.5, c + 0.1 * seed)])
+            tune_benchmark.incumbents(pts)
+            runs.append({"method": m, "seed": seed, "factor": 1.0, "points": pts, "elapsed_s": 2.0,
+                         "summary": {"rollouts": 50, "wall_s": 2.0}})  # fmt: skip
+            per_sample[f"{m}/{seed}/1.0"] = np.array([c + 0.1 * seed] * 2) + np.array([0.0, 0.01])
+            test[f"{m}/{seed}/1.0"] = sat
+    b = {"budget": 50, "n_test": 2, "test": test, "runs": runs, "warmup_s": {"lbfgs": 9.0, "cma": 8.0},
+         "grad_costs": {"lbfgs": [[8, 4.0]]}, "grad_cost_repeats": {"8": [3.5, 4.0, 4.5]},
+         "per_sample_mean": {k: float(v.mean()) for k, v in per_sample.items()},
+         "paired": tune_benchmark.paired(runs, per_sample)}  # fmt: skip
+    result = {"format": fmt, "problems": {"p": b}}
+    result["goals"] = tune_benchmark.goals(result)
+    return result
+
+
+def test_a_format_2_result_shows_the_variants_spread_repeats_and_cold_seconds(tb):
+    new, old = tb.markdown(_made_up_result(2)), tb.markdown(_made_up_result(1))
+    assert "| CMA-ES, fixed sets | 1x |" in new and "| CMA-ES, fixed sets | 1x |" in old  # a row either way
+    assert "0.4550-0.5550" in new and "0.4550-0.5550" not in old  # the across-seed range
+    assert "the median of 3 measurements (their range: 3.50-4.50 at 8)" in new and "median" not in old
+    assert "| L-BFGS | 9.0 | 2.0 |" in new and "| CMA-ES, fixed sets | - | 2.0 |" in new and "cold" not in old
+    table = new.split("\n\n")[1].splitlines()  # the problem's table: header, rule, paper's gains, 3 rows
+    assert len(table) == 6 and {line.count("|") for line in table} == {9}  # 8 columns in every line
