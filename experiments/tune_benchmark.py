@@ -94,14 +94,15 @@ def tuner_of(tables: dict, grad_costs: tuple = (), **tune) -> Tuner:
     return dataclasses.replace(Tuner.from_dict(d), grad_costs=grad_costs)
 
 
-def grad_costs(tables: dict, repeats: int = 3) -> tuple[dict, dict]:
-    """The measured cost of a value-and-gradient row at each batch size a gradient method uses,
-    measured `repeats` times: method -> ((batch size, median ratio), ...), and batch size -> the ratios."""
+def grad_costs(tables: dict, methods=("lbfgs", "adam"), repeats: int = 3) -> tuple[dict, dict]:
+    """The measured cost of a value-and-gradient row at each batch size the gradient methods among
+    `methods` use, measured `repeats` times: method -> ((batch size, median ratio), ...), and batch
+    size -> the ratios."""
     t = tuner_of(tables)
-    sizes = {"lbfgs": t.train_sizes(), "adam": [t.settings.batch]}
+    sizes = {m: ns for m, ns in {"lbfgs": t.train_sizes(), "adam": [t.settings.batch]}.items() if m in methods}
     reps = {
         n: [t.measure_grad_cost(t.theta0(), t.train_set(n))["grad_cost"] for _ in range(repeats)]
-        for n in sorted({*sizes["lbfgs"], *sizes["adam"]})
+        for n in sorted({n for ns in sizes.values() for n in ns})
     }
     med = cost_medians(reps)
     return {m: tuple((n, med[n]) for n in ns) for m, ns in sizes.items()}, {str(n): r for n, r in reps.items()}
@@ -156,14 +157,17 @@ def test_costs(tuner: Tuner, gains: list, n: int, chunk: int = 8) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _setup(tables: dict, path: Path, repeats: int) -> dict:
-    """The measured gradient costs of a problem: those a killed run's folder holds, else measured."""
-    if path.exists():
-        setup = io.read_json(path)
-        setup["grad_costs"] = {m: tuple(tuple(c) for c in pairs) for m, pairs in setup["grad_costs"].items()}
-        return setup
-    costs, reps = grad_costs(tables, repeats)
-    return {"grad_costs": costs, "grad_cost_repeats": reps, "warmup_s": {}}
+def _setup(tables: dict, path: Path, rows: list, repeats: int) -> dict:
+    """The measured gradient costs of a problem's gradient rows: those a killed run's folder holds,
+    and the missing ones measured."""
+    setup = io.read_json(path) if path.exists() else {"grad_costs": {}, "grad_cost_repeats": {}, "warmup_s": {}}
+    setup["grad_costs"] = {m: tuple(tuple(c) for c in pairs) for m, pairs in setup["grad_costs"].items()}
+    missing = ({overrides(m)["method"] for m in rows} & {"lbfgs", "adam"}) - set(setup["grad_costs"])
+    if missing:
+        costs, reps = grad_costs(tables, missing, repeats)
+        setup["grad_costs"].update(costs)
+        setup.setdefault("grad_cost_repeats", {}).update(reps)
+    return setup
 
 
 def benchmark(name: str, tables: dict, rows: list, seeds: int, factors: list, curve_n: int, out: Path, log,
@@ -174,7 +178,7 @@ def benchmark(name: str, tables: dict, rows: list, seeds: int, factors: list, cu
     base = tuner_of(tables)
     budget = base.settings.budget
     setup_path = out / "runs" / f"{name}.setup.json"
-    setup = _setup(tables, setup_path, repeats)
+    setup = _setup(tables, setup_path, rows, repeats)
     costs = setup["grad_costs"]
     log(f"{name}: measured value-and-gradient cost (batch size, median ratio) {costs}")
     cost_of = {m: costs.get(overrides(m)["method"], ()) for m in rows}
