@@ -86,7 +86,8 @@ def cost_medians(repeats: dict) -> dict:
 
 def cold_cached(b: dict) -> list:
     """(row, cold s, cached s): the warm-up run of each row (seed 0 at the smallest budget, compiling
-    what an earlier row did not) and the timed rerun of the same run (every program compiled)."""
+    what the gradient-cost measurement and an earlier row did not) and the timed rerun of the same
+    run (every program compiled)."""
     f0 = min(r["factor"] for r in b["runs"])
     out = []
     for m in _rows_of(b["runs"]):
@@ -180,7 +181,8 @@ def _reach(g: dict) -> str:
 
 def _cold_table(b: dict) -> list:
     lines = [
-        "| row | cold [s] (warm-up: seed 0, smallest budget, compiling) | cached [s] (the same run, compiled) |",
+        "| row | cold [s] (warm-up: seed 0, smallest budget; compiles what the cost measurement and the rows above "
+        "did not) | cached [s] (the same run again, compiled) |",
         "|---|---|---|",
     ]
     for m, cold, cached in cold_cached(b):
