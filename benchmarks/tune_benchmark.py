@@ -137,7 +137,8 @@ def goals(result: dict) -> list:
                    "lbfgs_rollouts_to_reach": None if reach is None else reach["rollouts"],
                    "cma_rollouts": cma_rollouts, "lbfgs_wall_s_to_reach": None if reach is None else reach["wall_s"],
                    "cma_wall_s": cma_wall}  # fmt: skip
-            row["fraction_of_cma_rollouts"] = None if reach is None else reach["rollouts"] / cma_rollouts
+            frac = None if reach is None or not cma_rollouts else reach["rollouts"] / cma_rollouts  # 0: a tiny budget
+            row["fraction_of_cma_rollouts"] = frac
             row["within_a_third"] = reach is not None and reach["rollouts"] <= cma_rollouts / 3
             row["faster_in_wall_time"] = reach is not None and reach["wall_s"] < cma_wall
             for f in sorted({r["factor"] for r in b["runs"]}):
@@ -176,7 +177,8 @@ def markdown(result: dict) -> str:
 
 
 def _reach(g: dict) -> str:
-    return f"{g['lbfgs_rollouts_to_reach']:.0f} ({g['fraction_of_cma_rollouts']:.2f})"
+    frac = g["fraction_of_cma_rollouts"]
+    return f"{g['lbfgs_rollouts_to_reach']:.0f} ({'-' if frac is None else f'{frac:.2f}'})"
 
 
 def _cold_table(b: dict) -> list:

@@ -115,3 +115,16 @@ def test_a_format_2_result_shows_the_variants_spread_repeats_and_cold_seconds(tb
     assert "| L-BFGS | 9.0 | 2.0 |" in new and "| CMA-ES, fixed sets | - | 2.0 |" in new and "cold" not in old
     table = new.split("\n\n")[1].splitlines()  # the problem's table: header, rule, paper's gains, 3 rows
     assert len(table) == 6 and {line.count("|") for line in table} == {9}  # 8 columns in every line
+
+
+def test_a_budget_too_small_for_one_cma_generation_has_no_fraction(tb):
+    def run(method, rollouts):
+        points = _points([(0, 1.0, 0.9)])
+        tb.incumbents(points)
+        return {"method": method, "seed": 0, "factor": 1.0, "points": points, "summary": {"rollouts": rollouts}}
+
+    result = {
+        "problems": {"p": {"runs": [run("cma", 0), run("lbfgs", 0)], "paired": {"cma/0/1.0": {"mean": 0.0, "se": 0.0}}}}
+    }
+    (goal,) = tb.goals(result)
+    assert goal["lbfgs_rollouts_to_reach"] == 0 and goal["fraction_of_cma_rollouts"] is None
