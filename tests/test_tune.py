@@ -310,6 +310,9 @@ def test_bounds_and_risk_options():
     np.testing.assert_allclose(gains.eps, 3.0)
     far = tuner.param.to_gains(jnp.array([50.0, 0.0]))
     assert float(far.kb[0]) <= 10.0  # the sigmoid keeps kb inside its bounds
+    back = tuner.param.from_gains(far)  # a gain the sigmoid rounded onto its bound maps back, finite
+    assert np.all(np.isfinite(back)) and back[0] > 30.0
+    np.testing.assert_allclose(tuner.param.to_gains(jnp.asarray(back)).kb, far.kb, rtol=1e-12)
     idx = np.arange(8, dtype=np.int32)
     cvar, _ = tuner.evaluate(theta, idx)
     mean_tuner = T.Tuner.from_dict(dict(d, tune=dict(d["tune"], risk="mean")))

@@ -174,12 +174,15 @@ class Parameterisation:
                 out.append(np.log(v))
                 continue
             lo, hi = b
-            if np.any(v <= lo) or np.any(v >= hi):
+            if np.any(v < lo) or np.any(v > hi):
                 raise ConfigError(
-                    f"gains.{name} = {v.tolist()} must lie inside its tuning bounds ({lo.tolist()}, {hi.tolist()})"
+                    f"gains.{name} = {v.tolist()} must lie inside its tuning bounds [{lo.tolist()}, {hi.tolist()}]"
                     " (tune.bounds, and for ka the feasibility limits of the initial-state box)"
                 )
-            p = (v - lo) / (hi - lo)
+            # A gain on a bound is what a saturated sigmoid gives back (to_gains of a large |theta|
+            # rounds to lo or hi): it maps to the largest finite |theta|, never to an infinite one.
+            eps = np.finfo(float).eps
+            p = np.clip((v - lo) / (hi - lo), eps, 1.0 - eps)
             out.append(np.log(p / (1 - p)))
         return np.concatenate(out)
 
