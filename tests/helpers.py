@@ -126,6 +126,16 @@ def numpy_closed_loop(
     return f
 
 
+# A tuning problem whose samples include barrier-crossing ones (a bias of up to 8 N on x, starts near
+# the x bound): tests/test_tune.py and tests/test_tune_fixed.py.
+CROSSING_TUNE = {
+    "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0]},
+    "initial": {"pose": [{"uniform": [-0.55, -0.45]}, 0.2, 0.1]},
+    "sim": {"T": 2.0},
+    "sampling": {"n": 10},
+    "cost": {"tracking": 1.0, "barrier": 0.05, "effort": 1e-3},
+}
+
 PAPER_ROBOT = dict(Iv=11.25, Iw=0.02108, m=9.4, c=5.983e-6, k=1.0, L=0.178, r=0.0245)
 PAPER_GAINS = dict(ka=[1.5, 1.5, 1.5], kb=[2.0, 2.0, 2.0], eps=3.0, gamma_d=4.0)
 PAPER_BARRIER = dict(k1=[0.6, 0.3, 0.8], k2=[1.2, 1.2, 1.2])

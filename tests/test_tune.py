@@ -18,13 +18,7 @@ from tuning.tune import tuner as T
 from tuning.tune.params import gain_columns, gains_from_columns
 from tuning.tune.report import comparison_table
 
-CROSSING = {
-    "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0]},
-    "initial": {"pose": [{"uniform": [-0.55, -0.45]}, 0.2, 0.1]},
-    "sim": {"T": 2.0},
-    "sampling": {"n": 10},
-    "cost": {"tracking": 1.0, "barrier": 0.05, "effort": 1e-3},
-}
+CROSSING = H.CROSSING_TUNE
 
 
 def test_relaxed_log_barrier_is_exact_inside_and_c2_at_delta():

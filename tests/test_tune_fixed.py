@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from omnijax.schema import ConfigError
+from tests import helpers as H
 from tuning.tune import methods as M
 from tuning.tune import objective as O
 from tuning.tune import tuner as T
@@ -160,14 +161,8 @@ def test_bad_sampling_and_step_size_options_are_refused_naming_the_field(tune, m
     assert message in str(e.value)
 
 
-CROSSING = {
-    "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0]},
-    "initial": {"pose": [{"uniform": [-0.55, -0.45]}, 0.2, 0.1]},
-    "sim": {"T": 2.0},
-    "sampling": {"n": 10},
-    "cost": {"tracking": 1.0, "barrier": 0.05, "effort": 1e-3},
-    "tune": {"n_train": 3, "n_train_max": 7},  # stages 3, 7: a padded stage of odd size over two devices
-}
+# Stages 3, 7: a padded stage of odd size over two devices.
+CROSSING = {**H.CROSSING_TUNE, "tune": {"n_train": 3, "n_train_max": 7}}
 
 
 class _Compilations:
