@@ -142,15 +142,18 @@ import numpy as np
 import omnijax as oj
 
 assert xla.multi_output_fusion() == (sys.argv[2] == "on")
+# Without the option, the fusion boundaries, as docs/decisions.md advises such a process (and as the
+# library chose by itself before): the reverse-mode step compiles in seconds, not half a minute.
+boundaries = sys.argv[2] == "off"
 out = {}
 for mode, period in (("continuous", None), ("sampled", 0.02)):
-    s = oj.SimSettings(T=2.0, mode=mode, control_period=period)
+    s = oj.SimSettings(T=2.0, mode=mode, control_period=period, fusion_boundaries=boundaries)
     traj, summ = oj.simulate(settings=s)
     out[mode + "_pose"], out[mode + "_tau"] = np.asarray(traj.pose), np.asarray(traj.tau)
     out[mode + "_margin"] = np.asarray(summ.worst_margin)
 
 def cost(ka):
-    s = oj.SimSettings(T=2.0, checkpoint=True)
+    s = oj.SimSettings(T=2.0, checkpoint=True, fusion_boundaries=boundaries)
     _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), settings=s, save_trajectory=False)
     return jnp.sum(summ.rms_error)
 
@@ -163,8 +166,8 @@ np.savez(sys.argv[1], **out)
 def test_multi_output_fusion_changes_no_result_or_gradient(tmp_path):
     """XLA's multi-output fusion (on for the command line and this suite) changes how the step is
     fused, not what it computes: float64 trajectories, summaries and a checkpointed gradient are
-    those of a process without it, to 1e-10. Each run is its own process, the option being read
-    when JAX starts its backend."""
+    those of a process without it (which runs with the fusion boundaries instead), to 1e-10. Each
+    run is its own process, the option being read when JAX starts its backend."""
     import os
     import subprocess
     import sys
