@@ -21,6 +21,9 @@ Modules:
   scan         the time loop's checkpointed scan
   sampled      the sampled-data loop
   rollout      `simulate`
+  system       the closed-loop system contract (`System`, `Constraint`, `Param`, `check`)
+  system_loop  the rollout of any `System` (`simulate`, `SystemTrajectory`, `SystemSummary`)
+  robot_system  the paper's robot and BLF law written as a `System`
   vec3         the time loop's layout (`Vec3`)
   trig         the time loop's sin/cos
   schema       field parsers, `read_toml` and `ConfigError`

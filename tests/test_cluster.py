@@ -5,6 +5,7 @@ the uninterrupted result; a coordinator that cannot be reached is named within t
 Each test starts real processes (`python -m tuning launch --local 2 -- ...`), each holding one CPU
 device, with a bounded time; every process started is ended by the test."""
 
+import argparse
 import os
 import shutil
 import signal
@@ -227,6 +228,40 @@ def test_launch_refuses_a_command_that_sets_the_runtime_itself():
         launch.commands(["--"], 2, 1234)
     cmds = launch.commands(["--", "mc", "--config", "c.toml"], 2, 1234)
     assert [c[-1] for c in cmds] == ["0", "1"] and all("127.0.0.1:1234" in c for c in cmds)
+
+
+def test_launch_pins_each_process_to_its_own_share_of_the_cpus(monkeypatch):
+    """P processes on equal runs of the launcher's CPUs (the rest of an uneven split unused), each
+    given as many CPU devices as it has CPUs; fewer CPUs than processes: not pinned, cores / P."""
+    monkeypatch.setattr(launch.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3, 5}, raising=False)
+    assert launch.cpu_slices(2) == [{0, 1}, {2, 3}] and launch.cpu_slices(5) == [{0}, {1}, {2}, {3}, {5}]
+    assert launch.cpu_slices(6) is None
+    cmds = launch.commands(["--", "mc", "--config", "c.toml"], 2, 1234)
+    assert [c[c.index("--cpus") + 1] for c in cmds] == ["0,1", "2,3"]
+    assert all(c[c.index("--cpu-devices") + 1] == "2" for c in cmds)
+    unpinned = launch.commands(["--", "mc"], 2, 1234, pin=False)
+    assert "--cpus" not in unpinned[0]
+    assert unpinned[0][unpinned[0].index("--cpu-devices") + 1] == str(max(1, (os.cpu_count() or 1) // 2))
+    with pytest.raises(ConfigError, match="remove --cpus"):
+        launch.commands(["--", "mc", "--cpus", "0"], 2, 1234)
+
+
+def test_cpus_pins_the_process_before_jax_starts(monkeypatch, tmp_path):
+    """--cpus is parsed (ranges and numbers, CPUs the process may use only) and applied before JAX's
+    backend starts its threads."""
+    from tuning import cli
+
+    assert cli.cpu_list("0-2,5") == {0, 1, 2, 5} if {0, 1, 2, 5} <= os.sched_getaffinity(0) else True
+    for bad in ("x", "3-1", "99999"):
+        with pytest.raises(argparse.ArgumentTypeError, match="CPU"):
+            cli.cpu_list(bad)
+    pinned = []
+    monkeypatch.setattr(cli.os, "sched_setaffinity", lambda pid, cpus: pinned.append((pid, cpus)))
+    cpu = min(os.sched_getaffinity(0))
+    (tmp_path / "c.toml").write_text("[sim]\nT = 0.1\n")
+    argv = ["simulate", "--cpus", str(cpu), "--config", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o")]
+    assert cli.main([*argv, "--no-plots"]) == 0
+    assert pinned == [(0, {cpu})]
 
 
 def _slurm(i: int, port: int) -> dict:

@@ -38,6 +38,8 @@ def _init_jax(args) -> None:
     multi-output fusion on the CPU (`tuning.xla`, the process-start hook)."""
     from tuning import xla
 
+    if args.cpus is not None:  # before JAX's backend starts its threads: they inherit the set
+        os.sched_setaffinity(0, args.cpus)
     xla.enable_multi_output_fusion()  # read when JAX starts its backend: before any array
     import jax
 
@@ -103,6 +105,8 @@ def option_strings(p: argparse.ArgumentParser) -> set[str]:
 def add_runtime_options(sp) -> None:
     """--cpu-devices, the compile cache's options and the multi-process options, on the (sub)parser sp."""
     sp.add_argument("--cpu-devices", type=positive, help="JAX devices on the CPU (default: one per core)")
+    sp.add_argument("--cpus", type=cpu_list, metavar="LIST",
+                    help="run on these CPUs only, e.g. 0-3 or 0,2 (what launch gives each process; Linux)")  # fmt: skip
     sp.add_argument("--compile-cache", metavar="DIR", help="folder of compiled programs (default ~/.cache/omnijax/jax)")
     sp.add_argument("--no-compile-cache", action="store_true", help="compile every program anew")
     g = sp.add_argument_group("several processes (docs/cluster.md)")
@@ -122,6 +126,22 @@ def _integer(text: str, lo: int) -> int:
     if value < lo:
         raise argparse.ArgumentTypeError(f"{value} must be >= {lo}")
     return value
+
+
+def cpu_list(text: str) -> set[int]:
+    """An argparse type: CPUs as 0-3,6 (ranges and numbers), each one this process may run on."""
+    cpus: set[int] = set()
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi or lo)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a list of CPUs such as 0-3,6") from None
+        cpus.update(range(a, b + 1))
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    if not cpus or not cpus <= allowed:
+        raise argparse.ArgumentTypeError(f"{text!r} names CPUs this process cannot run on (it may: {sorted(allowed)})")
+    return cpus
 
 
 def positive(text: str) -> int:

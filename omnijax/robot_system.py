@@ -1,0 +1,112 @@
+"""The paper's robot under its BLF law, written as an `omnijax.system.System`: the contract's first
+user, and the check that it can state the flagship (tests/test_system.py runs it against
+`omnijax.simulate`).
+
+  x = (pose (3,), twist (3,)); z = d_hat (); u = the wheel torques (3,), saturated;
+  p = {"plant": RobotParams, "disturbance": Disturbance} (the true plant and d(t));
+  theta = {"ka": (3,), "kb": (3,), "eps": (), "gamma_d": ()}, the gains of (10) and (12);
+  constraints: z1 and z2 (the BLFs' barriers: freeze), pose and twist (the state bounds),
+  each as `omnijax.constraints`' normalised margins 1 - |value| / bound.
+
+The controller's nominal model, barrier widths, torque limit, reference and initial estimate
+d_hat(0) are the designer's, closed over by `robot_system`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from omnijax import barrier as _barrier
+from omnijax import controller as _controller
+from omnijax import reference as _reference
+from omnijax import robot as _robot
+from omnijax import trig as _trig
+from omnijax import vec3
+from omnijax.constraints import StateBounds
+from omnijax.controller import Controller, Gains
+from omnijax.system import Constraint, Param, System
+
+__all__ = ["robot_system", "theta_of", "world_of"]
+
+
+def theta_of(gains: Gains) -> dict:
+    """A `Gains` as the system's theta."""
+    return {k: jnp.asarray(getattr(gains, k)) for k in ("ka", "kb", "eps", "gamma_d")}
+
+
+def world_of(scenario) -> tuple:
+    """(x0, p) of an `omnijax.Scenario` (its initial d_hat is the controller's: `robot_system`)."""
+    from omnijax.rollout import as_arrays
+
+    x0 = (jnp.asarray(scenario.initial.pose), jnp.asarray(scenario.initial.twist))
+    dtype = x0[0].dtype
+    return x0, {"plant": as_arrays(scenario.plant, dtype), "disturbance": as_arrays(scenario.disturbance, dtype)}
+
+
+def _constraints(k1, k2, bounds: StateBounds) -> tuple[Constraint, ...]:
+    """The BLFs' barriers on z1 and z2 (freeze) and the state bounds, as normalised margins."""
+
+    def errors(x, theta, r):
+        pose, twist = x
+        sin_t, cos_t = _trig.sincos(pose[2])
+        return _controller.errors(r, pose, twist, cos_t, sin_t, jnp.asarray(theta["ka"]))
+
+    def margin_of(field, bound):
+        return lambda t, x, z, theta, r: vec3.map(_barrier.margin, field(x, theta, r), vec3.of(bound)).array()
+
+    return (
+        Constraint("z1", margin_of(lambda x, th, r: errors(x, th, r).z1, k1), freeze=True),
+        Constraint("z2", margin_of(lambda x, th, r: errors(x, th, r).z2, k2), freeze=True),
+        Constraint("pose", margin_of(lambda x, th, r: vec3.of(x[0]), bounds.pose_max)),
+        Constraint("twist", margin_of(lambda x, th, r: vec3.of(x[1]), bounds.twist_max)),
+    )
+
+
+def robot_system(
+    controller: Controller = Controller(),
+    reference=_reference.FigureEight(),
+    bounds: StateBounds = StateBounds(),
+    d_hat0: float = 0.2,
+    law: str = "blf",
+    input_matrix: str = "printed",
+) -> System:
+    """The paper's closed loop as a `System` (see the module docstring)."""
+    reference = _reference.as_reference(reference)
+    k1, k2 = controller.barrier.k1, controller.barrier.k2
+
+    def gains(theta) -> Gains:
+        return Gains(theta["ka"], theta["kb"], theta["eps"], theta["gamma_d"])
+
+    def dynamics(t, x, u, p):
+        pose, twist = x
+        sin_t, cos_t = _trig.sincos(pose[2])
+        coef = _robot.coefficients(p["plant"], input_matrix)
+        dpose = _robot.body_to_world(twist, cos_t, sin_t).array()
+        dtwist = _robot.acceleration(coef, twist, u, p["disturbance"](t)).array()
+        return dpose, dtwist
+
+    def control(t, y, z, theta, r):
+        pose, twist = y
+        sin_t, cos_t = _trig.sincos(pose[2])
+        coef = _robot.coefficients(controller.model, input_matrix)
+        tau, d_hat_dot, _, _ = _controller.blf_law(
+            coef, gains(theta), controller.barrier, r, pose, twist, z, cos_t, sin_t, law
+        )
+        return _controller.saturate(tau, jnp.broadcast_to(jnp.asarray(controller.torque_max), (3,))).array(), d_hat_dot
+
+    constraints = _constraints(k1, k2, bounds)
+    g = controller.gains
+    return System(
+        dynamics=dynamics,
+        control=control,
+        params={
+            "ka": Param(g.ka, 0.0),
+            "kb": Param(g.kb, 0.0),
+            "eps": Param(g.eps, 0.0),
+            "gamma_d": Param(g.gamma_d, 0.0),
+        },
+        constraints=constraints,
+        init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
+        reference=lambda t: _reference.evaluate(reference, t),
+        name="paper robot",
+    )
