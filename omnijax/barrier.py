@@ -57,3 +57,16 @@ def margin(value: jnp.ndarray, bound: jnp.ndarray) -> jnp.ndarray:
     Finite for finite inputs and positive bounds; an infinite bound (no constraint) gives 1.
     """
     return 1.0 - jnp.abs(value) / bound
+
+
+def relaxed_log_barrier(q: jnp.ndarray, delta: float) -> jnp.ndarray:
+    """-log(q) for q >= delta, its C^2 quadratic extension below (Hauser & Saccon 2006).
+
+    The double `where`: log(q) is evaluated only at q >= delta (elsewhere at 1), since `jnp.where`
+    differentiates both branches and the gradient of log at q <= 0 is inf or NaN, which 0 * inf in
+    the backward pass would turn into a NaN gradient.
+    """
+    inside = q >= delta
+    exact = -jnp.log(jnp.where(inside, q, 1.0))
+    extension = -jnp.log(delta) + 0.5 * (((q - 2.0 * delta) / delta) ** 2 - 1.0)
+    return jnp.where(inside, exact, extension)

@@ -26,6 +26,7 @@ import jax.tree_util as jtu
 from jax import lax
 
 from omnijax import integrators as _integrators
+from omnijax.barrier import relaxed_log_barrier
 from omnijax.records import all_finite, where_tree
 from omnijax.scan import scan as _scan
 from omnijax.settings import SimSettings
@@ -51,7 +52,9 @@ class SystemSummary(NamedTuple):
     first_violation_time: its first grid time (T where none: read with `violated`); failed: a
     non-finite integrator result (refused and frozen); constraint_violated, constraint_first_time,
     min_margin: {name: ()} per constraint (the smallest entry over the grid); worst_margin: the
-    smallest of them all (inf without constraints); cost: the running cost's integral over [0, T]."""
+    smallest of them all (inf without constraints); cost: the running cost's integral over [0, T];
+    barrier: the integral of the relaxed log-barrier of every margin entry, summed (the tuning
+    cost's barrier term: `omnijax.barrier.relaxed_log_barrier` at `simulate`'s barrier_delta)."""
 
     violated: jnp.ndarray
     first_violation_time: jnp.ndarray
@@ -61,6 +64,7 @@ class SystemSummary(NamedTuple):
     min_margin: dict
     worst_margin: jnp.ndarray
     cost: jnp.ndarray
+    barrier: jnp.ndarray
 
 
 class _Acc(NamedTuple):
@@ -70,6 +74,7 @@ class _Acc(NamedTuple):
     failed: jnp.ndarray
     fail_time: jnp.ndarray
     cost: jnp.ndarray
+    barrier: jnp.ndarray
 
 
 def cast(tree, dtype):
@@ -134,9 +139,10 @@ def _advance(system: System, theta, p, settings: SimSettings, dt):
     return sampled if settings.mode == "sampled" else continuous_step
 
 
-def _book(acc: _Acc, m: dict, now: dict, t, cost) -> _Acc:
+def _book(acc: _Acc, m: dict, now: dict, t, cost, weight, delta) -> _Acc:
     """The accumulator after one grid point: each constraint's verdict, first time and smallest
-    margin (NaN counts as -inf), and the cost's increment."""
+    margin (NaN counts as -inf), and the cost's and the barrier's increments."""
+    barrier = sum((jnp.sum(relaxed_log_barrier(v, delta)) for v in m.values()), jnp.zeros((), weight.dtype))
     return acc._replace(
         violated={key: acc.violated[key] | now[key] for key in m},
         first_time={key: jnp.where(now[key] & ~acc.violated[key], t, acc.first_time[key]) for key in m},
@@ -144,10 +150,11 @@ def _book(acc: _Acc, m: dict, now: dict, t, cost) -> _Acc:
             key: jnp.minimum(acc.min_margin[key], jnp.min(jnp.where(jnp.isnan(v), -jnp.inf, v))) for key, v in m.items()
         },
         cost=acc.cost + cost,
+        barrier=acc.barrier + weight * jnp.where(jnp.isfinite(barrier), barrier, 0.0),
     )
 
 
-def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool):
+def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta: float):
     dtype = jnp.dtype(settings.dtype)
     n = settings.n_steps
     dt = jnp.asarray(settings.dt, dtype)
@@ -168,6 +175,7 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool):
         failed=false,
         fail_time=T,
         cost=jnp.zeros((), dtype),
+        barrier=jnp.zeros((), dtype),
     )
     freeze = tuple(c.name for c in system.constraints if c.freeze)
     # carry: the proposed state, the recorded state, the law's state (inside the barriers), frozen,
@@ -190,7 +198,7 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool):
         proposal, u, dz_pending = advance(t, k, law_y, frozen, u_held, dz_pending, r)
         weight = jnp.where((k == 0) | (k == n), 0.5 * dt, dt)
         c = jnp.asarray(system.cost(t, y[0], u, y[1], r), dtype)
-        acc = _book(acc, m, now, t, weight * jnp.where(jnp.isfinite(c), c, 0.0))
+        acc = _book(acc, m, now, t, weight * jnp.where(jnp.isfinite(c), c, 0.0), weight, delta)
         inside = where_tree(frozen, inside, y)
         out = (t, y[0], y[1], u, m) if save else None
         return (proposal, y, inside, frozen, u, dz_pending, acc), out
@@ -214,12 +222,13 @@ def _summarise(acc: _Acc, T) -> SystemSummary:
         min_margin=acc.min_margin,
         worst_margin=worst,
         cost=acc.cost,
+        barrier=acc.barrier,
     )
 
 
-@functools.partial(jax.jit, static_argnames=("system", "settings", "save_trajectory"))
-def _simulate(system, theta, x0, p, settings, save_trajectory):
-    acc, ys, T = _loop(system, theta, x0, p, settings, save_trajectory)
+@functools.partial(jax.jit, static_argnames=("system", "settings", "save_trajectory", "barrier_delta"))
+def _simulate(system, theta, x0, p, settings, save_trajectory, barrier_delta):
+    acc, ys, T = _loop(system, theta, x0, p, settings, save_trajectory, barrier_delta)
     summary = _summarise(acc, T)
     if not save_trajectory:
         return None, summary
@@ -227,7 +236,15 @@ def _simulate(system, theta, x0, p, settings, save_trajectory):
     return SystemTrajectory(t=t, x=x, z=z, u=u, margins=m), summary
 
 
-def simulate(system: System, theta, x0, p=(), settings: SimSettings = SimSettings(), save_trajectory: bool = True):
+def simulate(
+    system: System,
+    theta,
+    x0,
+    p=(),
+    settings: SimSettings = SimSettings(),
+    save_trajectory: bool = True,
+    barrier_delta: float = 0.05,
+):
     """Roll out `system` under parameters theta from state x0 in world p, for one sample.
 
     Args:
@@ -237,6 +254,7 @@ def simulate(system: System, theta, x0, p=(), settings: SimSettings = SimSetting
       settings: static `SimSettings` (T, dt, integrator, mode, control_period, dtype, checkpoint,
         unroll; the paper's law and robot fields are not used here).
       save_trajectory: False returns the summary alone (what a large batch wants).
+      barrier_delta: the relaxed log-barrier's switch point of `SystemSummary.barrier` (static).
 
     Returns:
       (trajectory, summary): a `SystemTrajectory` (None if not saved) and a `SystemSummary`.
@@ -252,4 +270,4 @@ def simulate(system: System, theta, x0, p=(), settings: SimSettings = SimSetting
     if dtype == jnp.float64 and not jax.config.read("jax_enable_x64"):
         raise ValueError("sim.dtype = 'float64' needs 64-bit JAX: jax.config.update('jax_enable_x64', True)")
     theta, x0, p = (cast(a, dtype) for a in (theta, x0, p))
-    return _simulate(system, theta, x0, p, settings, bool(save_trajectory))
+    return _simulate(system, theta, x0, p, settings, bool(save_trajectory), float(barrier_delta))

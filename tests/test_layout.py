@@ -298,7 +298,7 @@ def test_the_index_checkers_find_a_module_left_out_or_gone(tmp_path):
 DOCS = ("README.md", "experiments/README.md", "docs/*.md")
 SCRIPTS = ("experiments/*.py", "benchmarks/**/*.py")
 OPTION = re.compile(r"(?<![\w-])--[a-z][a-z0-9]*(?:-[a-z0-9]+)*(?![\w])")
-OTHER_TOOLS = ("srun", "ruff", "pip ")
+OTHER_TOOLS = ("srun", "mpirun", "ruff", "pip ", "pytest")
 
 
 def documented_options(text: str) -> dict[str, int]:

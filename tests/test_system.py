@@ -49,7 +49,7 @@ WORLD = {"w": jnp.asarray(0.0)}
 @pytest.mark.parametrize(
     "settings",
     [
-        oj.SimSettings(T=3.0),
+        pytest.param(oj.SimSettings(T=3.0), marks=pytest.mark.slow),
         pytest.param(oj.SimSettings(T=3.0, mode="sampled", control_period=0.02), marks=pytest.mark.slow),
     ],
     ids=["continuous", "sampled"],

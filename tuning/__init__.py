@@ -24,6 +24,7 @@ Modules:
   readme         the README blocks that commands write
   plots          the figures of one rollout
   optim          optax's update under strict dtype promotion
+  systems        Monte Carlo, tuning and falsification of any `omnijax.system.System`, from Python
 
 The benchmark harness is not here: `benchmarks/` in a clone (`python -m benchmarks`), which imports
 this package and is never imported by it.
