@@ -43,6 +43,7 @@ from omnijax.scenario import InitialState, Scenario
 from omnijax.schema import ConfigError
 from omnijax.sensing import Measured, Sensing
 from omnijax.settings import SimSettings
+from omnijax.system import Constraint, Param, System
 from omnijax.vec3 import Vec3
 
 __version__ = "0.1.0"
@@ -52,6 +53,7 @@ __all__ = [
     "Barrier",
     "Circle",
     "ConfigError",
+    "Constraint",
     "Controller",
     "Custom",
     "Disturbance",
@@ -60,6 +62,7 @@ __all__ = [
     "Gains",
     "InitialState",
     "Measured",
+    "Param",
     "RobotParams",
     "Scenario",
     "Sensing",
@@ -68,6 +71,7 @@ __all__ = [
     "SimSettings",
     "StateBounds",
     "Summary",
+    "System",
     "Trajectory",
     "Vec3",
     "as_arrays",

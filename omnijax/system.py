@@ -23,6 +23,8 @@ A `System` is a frozen dataclass of functions, hashable, so it is a static argum
   cost(t, x, u, z, r) -> ()           the running cost, integrated over the horizon
   params                              the tunable parameters' defaults and bounds (`Param`)
   feasible(theta) -> array            optional: margins >= 0 where theta is admissible
+  sample(key) -> (x0, p)              optional: the scenario distribution, one sample of the
+                                      initial state and the world per JAX random key
 
 Every function must be traceable: no Python branching on traced values, no NumPy on them.
 `check` calls each once on a nominal sample, before anything long runs, and names the function,
@@ -99,13 +101,15 @@ class System:
     observe: Callable = _identity
     reference: Callable | None = None
     feasible: Callable | None = None
+    sample: Callable | None = None
     name: str = "system"
 
     def __post_init__(self):
         object.__setattr__(self, "constraints", tuple(self.constraints))
         object.__setattr__(self, "params", dict(self.params))
-        for field in ("dynamics", "control", "cost", "init", "observe"):
-            if not callable(getattr(self, field)):
+        for field in ("dynamics", "control", "cost", "init", "observe", "reference", "feasible", "sample"):
+            optional = field in ("reference", "feasible", "sample") and getattr(self, field) is None
+            if not optional and not callable(getattr(self, field)):
                 raise ConfigError(f"system {self.name}: {field} must be a function, got {getattr(self, field)!r}")
         if not self.params:
             raise ConfigError(f"system {self.name}: params must name at least one tunable parameter")
@@ -213,17 +217,16 @@ def check(system: System, theta, x0, p, dtype) -> None:
         raise ConfigError(f"system {system.name}: cost(t, x, u, z, r) must return a scalar, got {_shapes(cost)}")
     if system.feasible is not None:
         _call(system, "feasible(theta)", system.feasible, theta)
-    first = jax.jit(
-        lambda: (
-            x0,
-            system.control(
-                t,
-                system.observe(t, x0, p),
-                system.init(theta, system.observe(t, x0, p), system.r(t)),
-                theta,
-                system.r(t),
-            )[0],
-        )
-    )()
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in jtu.tree_leaves(first)):
-        raise ConfigError(f"system {system.name}: the initial state or the law's first command is not finite: {first}")
+    _first_command_is_finite(system, theta, x0, p, t)
+
+
+def _first_command_is_finite(system: System, theta, x0, p, t) -> None:
+    """Evaluate the initial state and the law's first command (one small program): both finite."""
+
+    def first():
+        y0, r0 = system.observe(t, x0, p), system.r(t)
+        return x0, system.control(t, y0, system.init(theta, y0, r0), theta, r0)[0]
+
+    values = jax.jit(first)()
+    if not all(bool(jnp.all(jnp.isfinite(a))) for a in jtu.tree_leaves(values)):
+        raise ConfigError(f"system {system.name}: the initial state or the law's first command is not finite: {values}")

@@ -2,6 +2,8 @@
 under u = -k1 x - k2 x' (tests/test_system.py): the Monte Carlo probability, the tuned gains and
 the falsifier's worst case, each against its exact value."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,7 +31,8 @@ def test_monte_carlo_holds_the_closed_form_probability_in_its_interval():
     lo, hi = r.p_hold["clopper_pearson"]
     assert lo <= exact <= hi and hi - lo < 0.07 and r.failures == 0
     assert r.per_constraint["x"]["successes"] == 3000 - r.violations
-    whole = Y.monte_carlo(DI, THETA, _velocity_kick, n=50, settings=settings, chunk_size=4096)
+    own = dataclasses.replace(DI, sample=_velocity_kick)  # the system's own distribution, one chunk
+    whole = Y.monte_carlo(own, THETA, n=50, settings=settings, chunk_size=4096)
     np.testing.assert_array_equal(whole.summaries.violated, r.summaries.violated[:50])
 
 
@@ -70,6 +73,8 @@ def test_the_falsifier_finds_the_worst_corner_of_the_box():
 
 
 def test_bad_calls_are_refused_before_anything_runs():
+    with pytest.raises(ConfigError, match="system double integrator: no scenario distribution"):
+        Y.monte_carlo(DI, THETA, n=10)
     with pytest.raises(ConfigError, match="n = 0"):
         Y.monte_carlo(DI, THETA, _velocity_kick, n=0)
     with pytest.raises(ConfigError, match="system double integrator: theta names 'k2'"):

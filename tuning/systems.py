@@ -51,6 +51,16 @@ def _first(tree):
     return jax.tree_util.tree_map(lambda a: a[0], tree)
 
 
+def _sampler(system: System, sample):
+    """The scenario distribution: the one given, else the system's own (`System.sample`)."""
+    sample = system.sample if sample is None else sample
+    if not callable(sample):
+        raise ConfigError(
+            f"system {system.name}: no scenario distribution: give sample(key) -> (x0, p), or System.sample"
+        )
+    return sample
+
+
 def _checked(system: System, theta, sample, settings: SimSettings, seed: int):
     if not isinstance(system, System):
         raise ConfigError(f"system must be an omnijax.system.System, got {type(system).__name__}")
@@ -101,9 +111,11 @@ def monte_carlo(system: System, theta=None, sample=None, n: int = 1000, seed: in
                 settings: SimSettings = SimSettings(), confidence: float = 0.95,
                 chunk_size: int = 4096) -> MonteCarloResult:  # fmt: skip
     """P(every constraint holds over [0, T]) of `system` under theta (default: the params'
-    defaults) on n samples of sample(key) -> (x0, p), in chunks of chunk_size."""
+    defaults) on n samples of sample(key) -> (x0, p) (default: `System.sample`), in chunks of
+    chunk_size."""
     if not (isinstance(n, int) and n >= 1) or not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ConfigError(f"n = {n!r} and chunk_size = {chunk_size!r} must be integers >= 1")
+    sample = _sampler(system, sample)
     theta = _checked(system, theta, sample, settings, seed)
     dtype = jnp.dtype(settings.dtype)
     parts = []
@@ -148,12 +160,13 @@ def _bounds(system: System, theta0) -> list:
     return out
 
 
-def tune(system: System, sample, settings: SimSettings = SimSettings(), theta0=None, n_train: int = 64,
+def tune(system: System, sample=None, settings: SimSettings = SimSettings(), theta0=None, n_train: int = 64,
          n_val: int = 256, seed: int = 0, barrier: float = 0.01, barrier_delta: float = 0.05,
          max_iter: int = 100) -> TuneResult:  # fmt: skip
     """Minimise mean(cost + barrier x barrier term) over n_train samples (seed's first), by L-BFGS-B
     with exact reverse-mode gradients, inside the params' bounds; judge theta0 and the result on
-    n_val fresh samples (the ones after them)."""
+    n_val fresh samples (the ones after them). sample: default `System.sample`."""
+    sample = _sampler(system, sample)
     for name, v in (("n_train", n_train), ("n_val", n_val), ("max_iter", max_iter)):
         if not (isinstance(v, int) and v >= 1):
             raise ConfigError(f"{name} = {v!r} must be an integer >= 1")
