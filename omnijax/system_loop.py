@@ -166,12 +166,12 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta
     z0 = cast(system.init(theta, system.observe(t0, x0, p), r0), dtype)
     u0, dz0 = system.control(t0, system.observe(t0, x0, p), z0, theta, r0)
     y0 = (x0, z0)
-    m0 = _margins(system, t0, x0, z0, theta, r0)
+    names = [c.name for c in system.constraints]
     false = jnp.zeros((), bool)
     acc0 = _Acc(
-        violated=dict.fromkeys(m0, false),
-        first_time=dict.fromkeys(m0, T),
-        min_margin={k: jnp.asarray(jnp.inf, dtype) for k in m0},
+        violated=dict.fromkeys(names, false),
+        first_time=dict.fromkeys(names, T),
+        min_margin=dict.fromkeys(names, jnp.asarray(jnp.inf, dtype)),
         failed=false,
         fail_time=T,
         cost=jnp.zeros((), dtype),

@@ -2,6 +2,7 @@
 paper's robot written through it gives `omnijax.simulate`'s trajectories, a linear plant under linear
 feedback gives its closed-form answers, violations are data, bad systems are refused by name."""
 
+import dataclasses
 import math
 
 import jax
@@ -22,7 +23,7 @@ B = np.array([[0.0], [1.0]])
 C = 0.5
 
 
-def _double_integrator(**kw) -> S.System:
+def _double_integrator() -> S.System:
     def dynamics(t, x, u, p):
         return jnp.stack([x[1], u + p["w"]])
 
@@ -37,7 +38,6 @@ def _double_integrator(**kw) -> S.System:
         constraints=(S.Constraint("x", lambda t, x, z, theta, r: 1.0 - (x[0] / C) ** 2),),
         cost=lambda t, x, u, z, r: x[0] ** 2 + u**2,
         name="double integrator",
-        **kw,
     )
 
 
@@ -132,13 +132,7 @@ def test_a_barrier_crossed_by_a_step_is_a_counted_violation_and_no_nan_escapes()
         q = 1.0 - (y[0] / C) ** 2
         return -theta["k"][0] * y[0] - theta["k"][1] * y[1] + 0.01 * jnp.log(q), ()
 
-    system = S.System(
-        dynamics=DI.dynamics,
-        control=control,
-        params=DI.params,
-        constraints=(S.Constraint("x", DI.constraints[0].margin, freeze=True),),
-        cost=DI.cost,
-    )
+    system = dataclasses.replace(DI, control=control, constraints=(DI.constraints[0]._replace(freeze=True),))
     settings = oj.SimSettings(T=4.0, dt=0.05, mode="sampled", control_period=0.1)
     x0 = jnp.asarray([0.0, 0.0])
 
