@@ -8,6 +8,9 @@ so that an agreement with the JAX rollout checks both against the paper rather t
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 
@@ -252,3 +255,24 @@ def kill_between_every_write(monkeypatch, run, folder, same) -> list[str]:
         assert limit.run(lambda k=k: run(folder(k)), k) is None, f"the run killed after {k} writes finished"
         same(limit.run(lambda k=k: run(folder(k)), None), reference)
     return written
+
+
+# ----------------------------------------------------------------------------------------------------
+# Processes: `omnijax launch --local P` as the tests start it.
+
+
+def launch_env() -> dict:
+    """The children's environment: the suite's forced host devices removed (--cpu-devices decides),
+    and the session's persistent compilation cache (tests/conftest.py) for every process these
+    tests start (the same programs are compiled by every launch; the cache is JAX's, keyed by
+    program and devices)."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    env["JAX_COMPILATION_CACHE_DIR"] = os.environ["OMNIJAX_COMPILE_CACHE"]
+    return env
+
+
+def launch(*command, timeout=240, processes=2) -> subprocess.CompletedProcess:
+    argv = [sys.executable, "-m", "tuning", "launch", "--local", str(processes), "--", *command]
+    argv += ["--cpu-devices", "1", "--quiet", "--cluster-timeout", "60"]
+    return subprocess.run(argv, env=launch_env(), capture_output=True, text=True, timeout=timeout)

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from omnijax.schema import ConfigError
+from tests import helpers as H
 from tuning import cluster, io, launch
 from tuning import mc as M
 from tuning.tune import tuner as T
@@ -63,21 +64,7 @@ validations = 2
 """  # every set of 4 samples: one compiled shape per entry point
 
 
-def _env() -> dict:
-    """The children's environment: the suite's forced host devices removed (--cpu-devices decides),
-    and the session's persistent compilation cache (tests/conftest.py) for every process these
-    tests start (the same programs are compiled by every launch; the cache is JAX's, keyed by
-    program and devices)."""
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env["JAX_PLATFORMS"] = "cpu"
-    env["JAX_COMPILATION_CACHE_DIR"] = os.environ["OMNIJAX_COMPILE_CACHE"]
-    return env
-
-
-def _launch(*command, timeout=240, processes=2) -> subprocess.CompletedProcess:
-    argv = [sys.executable, "-m", "tuning", "launch", "--local", str(processes), "--", *command]
-    argv += ["--cpu-devices", "1", "--quiet", "--cluster-timeout", "60"]
-    return subprocess.run(argv, env=_env(), capture_output=True, text=True, timeout=timeout)
+_env, _launch = H.launch_env, H.launch
 
 
 def _config(tmp_path: Path, text: str) -> Path:

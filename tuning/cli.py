@@ -30,6 +30,9 @@ COMMANDS = (
     "tuning.launch",
 )
 
+SYSTEM_COMMANDS = ("simulate", "mc", "tune", "falsify")
+"""The commands that take a user's system (--system FILE.py:FUNCTION, or a config's [system])."""
+
 
 def _init_jax(args) -> None:
     """Before any array exists: 64-bit JAX (float32 runs cast explicitly), on the CPU one JAX
@@ -65,8 +68,20 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(name).add_parser(sub)
+    for name in SYSTEM_COMMANDS:
+        sub.choices[name].add_argument(
+            "--system",
+            metavar="FILE.py:FUNCTION",
+            help="a user's system, which FILE.py's FUNCTION returns (docs/systems.md)",
+        )
+        sub.choices[name].add_argument(
+            "--theta", metavar="TOML", help="a user's system's [theta] from this file (e.g. tune's tuned.toml)"
+        )
     p.epilog = synopses(p)  # before the options every command shares, which it names once
     for name, sp in sub.choices.items():
+        # The command's own options and their defaults: a user's system refuses those of the paper's
+        # robot that were given (`tuning.system_commands`).
+        sp.set_defaults(own_defaults={a.dest: a.default for a in sp._actions if a.option_strings and a.dest != "help"})
         if name != "launch":
             add_runtime_options(sp)
     return p

@@ -98,3 +98,48 @@ def sensing_plot(traj, substeps: int, zoom: float = 1.0, title: str = "") -> Fig
     axes[2, 0].legend(fontsize=8)
     fig.suptitle(title or "What the controller measured (errors) and commanded, against the truth")
     return fig
+
+
+def _leaves(tree) -> list[tuple[str, np.ndarray]]:
+    """(name, (N+1, k) array) per leaf of a trajectory pytree, its trailing axes flattened."""
+    import jax
+
+    out = []
+    for path, a in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        a = np.asarray(a)
+        out.append((jax.tree_util.keystr(path), a.reshape(a.shape[0], -1)))
+    return out
+
+
+def system_states(traj, name: str = "system") -> Figure:
+    """A user system's rollout (`omnijax.system_loop.SystemTrajectory`): every component of the
+    state x, and of the command u, against time."""
+    t = np.asarray(traj.t)
+    fig = Figure(figsize=(9, 6), layout="tight")
+    ax_x, ax_u = fig.subplots(2, 1, sharex=True)
+    for ax, tree, what in ((ax_x, traj.x, "x"), (ax_u, traj.u, "u")):
+        for path, a in _leaves(tree):
+            for k in range(a.shape[1]):
+                ax.plot(t, a[:, k], lw=1.2, label=f"{what}{path}" + (f"[{k}]" if a.shape[1] > 1 else ""))
+        ax.set_ylabel(what)
+        ax.legend(fontsize=8, ncols=2)
+        ax.grid(alpha=0.3)
+    ax_u.set_xlabel("t [s]")
+    fig.suptitle(f"{name}: state and command")
+    return fig
+
+
+def system_margins(traj, name: str = "system") -> Figure:
+    """A user system's constraint margins against time, the smallest entry of each (>= 0: held)."""
+    t = np.asarray(traj.t)
+    fig = Figure(figsize=(9, 4), layout="tight")
+    ax = fig.subplots()
+    for key, m in traj.margins.items():
+        ax.plot(t, np.asarray(m).reshape(len(t), -1).min(axis=1), lw=1.2, label=key)
+    ax.axhline(0.0, color="tab:red", ls="--", lw=1)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("margin")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{name}: constraint margins (below the red line: violated)")
+    return fig

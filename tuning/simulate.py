@@ -33,6 +33,12 @@ def status_line(summary) -> str:
 
 
 def command(args) -> int:
+    from tuning import system_file
+
+    if system_file.wanted(args, config_required=False):  # a user's system (tuning.system_commands)
+        from tuning import system_commands
+
+        return system_commands.command(args, "simulate")
     import jax
     import numpy as np
 

@@ -34,10 +34,21 @@ from omnijax.schema import ConfigError
 from omnijax.settings import SimSettings
 from omnijax.system import System, check, default_theta
 from omnijax.system_loop import SystemSummary, cast, simulate
-from tuning import optim
+from tuning import cluster, optim
 from tuning.mc import stats
 
-__all__ = ["FalsifyResult", "MonteCarloResult", "TuneResult", "draw", "falsify", "monte_carlo", "tune"]
+__all__ = [
+    "FalsifyResult",
+    "MonteCarloResult",
+    "TuneResult",
+    "checked",
+    "chunk",
+    "draw",
+    "falsify",
+    "monte_carlo",
+    "tune",
+    "verdicts",
+]
 
 
 def draw(sample, n: int, seed: int = 0, start: int = 0):
@@ -61,7 +72,10 @@ def _sampler(system: System, sample):
     return sample
 
 
-def _checked(system: System, theta, sample, settings: SimSettings, seed: int):
+def checked(system: System, theta, sample, settings: SimSettings, seed: int):
+    """theta (default: the params' defaults) cast to the settings' dtype, once `system` has been
+    checked on the first sample of `sample` (`omnijax.system.check`: a ConfigError naming the
+    function)."""
     if not isinstance(system, System):
         raise ConfigError(f"system must be an omnijax.system.System, got {type(system).__name__}")
     dtype = jnp.dtype(settings.dtype)
@@ -72,16 +86,18 @@ def _checked(system: System, theta, sample, settings: SimSettings, seed: int):
 
 
 def _summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:
-    """The batch's summaries, the batch sharded over every device (padded to a multiple of their
-    number by repeating its last sample, the padding dropped)."""
+    """The batch's summaries, the batch sharded over every device of every process (padded to a
+    multiple of their number by repeating its last sample, the padding dropped; every process
+    passes the same batch and gets the whole result, `tuning.cluster`)."""
     n = jax.tree_util.tree_leaves(x0)[0].shape[0]
     devices = jax.devices()
     pad = -n % len(devices)
-    x0, p = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), (x0, p))
+    x0, p = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]), (x0, p))
     mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    x0, p = jax.device_put((x0, p), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch")))
-    s = _batched(system, settings, delta)(theta, x0, p)
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
+    x0, p = cluster.put((x0, p), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch")))
+    theta = cluster.put(theta, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+    s = cluster.fetch(_batched(system, settings, delta)(theta, x0, p))
+    return jax.tree_util.tree_map(lambda a: a[:n], s)
 
 
 @functools.lru_cache(maxsize=32)
@@ -116,13 +132,22 @@ def monte_carlo(system: System, theta=None, sample=None, n: int = 1000, seed: in
     if not (isinstance(n, int) and n >= 1) or not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ConfigError(f"n = {n!r} and chunk_size = {chunk_size!r} must be integers >= 1")
     sample = _sampler(system, sample)
-    theta = _checked(system, theta, sample, settings, seed)
-    dtype = jnp.dtype(settings.dtype)
-    parts = []
-    for start in range(0, n, chunk_size):
-        x0, p = cast(draw(sample, min(chunk_size, n - start), seed, start), dtype)
-        parts.append(_summaries(system, theta, x0, p, settings))
-    s = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
+    theta = checked(system, theta, sample, settings, seed)
+    parts = [chunk(system, theta, sample, start, min(chunk_size, n - start), seed, settings)
+             for start in range(0, n, chunk_size)]  # fmt: skip
+    return verdicts(jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts), confidence)
+
+
+def chunk(system: System, theta, sample, start: int, n: int, seed: int, settings: SimSettings) -> SystemSummary:
+    """The summaries (NumPy) of samples start .. start + n - 1 of `sample` under a checked theta
+    (`checked`): one compiled batch per (system, settings, n), sharded over every device."""
+    x0, p = cast(draw(sample, n, seed, start), jnp.dtype(settings.dtype))
+    return _summaries(system, theta, x0, p, settings)
+
+
+def verdicts(s: SystemSummary, confidence: float = 0.95) -> MonteCarloResult:
+    """The verdicts of a batch of summaries: violations, failures, P(hold) and per constraint."""
+    n = int(np.size(s.violated))
     violations = int(np.sum(s.violated))
     per = {k: stats.proportion(n - int(np.sum(v)), n, confidence) for k, v in s.constraint_violated.items()}
     return MonteCarloResult(
@@ -162,17 +187,19 @@ def _bounds(system: System, theta0) -> list:
 
 def tune(system: System, sample=None, settings: SimSettings = SimSettings(), theta0=None, n_train: int = 64,
          n_val: int = 256, seed: int = 0, barrier: float = 0.01, barrier_delta: float = 0.05,
-         max_iter: int = 100) -> TuneResult:  # fmt: skip
+         max_iter: int = 100, evaluate=None) -> TuneResult:  # fmt: skip
     """Minimise mean(cost + barrier x barrier term) over n_train samples (seed's first), by L-BFGS-B
     with exact reverse-mode gradients, inside the params' bounds; judge theta0 and the result on
-    n_val fresh samples (the ones after them). sample: default `System.sample`."""
+    n_val fresh samples (the ones after them). sample: default `System.sample`. evaluate(fun, x)
+    -> (value, gradient), where given, stands between L-BFGS-B and the objective fun (a log that a
+    resumed run replays: `tuning.system_commands`)."""
     sample = _sampler(system, sample)
     for name, v in (("n_train", n_train), ("n_val", n_val), ("max_iter", max_iter)):
         if not (isinstance(v, int) and v >= 1):
             raise ConfigError(f"{name} = {v!r} must be an integer >= 1")
     if not (math.isfinite(barrier) and barrier >= 0):
         raise ConfigError(f"barrier = {barrier!r} must be a finite number >= 0")
-    theta0 = _checked(system, theta0, sample, settings, seed)
+    theta0 = checked(system, theta0, sample, settings, seed)
     dtype = jnp.dtype(settings.dtype)
     train = cast(draw(sample, n_train, seed), dtype)
     val = cast(draw(sample, n_val, seed, n_train), dtype)
@@ -198,7 +225,8 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
         return float(v), np.asarray(g, np.float64)
 
     before = judge(flat0)
-    res = optimize.minimize(fun, np.asarray(flat0, np.float64), jac=True, method="L-BFGS-B",
+    objective = fun if evaluate is None else (lambda x: evaluate(fun, x))
+    res = optimize.minimize(objective, np.asarray(flat0, np.float64), jac=True, method="L-BFGS-B",
                             bounds=_bounds(system, theta0), options={"maxiter": max_iter})  # fmt: skip
     after = judge(res.x)
     theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(res.x, dtype)).items()}
@@ -236,7 +264,7 @@ def falsify(
     if lo.shape != hi.shape or lo.ndim != 1 or not np.all(lo < hi) or not np.all(np.isfinite(lo + hi)):
         raise ConfigError(f"falsify's box needs finite 1-D lower < upper of one shape, got {lo!r} and {hi!r}")
     dtype = jnp.dtype(settings.dtype)
-    theta = _checked(system, theta, lambda key: world(jnp.asarray((lo + hi) / 2, dtype)), settings, seed)
+    theta = checked(system, theta, lambda key: world(jnp.asarray((lo + hi) / 2, dtype)), settings, seed)
     width = jnp.asarray(hi - lo, dtype)
 
     def margin(u):  # u in [0, 1]^d

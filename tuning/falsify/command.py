@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
 
     d = FalsifySettings()
     f = sub.add_parser("falsify", help="search the scenario set for the smallest constraint margin")
-    f.add_argument("--config", required=True, help="a Monte Carlo config: its distributions' ranges are the set")
+    f.add_argument("--config", help="a Monte Carlo config: its distributions' ranges are the set (or --system)")
     f.add_argument("--out", default="runs/falsify", help="output folder (default: runs/falsify)")
     f.add_argument("--starts", type=int, default=d.starts, help=f"random starts per round (default {d.starts})")
     f.add_argument("--steps", type=int, default=d.steps, help=f"gradient steps per round (default {d.steps})")
@@ -57,6 +57,12 @@ def add_parser(sub) -> None:
 
 def command(args) -> int:
     """`omnijax falsify`: load, check, search, write; prints the two methods side by side."""
+    from tuning import system_file
+
+    if system_file.wanted(args, config_required=True):  # a user's system (tuning.system_commands)
+        from tuning import system_commands
+
+        return system_commands.command(args, "falsify")
     from omnijax.schema import ConfigError, Integer
     from tuning import lock
     from tuning.falsify import counterexample, outputs

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 def add_parser(sub) -> None:
     m = sub.add_parser("mc", help="Monte Carlo over sampled scenarios, with confidence intervals")
-    m.add_argument("--config", required=True, help="TOML config with distribution tables and [sampling]")
+    m.add_argument("--config", help="TOML config with distribution tables and [sampling] (or --system)")
     m.add_argument("--out", default="runs/mc", help="output folder; a rerun resumes (default: runs/mc)")
     m.add_argument("--n", type=int, help="number of samples (overrides [sampling] n)")
     m.add_argument("--chunk-size", type=int, help="samples per compiled batch (overrides [sampling])")
@@ -59,6 +59,12 @@ def satisfaction_table(result: dict, confidence: float, run: str = "RUN") -> str
 
 
 def mc_command(args) -> int:
+    from tuning import system_file
+
+    if system_file.wanted(args, config_required=True):  # a user's system (tuning.system_commands)
+        from tuning import system_commands
+
+        return system_commands.command(args, "mc")
     import numpy as np
 
     from tuning import mc

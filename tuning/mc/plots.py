@@ -69,3 +69,17 @@ def estimate_vs_n(samples: dict, confidence: float) -> Figure:
     ax.grid(alpha=0.3)
     ax.legend()
     return fig
+
+
+def worst_margin_histogram(worst_margin, name: str = "system") -> Figure:
+    """Histogram of each sample's worst margin over the horizon (< 0: violated)."""
+    m = np.asarray(worst_margin, float)
+    m = m[np.isfinite(m)]
+    fig = Figure(figsize=(7, 4), layout="tight")
+    ax = fig.subplots()
+    ax.hist(m, bins=40)
+    ax.axvline(0.0, color="tab:red", ls="--", lw=1)
+    ax.set_xlabel("worst margin over the horizon (< 0: violated)")
+    ax.set_ylabel("samples")
+    ax.set_title(f"{name}: {np.sum(m < 0)} of {len(m)} finite samples violated")
+    return fig

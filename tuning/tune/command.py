@@ -7,7 +7,7 @@ from tuning.tune.methods import METHODS
 
 def add_parser(sub) -> None:
     t = sub.add_parser("tune", help="tune the gains through the simulator (L-BFGS by default; Adam, CMA-ES, random)")
-    t.add_argument("--config", required=True, help="a Monte Carlo config with [tune] and [cost] tables")
+    t.add_argument("--config", help="a Monte Carlo config with [tune] and [cost] tables (or --system)")
     t.add_argument("--out", default="runs/tune", help="output folder; a rerun resumes (default: runs/tune)")
     t.add_argument("--method", choices=list(METHODS), help="overrides [tune] method")
     t.add_argument("--budget", type=int, help="training rollouts (overrides [tune] budget)")
@@ -26,6 +26,12 @@ def add_parser(sub) -> None:
 
 
 def command(args) -> int:
+    from tuning import system_file
+
+    if system_file.wanted(args, config_required=True):  # a user's system (tuning.system_commands)
+        from tuning import system_commands
+
+        return system_commands.command(args, "tune")
     from tuning.tune import report
     from tuning.tune.tuner import Tuner
 
