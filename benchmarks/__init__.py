@@ -69,6 +69,7 @@ in this one process and the load average is recorded with every section.
 Modules:
 
   launch_cost  `python -m benchmarks.launch_cost`: launch's CPU per sample, pinned and not, against one process
+  system_cost  `python -m benchmarks.system_cost`: the paper's fast path against the loop through the contract
   settings     `BenchSettings` (and its `quick` preset), `gpu` (the GPU preset), `check`, the configs the
                sections run on (`mc_tables`, `tune_tables`, `mc_chunk`)
   kernels      kernels and element-ops per scan step, from a compiled program's HLO

@@ -83,3 +83,20 @@ def test_bad_calls_are_refused_before_anything_runs():
         Y.falsify(DI, THETA, lambda v: (v, WORLD), [1.0, 0.0], [0.0, 1.0])
     with pytest.raises(ConfigError, match="barrier = -1"):
         Y.tune(DI, _velocity_kick, barrier=-1.0)
+
+
+def test_tuning_stays_inside_the_feasible_set_and_an_infeasible_theta_is_refused():
+    """The Riccati gain k1 = 1 lies outside feasible(theta) = 0.8 - k1 >= 0 (a designer's limit on
+    the stiffness): the tuned k1 ends inside, at the limit within the barrier's pull (0.7 < k1 <=
+    0.8), and a theta beyond it is refused by name before anything runs."""
+    limited = dataclasses.replace(DI, feasible=lambda theta: 0.8 - theta["k"][0])
+
+    def start(key):
+        return jax.random.normal(key, (2,), jnp.float64), WORLD
+
+    settings = oj.SimSettings(T=8.0, dt=0.02)
+    r = Y.tune(limited, start, settings, theta0={"k": jnp.asarray([0.5, 1.0])}, n_train=8, n_val=8, barrier=1e-3)
+    assert 0.7 < float(r.theta["k"][0]) <= 0.8
+    assert Y.feasibility(limited, r.theta) >= 0
+    with pytest.raises(ConfigError, match=r"theta is not feasible: feasible\(theta\)\[0\] = -0.2"):
+        Y.monte_carlo(limited, {"k": jnp.asarray([1.0, 1.0])}, start, n=4, settings=settings)

@@ -30,6 +30,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 from scipy import optimize
 
+from omnijax.barrier import relaxed_log_barrier
 from omnijax.schema import ConfigError
 from omnijax.settings import SimSettings
 from omnijax.system import System, check, default_theta
@@ -82,7 +83,37 @@ def checked(system: System, theta, sample, settings: SimSettings, seed: int):
     theta = cast(default_theta(system, dtype) if theta is None else theta, dtype)
     x0, p = cast(draw(sample, 1, seed), dtype)
     check(system, theta, _first(x0), _first(p), dtype)
+    m = feasibility(system, theta)
+    if m is not None and not np.all(m >= 0):
+        k = int(np.argmin(m))
+        raise ConfigError(
+            f"system {system.name}: theta is not feasible: feasible(theta)[{k}] = {m[k]:.6g} < 0 "
+            f"(theta = { {n: np.asarray(v).tolist() for n, v in theta.items()} })"
+        )
     return theta
+
+
+def feasibility(system: System, theta) -> np.ndarray | None:
+    """`System.feasible`'s margins at theta, flattened (>= 0: admissible); None without one."""
+    if system.feasible is None:
+        return None
+    return np.atleast_1d(np.asarray(system.feasible(theta), np.float64)).ravel()
+
+
+def _last_feasible(system: System, start: np.ndarray, end: np.ndarray, unravel, iterations: int = 50) -> np.ndarray:
+    """end if feasible; else the last feasible point of the segment from the feasible start to end
+    (bisection on the fraction of the way)."""
+
+    def ok(s):
+        m = feasibility(system, unravel(jnp.asarray(start + s * (end - start))))
+        return m is None or bool(np.all(m >= 0))
+
+    if ok(1.0):
+        return end
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        lo, hi = ((lo + hi) / 2, hi) if ok((lo + hi) / 2) else (lo, (lo + hi) / 2)
+    return start + lo * (end - start)
 
 
 def _summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:
@@ -189,7 +220,9 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
          n_val: int = 256, seed: int = 0, barrier: float = 0.01, barrier_delta: float = 0.05,
          max_iter: int = 100, evaluate=None) -> TuneResult:  # fmt: skip
     """Minimise mean(cost + barrier x barrier term) over n_train samples (seed's first), by L-BFGS-B
-    with exact reverse-mode gradients, inside the params' bounds; judge theta0 and the result on
+    with exact reverse-mode gradients, inside the params' bounds and `System.feasible`'s set (its
+    margins' relaxed log-barrier joins the barrier term; where L-BFGS-B still ends outside, the
+    result is the last feasible point on the way from theta0 to it); judge theta0 and the result on
     n_val fresh samples (the ones after them). sample: default `System.sample`. evaluate(fun, x)
     -> (value, gradient), where given, stands between L-BFGS-B and the objective fun (a log that a
     resumed run replays: `tuning.system_commands`)."""
@@ -206,8 +239,10 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
     flat0, unravel = ravel_pytree(theta0)
 
     def per_sample(flat, x0, p):
-        s = simulate(system, unravel(flat), x0, p, settings, False, barrier_delta)[1]
-        return s.cost + barrier * s.barrier
+        theta = unravel(flat)
+        s = simulate(system, theta, x0, p, settings, False, barrier_delta)[1]
+        steer = 0.0 if system.feasible is None else jnp.sum(relaxed_log_barrier(system.feasible(theta), barrier_delta))
+        return s.cost + barrier * (s.barrier + steer)
 
     @jax.jit
     def value_and_grad(flat, batch):
@@ -228,8 +263,9 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
     objective = fun if evaluate is None else (lambda x: evaluate(fun, x))
     res = optimize.minimize(objective, np.asarray(flat0, np.float64), jac=True, method="L-BFGS-B",
                             bounds=_bounds(system, theta0), options={"maxiter": max_iter})  # fmt: skip
-    after = judge(res.x)
-    theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(res.x, dtype)).items()}
+    end = _last_feasible(system, np.asarray(flat0, np.float64), res.x, unravel)
+    after = judge(end)
+    theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(end, dtype)).items()}
     return TuneResult(theta, {k: np.asarray(v) for k, v in theta0.items()}, float(res.fun), before[0], after[0],
                       before[1], after[1], int(res.nit), int(res.nfev), str(res.message))  # fmt: skip
 
