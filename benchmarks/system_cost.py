@@ -11,7 +11,12 @@ Reported per variant: the best wall time and that run's process CPU time, compil
 (trace, lower, compile: `tuning.timing.aot`), sample-steps per second, and the ratio of the
 contract's time to the fast path's.
 
-    python -m benchmarks.system_cost [--n 1024] [--T 10] [--repeats 5] [--out FILE.json]
+`--hlo` prints instead a hash of the fast path's lowered programs (StableHLO without debug
+information; forward and gradient of the tuning cost, continuous and sampled): run in two
+checkouts, equal hashes say that a change left the paper's programs as they were, so their speed
+too.
+
+    python -m benchmarks.system_cost [--n 1024] [--T 10] [--repeats 5] [--out FILE.json] [--hlo]
 """
 
 from __future__ import annotations
@@ -73,6 +78,30 @@ def programs(n: int, T: float):
     return out, settings.n_steps
 
 
+def program_hashes() -> dict:
+    """{"<mode> <forward|gradient>": sha256 prefix} of the fast path's lowered programs (2 s)."""
+    import hashlib
+
+    import omnijax as oj
+    from tuning.tune.cost import CostWeights
+
+    W = CostWeights()
+    out = {}
+    for mode in ("continuous", "sampled"):
+        s = oj.SimSettings(T=2.0, dt=0.01, mode=mode, control_period=0.02 if mode == "sampled" else None)
+        c = oj.Controller()
+
+        def cost(gains, s=s, c=c):
+            _, summary = oj.simulate(c._replace(gains=gains), settings=s, save_trajectory=False, running_cost=W)
+            return summary.cost.sum()
+
+        gains = oj.rollout.as_arrays(c.gains, jnp.float64)
+        for what, fn in (("forward", jax.jit(cost)), ("gradient", jax.jit(jax.grad(cost)))):
+            text = fn.lower(gains).as_text(debug_info=False)
+            out[f"{mode} {what}"] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return out
+
+
 def measure(n: int, T: float, repeats: int) -> dict:
     progs, steps = programs(n, T)
     compiled, compile_s, fns = {}, {}, {}
@@ -98,8 +127,13 @@ def main(argv=None) -> int:
     p.add_argument("--T", type=float, default=10.0)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--out", help="JSON file to write")
+    p.add_argument("--hlo", action="store_true", help="print the fast path's program hashes instead")
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
+    if args.hlo:
+        for k, v in program_hashes().items():
+            print(f"{k:20s} {v}")
+        return 0
     result = measure(args.n, args.T, args.repeats)
     result["machine"] = {
         "platform": platform.platform(),

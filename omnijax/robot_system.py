@@ -9,7 +9,12 @@ user, and the check that it can state the flagship (tests/test_system.py runs it
   each as `omnijax.constraints`' normalised margins 1 - |value| / bound.
 
 The controller's nominal model, barrier widths, torque limit, reference and initial estimate
-d_hat(0) are the designer's, closed over by `robot_system`.
+d_hat(0) are the designer's, closed over by `robot_system`. Its hooks: `law` (the paper's BLF law,
+or the quadratic-Lyapunov and no-adaptation variants of `omnijax.controller`); `ka_max`, the
+exact limit on k_a that keeps every start of a box inside the z2 barrier (Theorem 1's
+precondition; `tuning.mc.start.ka_limits` computes it from a config's box), which becomes the
+system's `feasible`; `sample`, a scenario distribution. A start outside a barrier is a violation
+at t = 0, as data (z1 and z2 are freezing constraints).
 """
 
 from __future__ import annotations
@@ -62,6 +67,16 @@ def _constraints(k1, k2, bounds: StateBounds) -> tuple[Constraint, ...]:
     )
 
 
+def _ka_limit(ka_max):
+    """feasible(theta): (ka_max - k_a) / ka_max per axis (>= 0: inside Theorem 1's limit)."""
+    limit = jnp.asarray(ka_max)
+
+    def feasible(theta):
+        return (limit.astype(theta["ka"].dtype) - theta["ka"]) / limit.astype(theta["ka"].dtype)
+
+    return feasible
+
+
 def robot_system(
     controller: Controller = Controller(),
     reference=_reference.FigureEight(),
@@ -69,8 +84,11 @@ def robot_system(
     d_hat0: float = 0.2,
     law: str = "blf",
     input_matrix: str = "printed",
+    ka_max=None,
+    sample=None,
 ) -> System:
-    """The paper's closed loop as a `System` (see the module docstring)."""
+    """The paper's closed loop as a `System` (see the module docstring). ka_max (3,): feasible
+    k_a lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit."""
     reference = _reference.as_reference(reference)
     k1, k2 = controller.barrier.k1, controller.barrier.k2
 
@@ -108,5 +126,7 @@ def robot_system(
         constraints=constraints,
         init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
         reference=lambda t: _reference.evaluate(reference, t),
+        feasible=None if ka_max is None else _ka_limit(ka_max),
+        sample=sample,
         name="paper robot",
     )

@@ -203,3 +203,25 @@ def test_theta_with_a_name_unknown_to_the_system_is_refused():
     with pytest.raises(ConfigError, match="theta names 'gain', unknown to its params"):
         S.check(DI, {"k": THETA["k"], "gain": 1.0}, jnp.zeros(2), WORLD, jnp.float64)
     S.check(DI, THETA, jnp.asarray([0.1, 0.0]), WORLD, jnp.float64)  # the good one passes
+
+
+def test_the_paper_robot_s_k_a_limit_is_its_feasible_set():
+    """robot_system(ka_max=...) with Theorem 1's exact limit over a box of starts
+    (`tuning.mc.start.ka_limits`): a k_a inside it is feasible, one past it on any axis is not, and
+    at the limit the box's worst start sits on the z2 barrier (max |z2(0)| = k2 within the
+    bisection's tolerance), which is what makes it the limit."""
+    from tuning.mc import start
+
+    controller = oj.Controller()
+    box = start.start_box([0.1, -0.2, -0.1], [0.3, 0.0, 0.1], [-0.05] * 3, [0.05] * 3, oj.FigureEight())
+    k2 = np.asarray(controller.barrier.k2, float)
+    ka_max = start.ka_limits(box, k2)
+    system = R.robot_system(controller, ka_max=ka_max)
+    theta = R.theta_of(controller.gains)
+    inside = dict(theta, ka=jnp.asarray(0.5 * ka_max))
+    assert np.all(np.asarray(system.feasible(inside)) > 0)
+    for axis in range(3):
+        past = dict(theta, ka=jnp.asarray(0.5 * ka_max).at[axis].set(1.01 * ka_max[axis]))
+        assert np.asarray(system.feasible(past))[axis] < 0
+    edge = np.asarray(start.z2_extent(box, ka_max))
+    np.testing.assert_allclose(edge[[0, 2]], k2[[0, 2]], rtol=1e-6)
