@@ -13,8 +13,9 @@ d_hat(0) are the designer's, closed over by `robot_system`. Its hooks: `law` (th
 or the quadratic-Lyapunov and no-adaptation variants of `omnijax.controller`); `ka_max`, the
 exact limit on k_a that keeps every start of a box inside the z2 barrier (Theorem 1's
 precondition; `tuning.mc.start.ka_limits` computes it from a config's box), which becomes the
-system's `feasible`; `sample`, a scenario distribution. A start outside a barrier is a violation
-at t = 0, as data (z1 and z2 are freezing constraints).
+system's `feasible`; `sample`, a scenario distribution; `control_period`, the sensing model's
+measurement (noise, encoders) as the system's `observe`. A start outside a barrier is a
+violation at t = 0, as data (z1 and z2 are freezing constraints).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from omnijax import barrier as _barrier
 from omnijax import controller as _controller
 from omnijax import reference as _reference
 from omnijax import robot as _robot
+from omnijax import sensing as _sensing
 from omnijax import trig as _trig
 from omnijax import vec3
 from omnijax.constraints import StateBounds
@@ -40,12 +42,16 @@ def theta_of(gains: Gains) -> dict:
 
 
 def world_of(scenario) -> tuple:
-    """(x0, p) of an `omnijax.Scenario` (its initial d_hat is the controller's: `robot_system`)."""
+    """(x0, p) of an `omnijax.Scenario` (its initial d_hat is the controller's: `robot_system`);
+    p["sensing"] its `Sensing`, where it has one."""
     from omnijax.rollout import as_arrays
 
     x0 = (jnp.asarray(scenario.initial.pose), jnp.asarray(scenario.initial.twist))
     dtype = x0[0].dtype
-    return x0, {"plant": as_arrays(scenario.plant, dtype), "disturbance": as_arrays(scenario.disturbance, dtype)}
+    p = {"plant": as_arrays(scenario.plant, dtype), "disturbance": as_arrays(scenario.disturbance, dtype)}
+    if getattr(scenario, "sensing", None) is not None:
+        p["sensing"] = scenario.sensing.as_arrays(dtype)
+    return x0, p
 
 
 def _constraints(k1, k2, bounds: StateBounds) -> tuple[Constraint, ...]:
@@ -67,6 +73,26 @@ def _constraints(k1, k2, bounds: StateBounds) -> tuple[Constraint, ...]:
     )
 
 
+def _identity(t, x, p):
+    return x
+
+
+def _measured(controller: Controller, period: float):
+    """observe(t, x, p): the pose and twist the sampled law measures at t (`omnijax.sensing`), or
+    the state where the world has no p["sensing"]."""
+
+    def observe(t, x, p):
+        if "sensing" not in p:
+            return x
+        s = p["sensing"]
+        k = jnp.round(t / period).astype(jnp.uint32)  # the control period t starts
+        model = _robot.RobotParams(*(jnp.asarray(v, t.dtype) for v in controller.model))
+        pose, twist = _sensing.measure(s, _sensing.base_key(s), k, x[0], x[1], period, p["plant"], model)
+        return pose.array(), twist.array()
+
+    return observe
+
+
 def _ka_limit(ka_max):
     """feasible(theta): (ka_max - k_a) / ka_max per axis (>= 0: inside Theorem 1's limit)."""
     limit = jnp.asarray(ka_max)
@@ -86,9 +112,14 @@ def robot_system(
     input_matrix: str = "printed",
     ka_max=None,
     sample=None,
+    control_period: float | None = None,
 ) -> System:
     """The paper's closed loop as a `System` (see the module docstring). ka_max (3,): feasible
-    k_a lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit."""
+    k_a lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit. control_period:
+    the sampled controller's period [s], where the world carries a `Sensing` (p["sensing"], as
+    `world_of` gives it): the law then measures through `omnijax.sensing.measure` (pose and twist
+    noise of period k = t / control_period, wheel encoders), as the fast path's does; its input
+    delay is the fast path's only (a delay other than 0 is not applied here)."""
     reference = _reference.as_reference(reference)
     k1, k2 = controller.barrier.k1, controller.barrier.k2
 
@@ -125,6 +156,7 @@ def robot_system(
         },
         constraints=constraints,
         init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
+        observe=_identity if control_period is None else _measured(controller, control_period),
         reference=lambda t: _reference.evaluate(reference, t),
         feasible=None if ka_max is None else _ka_limit(ka_max),
         sample=sample,

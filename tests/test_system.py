@@ -51,18 +51,25 @@ WORLD = {"w": jnp.asarray(0.0)}
     [
         pytest.param(oj.SimSettings(T=3.0), marks=pytest.mark.slow),
         pytest.param(oj.SimSettings(T=3.0, mode="sampled", control_period=0.02), marks=pytest.mark.slow),
+        pytest.param(oj.SimSettings(T=3.0, mode="sampled", control_period=0.02), marks=pytest.mark.slow),
     ],
-    ids=["continuous", "sampled"],
+    ids=["continuous", "sampled", "sampled-sensing"],
 )
-def test_the_paper_robot_through_the_contract_is_omnijax_simulate(settings):
-    """Continuous and sampled mode, float64, the paper's scenario with a torque limit: every state on
-    the grid, d_hat and the torque agree with `omnijax.simulate` to 1e-12 (the same functions, in
+def test_the_paper_robot_through_the_contract_is_omnijax_simulate(settings, request):
+    """Continuous and sampled mode, and sampled with the sensing model (pose and twist noise,
+    1024-count encoders), float64, the paper's scenario with a torque limit: every state on the
+    grid, d_hat and the torque agree with `omnijax.simulate` to 1e-12 (the same functions, in
     arrays instead of the time loop's structure of arrays), and so do the margins' verdicts."""
     controller = oj.Controller(torque_max=3.0)
-    system = R.robot_system(controller)
-    x0, p = R.world_of(oj.Scenario())
+    sensing = "sensing" in request.node.callspec.id
+    scenario = oj.Scenario()
+    if sensing:
+        s = oj.Sensing(pose_noise_std=[0.002, 0.002, 0.005], twist_noise_std=0.01, encoder_counts=1024.0, seed=7)
+        scenario = scenario._replace(sensing=s)
+    system = R.robot_system(controller, control_period=settings.control_period if sensing else None)
+    x0, p = R.world_of(scenario)
     theta = R.theta_of(controller.gains)
-    ref, summary = oj.simulate(controller, oj.Scenario(), settings=settings)
+    ref, summary = oj.simulate(controller, scenario, settings=settings)
     traj, s = L.simulate(system, theta, x0, p, settings)
     np.testing.assert_allclose(traj.x[0], ref.pose, rtol=0, atol=1e-12)
     np.testing.assert_allclose(traj.x[1], ref.twist, rtol=0, atol=1e-12)
@@ -72,6 +79,8 @@ def test_the_paper_robot_through_the_contract_is_omnijax_simulate(settings):
         np.testing.assert_allclose(traj.margins[name], getattr(ref.margins, name), rtol=0, atol=1e-12)
         np.testing.assert_allclose(s.min_margin[name], np.min(getattr(summary.min_margin, name)), atol=1e-12)
     assert bool(s.violated) == bool(summary.violated) is False
+    if sensing:  # the law saw noisy, quantised signals, which the contract's rollout reproduced
+        assert np.max(np.abs(np.asarray(ref.measured.pose) - np.asarray(ref.pose))) > 1e-3
 
 
 def _peak_per_unit_velocity(k1, k2):
