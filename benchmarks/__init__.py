@@ -70,6 +70,7 @@ Modules:
 
   launch_cost  `python -m benchmarks.launch_cost`: launch's CPU per sample, pinned and not, against one process
   system_cost  `python -m benchmarks.system_cost`: the paper's fast path against the loop through the contract
+  suite_profile  a pytest plugin: each test's wall, CPU, child CPU, tracing, lowering and compile seconds
   settings     `BenchSettings` (and its `quick` preset), `gpu` (the GPU preset), `check`, the configs the
                sections run on (`mc_tables`, `tune_tables`, `mc_chunk`)
   kernels      kernels and element-ops per scan step, from a compiled program's HLO

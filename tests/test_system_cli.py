@@ -69,6 +69,7 @@ def test_mc_is_the_python_api_s_and_a_rerun_resumes_from_its_chunks(tmp_path):
     assert chunks[0].stat().st_mtime_ns == kept  # read back, not recomputed
 
 
+@pytest.mark.slow
 def test_an_edited_system_file_is_not_resumed(tmp_path, capsys):
     cfg = _config(tmp_path, "cartpole_mc.toml", sampling={"n": 50, "chunk_size": 50})
     out = tmp_path / "mc"
@@ -80,6 +81,7 @@ def test_an_edited_system_file_is_not_resumed(tmp_path, capsys):
     assert "system.sha256" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_tune_lowers_the_validation_cost_and_resumes_from_its_evaluations(tmp_path):
     cfg = _config(tmp_path, "cartpole_tune.toml", tune={"n_train": 16, "n_val": 32, "max_iter": 8})
     out = tmp_path / "tune"
@@ -98,6 +100,7 @@ def test_tune_lowers_the_validation_cost_and_resumes_from_its_evaluations(tmp_pa
     assert S.read_toml(out / "tuned.toml") == {"theta": first["theta"]}
 
 
+@pytest.mark.slow
 def test_falsify_finds_a_margin_no_worse_than_any_start_and_it_re_simulates(tmp_path):
     cfg = _config(tmp_path, "cartpole_falsify.toml", falsify={"starts": 4, "steps": 30})
     out = tmp_path / "falsify"
@@ -212,6 +215,7 @@ def test_tuned_gains_feed_mc_through_theta(tmp_path, capsys):
     assert "--theta applies to a user's system" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_options_given_win_over_the_tables_and_defaults_do_not(tmp_path):
     cfg = _config(tmp_path, "cartpole_falsify.toml", falsify={"starts": 3, "steps": 2}, sampling={"seed": 5})
     assert cli.main(["falsify", "--config", str(cfg), "--out", str(tmp_path / "a")]) == 0
