@@ -14,8 +14,8 @@ or the quadratic-Lyapunov and no-adaptation variants of `omnijax.controller`); `
 exact limit on k_a that keeps every start of a box inside the z2 barrier (Theorem 1's
 precondition; `tuning.mc.start.ka_limits` computes it from a config's box), which becomes the
 system's `feasible`; `sample`, a scenario distribution; `control_period`, the sensing model's
-measurement (noise, encoders) as the system's `observe`. A start outside a barrier is a
-violation at t = 0, as data (z1 and z2 are freezing constraints).
+measurement (noise, encoders) as the system's `observe` and its input delay as its `delay`. A
+start outside a barrier is a violation at t = 0, as data (z1 and z2 are freezing constraints).
 """
 
 from __future__ import annotations
@@ -93,6 +93,11 @@ def _measured(controller: Controller, period: float):
     return observe
 
 
+def _sensing_delay(p):
+    """The world's `Sensing` delay in control periods (none without one)."""
+    return p["sensing"].delay_periods if "sensing" in p else jnp.zeros((), jnp.int32)
+
+
 def _ka_limit(ka_max):
     """feasible(theta): (ka_max - k_a) / ka_max per axis (>= 0: inside Theorem 1's limit)."""
     limit = jnp.asarray(ka_max)
@@ -118,8 +123,8 @@ def robot_system(
     k_a lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit. control_period:
     the sampled controller's period [s], where the world carries a `Sensing` (p["sensing"], as
     `world_of` gives it): the law then measures through `omnijax.sensing.measure` (pose and twist
-    noise of period k = t / control_period, wheel encoders), as the fast path's does; its input
-    delay is the fast path's only (a delay other than 0 is not applied here)."""
+    noise of period k = t / control_period, wheel encoders) and its torque arrives delay_periods
+    later (the system's `delay`; SimSettings.max_delay_periods the longest), as the fast path's."""
     reference = _reference.as_reference(reference)
     k1, k2 = controller.barrier.k1, controller.barrier.k2
 
@@ -160,5 +165,6 @@ def robot_system(
         reference=lambda t: _reference.evaluate(reference, t),
         feasible=None if ka_max is None else _ka_limit(ka_max),
         sample=sample,
+        delay=None if control_period is None else _sensing_delay,
         name="paper robot",
     )

@@ -25,6 +25,10 @@ A `System` is a frozen dataclass of functions, hashable, so it is a static argum
   feasible(theta) -> array            optional: margins >= 0 where theta is admissible
   sample(key) -> (x0, p)              optional: the scenario distribution, one sample of the
                                       initial state and the world per JAX random key
+  delay(p) -> d                       optional, sampled mode: the input delay in control periods
+                                      (a traced integer-valued scalar, clipped to [0,
+                                      SimSettings.max_delay_periods]): the command computed at
+                                      t_k is applied from t_{k+d}, zero before t_d
 
 Every function must be traceable: no Python branching on traced values, no NumPy on them.
 `check` calls each once on a nominal sample, before anything long runs, and names the function,
@@ -102,13 +106,14 @@ class System:
     reference: Callable | None = None
     feasible: Callable | None = None
     sample: Callable | None = None
+    delay: Callable | None = None
     name: str = "system"
 
     def __post_init__(self):
         object.__setattr__(self, "constraints", tuple(self.constraints))
         object.__setattr__(self, "params", dict(self.params))
-        for field in ("dynamics", "control", "cost", "init", "observe", "reference", "feasible", "sample"):
-            optional = field in ("reference", "feasible", "sample") and getattr(self, field) is None
+        for field in ("dynamics", "control", "cost", "init", "observe", "reference", "feasible", "sample", "delay"):
+            optional = field in ("reference", "feasible", "sample", "delay") and getattr(self, field) is None
             if not optional and not callable(getattr(self, field)):
                 raise ConfigError(f"system {self.name}: {field} must be a function, got {getattr(self, field)!r}")
         if not self.params:
@@ -217,6 +222,10 @@ def check(system: System, theta, x0, p, dtype) -> None:
         raise ConfigError(f"system {system.name}: cost(t, x, u, z, r) must return a scalar, got {_shapes(cost)}")
     if system.feasible is not None:
         _call(system, "feasible(theta)", system.feasible, theta)
+    if system.delay is not None:
+        d = _call(system, "delay(p)", system.delay, p)
+        if len(jtu.tree_leaves(d)) != 1 or jtu.tree_leaves(d)[0].shape != ():
+            raise ConfigError(f"system {system.name}: delay(p) must return a scalar, got {_shapes(d)}")
     _first_command_is_finite(system, theta, x0, p, t)
 
 

@@ -3,7 +3,9 @@
 The same machinery as the paper's robot (`omnijax.rollout`), for a plant and a controller written
 as pure functions: a fixed-step integrator (`SimSettings.integrator`), the continuous mode (the
 law inside every integrator stage, z part of the ODE state) and the sampled mode (the command held
-over each control period, z stepped by explicit Euler once a period), the grid t_k = k dt,
+over each control period, z stepped by explicit Euler once a period, and where the system has a
+`delay` the command of d periods before applied, zero before the first; the queue holds
+`SimSettings.max_delay_periods` commands), the grid t_k = k dt,
 k = 0..N, recorded inside one `lax.scan` (two-level checkpointed with `SimSettings.checkpoint`),
 float32 or float64 (`SimSettings.dtype`; every floating input is cast to it).
 
@@ -117,26 +119,43 @@ def _advance(system: System, theta, p, settings: SimSettings, dt):
     s = settings.substeps
     period = dt * s
 
-    def sampled(t, k, law_y, frozen, u_held, dz_pending, r):
-        # A command and dz/dt at each period's first point; z takes its Euler step at the period's end.
+    delay = None if system.delay is None else jnp.clip(system.delay(p), 0, settings.max_delay_periods)
+
+    def sampled(t, k, law_y, frozen, u_held, dz_pending, queue, r):
+        # A command and dz/dt at each period's first point, the command queued where the system
+        # has a delay; z takes its Euler step at the period's end.
         x_law, z_law = law_y
-        u, dz_pending = lax.cond(
-            k % s == 0,
-            lambda: system.control(t, system.observe(t, x_law, p), z_law, theta, r),
-            lambda: (u_held, dz_pending),
-        )
+
+        def command():
+            u, dz = system.control(t, system.observe(t, x_law, p), z_law, theta, r)
+            applied, q = _delayed(queue, u, delay)
+            return applied, dz, q
+
+        u, dz_pending, queue = lax.cond(k % s == 0, command, lambda: (u_held, dz_pending, queue))
         u = where_tree(frozen, u_held, u)
         f = plant(u)
         x_next = _integrators.make(settings.integrator, f)(t, x_law, dt, f(t, x_law))
         z_next = where_tree((k + 1) % s == 0, jtu.tree_map(lambda a, b: a + period * b, z_law, dz_pending), z_law)
-        return (x_next, z_next), u, dz_pending
+        return (x_next, z_next), u, dz_pending, queue
 
-    def continuous_step(t, k, law_y, frozen, u_held, dz_pending, r):
+    def continuous_step(t, k, law_y, frozen, u_held, dz_pending, queue, r):
         dy, u = continuous(t, law_y)
         step = _integrators.make(settings.integrator, lambda tt, yy: continuous(tt, yy)[0])
-        return step(t, law_y, dt, dy), where_tree(frozen, u_held, u), dz_pending
+        return step(t, law_y, dt, dy), where_tree(frozen, u_held, u), dz_pending, queue
 
     return sampled if settings.mode == "sampled" else continuous_step
+
+
+def _delayed(queue: tuple, command, delay):
+    """(the command applied now, the queue after this period): queue holds the commands of the
+    last D periods, newest first (zeros before the first); the one applied is that of `delay`
+    periods ago (this period's for 0). No queue (D = 0, or no delay): the command itself."""
+    if not queue:
+        return command, queue
+    applied = command
+    for j, q in enumerate(queue, start=1):
+        applied = where_tree(delay == j, q, applied)
+    return applied, (command, *queue[:-1])
 
 
 def _book(acc: _Acc, m: dict, now: dict, t, cost, weight, delta) -> _Acc:
@@ -179,12 +198,15 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta
     )
     freeze = tuple(c.name for c in system.constraints if c.freeze)
     # carry: the proposed state, the recorded state, the law's state (inside the barriers), frozen,
-    # the command applied, sampled mode's pending dz/dt, the accumulator
-    carry0 = (y0, y0, y0, false, u0, jtu.tree_map(jnp.zeros_like, dz0), acc0)
+    # the command applied, sampled mode's pending dz/dt, the delayed commands (newest first, zeros
+    # before the first), the accumulator
+    depth = settings.max_delay_periods if system.delay is not None and settings.mode == "sampled" else 0
+    queue0 = (jtu.tree_map(jnp.zeros_like, u0),) * depth
+    carry0 = (y0, y0, y0, false, u0, jtu.tree_map(jnp.zeros_like, dz0), queue0, acc0)
 
     def body(carry, tk):
         t, k = tk
-        proposed, held, inside, frozen, u_held, dz_pending, acc = carry
+        proposed, held, inside, frozen, u_held, dz_pending, queue, acc = carry
         ok = all_finite(proposed)
         fail = ~frozen & ~ok
         acc = acc._replace(failed=acc.failed | fail, fail_time=jnp.where(fail & ~acc.failed, t, acc.fail_time))
@@ -195,16 +217,16 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta
         crossed = ~frozen & functools.reduce(jnp.logical_or, [now[key] for key in freeze], false)
         frozen = frozen | ~ok | crossed
         law_y = where_tree(frozen, inside, y)  # the law never sees a state beyond a barrier
-        proposal, u, dz_pending = advance(t, k, law_y, frozen, u_held, dz_pending, r)
+        proposal, u, dz_pending, queue = advance(t, k, law_y, frozen, u_held, dz_pending, queue, r)
         weight = jnp.where((k == 0) | (k == n), 0.5 * dt, dt)
         c = jnp.asarray(system.cost(t, y[0], u, y[1], r), dtype)
         acc = _book(acc, m, now, t, weight * jnp.where(jnp.isfinite(c), c, 0.0), weight, delta)
         inside = where_tree(frozen, inside, y)
         out = (t, y[0], y[1], u, m) if save else None
-        return (proposal, y, inside, frozen, u, dz_pending, acc), out
+        return (proposal, y, inside, frozen, u, dz_pending, queue, acc), out
 
     ks = jnp.arange(n + 1, dtype=jnp.int32)
-    (_, _, _, _, _, _, acc), ys = _scan(body, carry0, (grid, ks), settings)
+    (_, _, _, _, _, _, _, acc), ys = _scan(body, carry0, (grid, ks), settings)
     return acc, ys, T
 
 

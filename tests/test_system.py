@@ -51,20 +51,24 @@ WORLD = {"w": jnp.asarray(0.0)}
     [
         pytest.param(oj.SimSettings(T=3.0), marks=pytest.mark.slow),
         pytest.param(oj.SimSettings(T=3.0, mode="sampled", control_period=0.02), marks=pytest.mark.slow),
-        pytest.param(oj.SimSettings(T=3.0, mode="sampled", control_period=0.02), marks=pytest.mark.slow),
+        pytest.param(
+            oj.SimSettings(T=3.0, mode="sampled", control_period=0.02, max_delay_periods=3), marks=pytest.mark.slow
+        ),
     ],
     ids=["continuous", "sampled", "sampled-sensing"],
 )
 def test_the_paper_robot_through_the_contract_is_omnijax_simulate(settings, request):
     """Continuous and sampled mode, and sampled with the sensing model (pose and twist noise,
-    1024-count encoders), float64, the paper's scenario with a torque limit: every state on the
-    grid, d_hat and the torque agree with `omnijax.simulate` to 1e-12 (the same functions, in
-    arrays instead of the time loop's structure of arrays), and so do the margins' verdicts."""
+    1024-count encoders, a delay of 2 periods in a queue of 3), float64, the paper's scenario with a
+    torque limit: every state on the grid, d_hat and the torque agree with `omnijax.simulate` to
+    1e-12 (the same functions, in arrays instead of the time loop's structure of arrays), and so do
+    the margins' verdicts."""
     controller = oj.Controller(torque_max=3.0)
     sensing = "sensing" in request.node.callspec.id
     scenario = oj.Scenario()
     if sensing:
-        s = oj.Sensing(pose_noise_std=[0.002, 0.002, 0.005], twist_noise_std=0.01, encoder_counts=1024.0, seed=7)
+        s = oj.Sensing(pose_noise_std=[0.002, 0.002, 0.005], twist_noise_std=0.01, encoder_counts=1024.0, seed=7,
+                       delay_periods=2)  # fmt: skip
         scenario = scenario._replace(sensing=s)
     system = R.robot_system(controller, control_period=settings.control_period if sensing else None)
     x0, p = R.world_of(scenario)
@@ -234,3 +238,50 @@ def test_the_paper_robot_s_k_a_limit_is_its_feasible_set():
         assert np.asarray(system.feasible(past))[axis] < 0
     edge = np.asarray(start.z2_extent(box, ka_max))
     np.testing.assert_allclose(edge[[0, 2]], k2[[0, 2]], rtol=1e-6)
+
+
+def test_a_delayed_command_arrives_d_periods_late_and_zero_before():
+    """x' = u under the constant command u = 1, sampled at 0.1 s with a delay of d periods (traced,
+    vmapped over d = 0..3, in a queue of 3): the command is zero until t = 0.1 d, so x(T) = T - 0.1 d
+    exactly, and the applied command steps from 0 to 1 at t = 0.1 d."""
+    one = S.System(
+        dynamics=lambda t, x, u, p: u,
+        control=lambda t, y, z, theta, r: (theta["u"] * jnp.ones_like(y), ()),
+        params={"u": S.Param(1.0)},
+        delay=lambda p: p["d"],
+        name="integrator",
+    )
+    settings = oj.SimSettings(T=1.0, dt=0.05, mode="sampled", control_period=0.1, max_delay_periods=3)
+    d = jnp.arange(4.0)
+    run = jax.vmap(lambda d: L.simulate(one, {"u": jnp.asarray(1.0)}, jnp.zeros(()), {"d": d}, settings))
+    traj, _ = run(d)
+    np.testing.assert_allclose(traj.x[:, -1], 1.0 - 0.1 * np.arange(4), rtol=0, atol=1e-12)
+    t = np.asarray(traj.t[0])
+    for k in range(4):
+        np.testing.assert_array_equal(np.asarray(traj.u[k]), (t >= 0.1 * k - 1e-9).astype(float))
+
+
+def test_float32_runs_in_float32_and_agrees_with_float64():
+    """The double integrator in both dtypes: every output of the float32 run is float32 (the strict
+    promotion of the suite would refuse a silent mix), and agrees with the float64 run."""
+    out = {}
+    for dtype in ("float32", "float64"):
+        settings = oj.SimSettings(T=4.0, dt=0.01, dtype=dtype)
+        out[dtype] = L.simulate(DI, THETA, jnp.asarray([0.2, 0.0]), WORLD, settings)
+    traj, s = out["float32"]
+    floats = [a for a in jax.tree_util.tree_leaves((traj, s)) if jnp.issubdtype(a.dtype, jnp.floating)]
+    assert floats and all(a.dtype == jnp.float32 for a in floats)
+    np.testing.assert_allclose(traj.x, out["float64"][0].x, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(float(s.cost), float(out["float64"][1].cost), rtol=1e-5)
+
+
+def test_the_checkpointed_scan_gives_the_plain_gradient():
+    """SimSettings.checkpoint (two levels, about sqrt(n) segments) changes what reverse mode stores,
+    not what it computes: the cost's gradient with respect to theta is the plain scan's."""
+    x0 = jnp.asarray([0.3, -0.1])
+
+    def grad(checkpoint):
+        settings = oj.SimSettings(T=5.0, dt=0.01, checkpoint=checkpoint)
+        return jax.grad(lambda th: L.simulate(DI, th, x0, WORLD, settings, False)[1].cost)(THETA)["k"]
+
+    np.testing.assert_allclose(grad(True), grad(False), rtol=1e-12, atol=0)

@@ -4,6 +4,8 @@ that resume, an edited system refused, and bad systems and configs ending in exi
 that names what is wrong."""
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -224,3 +226,20 @@ def test_options_given_win_over_the_tables_and_defaults_do_not(tmp_path):
     assert len(io.read_json(tmp_path / "a" / "result.json")["starts"]) == 3
     assert cli.main(["falsify", "--config", str(cfg), "--starts", "2", "--out", str(tmp_path / "b")]) == 0
     assert io.read_json(tmp_path / "b" / "manifest.json")["config"]["falsify"]["starts"] == 2
+
+
+@pytest.mark.slow  # two fresh `omnijax simulate` processes
+def test_a_second_process_compiles_a_user_system_from_the_cache(tmp_path):
+    cfg = _config(tmp_path, "cartpole_simulate.toml")
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in H.launch_env().items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    counts = []
+    for out in ("first", "second"):
+        argv = [sys.executable, "-m", "tuning", "simulate", "--config", str(cfg), "--out", str(tmp_path / out)]
+        argv += ["--compile-cache", str(cache), "--no-plots"]
+        r = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        counts.append(io.read_json(tmp_path / out / "manifest.json")["compile_cache"])
+    assert counts[0]["misses"] >= 2 and counts[1]["misses"] == 0 and counts[1]["hits"] >= counts[0]["misses"]
+    a, b = io.read_npz(tmp_path / "first" / "trajectory.npz"), io.read_npz(tmp_path / "second" / "trajectory.npz")
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)

@@ -33,7 +33,7 @@ __all__ = ["falsify", "mc", "simulate_one", "tune"]
 
 def _folder(out, kind: str, run: UserRun, seed) -> Path:
     out = Path(out)
-    runs.claim(out, kind, run.resolved)
+    runs.claim(out, kind, run.of(kind))
     if cluster.writer():
         io.write_manifest(out, kind, run.resolved, seed=seed)
     return out
@@ -321,6 +321,8 @@ def command(args, kind: str) -> int:
         verdict = "(VIOLATED)" if r["violated"] else "(constraints hold)"
         lines = [f"{name}: worst margin {r['worst_margin']:.5g} at v = {np.round(r['v'], 5).tolist()} {verdict}",
                  "wrote result.json, manifest.json"]  # fmt: skip
+    if cluster.writer():  # again at the end: the compile cache's counts of the whole run
+        io.write_manifest(out, kind, run.resolved, seed=run.sampling.seed)
     print("\n".join(lines[:-1] + [lines[-1].replace("wrote ", f"wrote in {out}: ")]))
     return 0
 

@@ -11,7 +11,8 @@ or, in the config itself,
     args = { x_max = 1.0 }    # keyword arguments of the function (optional)
 
     [theta]      the parameters' values, where not the defaults (each inside its Param's bounds)
-    [sim]        T, dt, integrator, mode, control_period, dtype, checkpoint (`SimSettings`)
+    [sim]        T (default 10 s), dt, integrator, mode, control_period, dtype, checkpoint
+                 (`SimSettings`)
     [sampling]   n, seed, chunk_size, confidence, eps, beta: `omnijax mc`; seed and index: simulate
     [tune]       n_train, n_val, barrier, barrier_delta, max_iter: `omnijax tune`
     [falsify]    world (a function of the same file, v -> (x0, p)), lower, upper, starts, steps,
@@ -103,6 +104,15 @@ class UserRun:
     falsify: Falsify
     module: Any
     resolved: dict
+
+    def of(self, kind: str) -> dict:
+        """The resolved tables a `kind` command's results depend on (its run folder's fingerprint):
+        an mc folder is not refused for a changed [tune] table."""
+        tables = {"simulate": ("sampling",), "mc": ("sampling",), "tune": ("tune",), "falsify": ("falsify",)}[kind]
+        out = {k: self.resolved[k] for k in ("system", "theta", "sim", *tables)}
+        if kind in ("tune", "falsify"):
+            out["seed"] = self.sampling.seed
+        return out
 
     def world(self):
         """[falsify] world: the function of the system's file that maps v to (x0, p)."""
@@ -220,8 +230,6 @@ def load(config: str | None, system: str | None = None, overrides: dict | None =
     wins over the config's [system] file and function); overrides {table: {key: value}} are
     command-line options (None values ignored); theta a TOML file whose [theta] table replaces
     the config's (--theta, e.g. `omnijax tune`'s tuned.toml). A ConfigError names what is wrong."""
-    import jax.numpy as jnp
-
     d = S.read_toml(config) if config else {}
     S.check_keys("config", d, TABLES)
     table = d.get("system", {})
@@ -258,11 +266,11 @@ def load(config: str | None, system: str | None = None, overrides: dict | None =
         "falsify": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(falsify).items()},
     }
     run = UserRun(sys_, params, settings, sampling, tune, falsify, module, resolved)
-    _check(run, jnp.dtype(settings.dtype))
+    _check(run)
     return run
 
 
-def _check(run: UserRun, dtype) -> None:
+def _check(run: UserRun) -> None:
     """The system's functions traced on its first sample (`omnijax.system.check`)."""
     from tuning import systems
 
