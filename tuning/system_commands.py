@@ -112,6 +112,31 @@ def _read_chunk(path: Path, template: SystemSummary):
     return None if loaded is None else loaded[0]
 
 
+def _chunks(run: UserRun, out: Path, done) -> SystemSummary:
+    """Every chunk's summaries, read back where its file is there, else computed and written;
+    done(n) after each chunk of n samples."""
+    s = run.sampling
+    theta = systems.checked(run.system, run.theta, run.system.sample, run.settings, s.seed)
+    parts, templates = [], {}  # templates: one traced shape per chunk size, not one per chunk
+    for start in range(0, s.n, s.chunk_size):
+        n = min(s.chunk_size, s.n - start)
+        path = _chunk_path(out, start)
+        if path.exists() and n not in templates:
+            templates[n] = _template(run, theta, n)
+        part = _read_chunk(path, templates[n]) if path.exists() else None
+        if not cluster.same(int(part is not None)):  # process 0 computes it: every process does
+            part = None
+        elif part is None:
+            raise ConfigError(f"{path}: process 0 read it, this process cannot (the folder must be shared)")
+        if part is None:
+            part = systems.chunk(run.system, theta, run.system.sample, start, n, s.seed, run.settings)
+            if cluster.writer():
+                runs.save_checkpoint(path, part, {"start": start, "n": n})
+        parts.append(part)
+        done(n)
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
+
+
 def mc(run: UserRun, out, progress: bool = True, plots: bool = True) -> dict:
     """P(every constraint holds) on [sampling] n samples, chunk by chunk (each chunk's file written
     as it is done, and read back on a rerun); summary.json, samples.npz and a margin histogram.
@@ -124,25 +149,9 @@ def mc(run: UserRun, out, progress: bool = True, plots: bool = True) -> dict:
     s = run.sampling
     out = _folder(out, "mc", run, s.seed)
     (out / "chunks").mkdir(exist_ok=True)
-    theta = systems.checked(run.system, run.theta, run.system.sample, run.settings, s.seed)
-    parts = []
     bar = tqdm(total=s.n, unit="sample", disable=not progress or not cluster.writer(), desc=f"mc {run.system.name}")
-    for start in range(0, s.n, s.chunk_size):
-        n = min(s.chunk_size, s.n - start)
-        path = _chunk_path(out, start)
-        part = _read_chunk(path, _template(run, theta, n)) if path.exists() else None
-        if not cluster.same(int(part is not None)):  # process 0 computes it: every process does
-            part = None
-        elif part is None:
-            raise ConfigError(f"{path}: process 0 read it, this process cannot (the folder must be shared)")
-        if part is None:
-            part = systems.chunk(run.system, theta, run.system.sample, start, n, s.seed, run.settings)
-            if cluster.writer():
-                runs.save_checkpoint(path, part, {"start": start, "n": n})
-        parts.append(part)
-        bar.update(n)
+    summaries = _chunks(run, out, bar.update)
     bar.close()
-    summaries = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
     r = systems.verdicts(summaries, s.confidence)
     result = {
         "system": run.system.name,
