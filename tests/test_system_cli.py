@@ -174,7 +174,7 @@ def test_a_bad_system_or_config_exits_2_naming_it(tmp_path, capsys, monkeypatch,
     (tmp_path / "bad.py").write_text(BAD_PY)
     (tmp_path / "broken.py").write_text("undefined_name\n")
     (tmp_path / "cartpole.toml").write_text("")
-    monkeypatch.syspath_prepend(str(tmp_path))  # bad.py imports the example beside it
+    monkeypatch.setattr(sys, "path", list(sys.path))  # bad.py imports the example beside it: its folder is added
     rc = cli.main(["mc", "--config", str(cfg), "--system", spec.format(tmp=tmp_path), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and expected in err and "Traceback" not in err, err

@@ -155,7 +155,9 @@ def _split_spec(text: str) -> tuple[str, str]:
 
 
 def _import(path: Path, source: bytes):
-    """The module of `path`, imported under a name of its own (its hash: two files never collide)."""
+    """The module of `path`, imported under a name of its own (its hash: two files never collide),
+    with the file's folder on `sys.path` as `python file.py` would put it, so that it may import
+    modules beside it."""
     name = f"omnijax_user_system_{hashlib.sha256(str(path).encode() + source).hexdigest()[:16]}"
     if name in sys.modules:
         return sys.modules[name]
@@ -163,6 +165,9 @@ def _import(path: Path, source: bytes):
     if spec is None or spec.loader is None:
         raise ConfigError(f"system.file = {str(path)!r}: not a Python file")
     module = importlib.util.module_from_spec(spec)
+    folder = str(path.resolve().parent)
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
     try:
         spec.loader.exec_module(module)
     except Exception as e:  # the user's own error, named
