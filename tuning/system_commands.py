@@ -15,7 +15,6 @@ config, the system file's hash included: an edited system is refused, not resume
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import jax
@@ -280,7 +279,7 @@ def falsify(run: UserRun, out) -> dict:
         "v": r.v.tolist(),
         "worst_margin": r.worst_margin,
         "violated": r.violated,
-        "starts": [float(m) if math.isfinite(m) else str(m) for m in r.starts.tolist()],
+        "starts": r.starts,
     }
     if cluster.writer():
         io.write_json(out / "result.json", result)

@@ -36,6 +36,7 @@ from omnijax.settings import SimSettings
 from omnijax.system import System, check, default_theta
 from omnijax.system_loop import SystemSummary, cast, simulate
 from tuning import cluster, optim
+from tuning.mc import start as _start
 from tuning.mc import stats
 
 __all__ = [
@@ -108,12 +109,8 @@ def _last_feasible(system: System, start: np.ndarray, end: np.ndarray, unravel, 
         m = feasibility(system, unravel(jnp.asarray(start + s * (end - start))))
         return m is None or bool(np.all(m >= 0))
 
-    if ok(1.0):
-        return end
-    lo, hi = 0.0, 1.0
-    for _ in range(iterations):
-        lo, hi = ((lo + hi) / 2, hi) if ok((lo + hi) / 2) else (lo, (lo + hi) / 2)
-    return start + lo * (end - start)
+    s = _start.largest(ok, 0.0, 1.0, iterations)
+    return end if s == 1.0 else start + s * (end - start)
 
 
 def _summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:

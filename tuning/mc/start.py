@@ -25,7 +25,7 @@ import numpy as np
 
 from omnijax import reference as _reference
 
-__all__ = ["StartBox", "feasible_scale", "ka_limits", "of_config", "start_box", "z1_extent", "z2_extent"]
+__all__ = ["StartBox", "feasible_scale", "ka_limits", "largest", "of_config", "start_box", "z1_extent", "z2_extent"]
 
 
 class StartBox(NamedTuple):
@@ -117,10 +117,10 @@ def feasible_scale(box: StartBox, ka, k2, s_max: float = 1e3, iterations: int = 
         return bool(np.all(np.asarray(z2_extent(box, s * ka)) < k2))
 
     lo = 1.0 if feasible(1.0) else 0.0
-    return _largest(feasible, lo, s_max, iterations) if feasible(lo) else 0.0
+    return largest(feasible, lo, s_max, iterations) if feasible(lo) else 0.0
 
 
-def _largest(ok, lo: float, s_max: float, iterations: int) -> float:
+def largest(ok, lo: float, s_max: float, iterations: int) -> float:
     """The upper end of the interval {s <= s_max: ok(s)} that holds lo (ok(lo) is true), by bisection."""
     if ok(s_max):
         return s_max
@@ -150,5 +150,5 @@ def ka_limits(box: StartBox, k2, s_max: float = 1e3, iterations: int = 60) -> np
     def th(h):
         return all(float(np.asarray(z2_extent(box, [0.0, 0.0, c]))[2]) < k2[2] for c in (0.0, h))
 
-    h_xy, h_th = (_largest(ok, 0.0, s_max, iterations) if ok(0.0) else 0.0 for ok in (xy, th))
+    h_xy, h_th = (largest(ok, 0.0, s_max, iterations) if ok(0.0) else 0.0 for ok in (xy, th))
     return np.array([h_xy, h_xy, h_th])
