@@ -1,5 +1,7 @@
 """Gradients of a rollout cost: central finite differences, forward vs reverse, grad of vmap."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
@@ -34,31 +36,38 @@ def _unflat(v):
     return oj.Gains(v[0:3], v[3:6], v[6], v[7])
 
 
+def _flat_cost(v, settings=SETTINGS):
+    return gain_cost(_unflat(v), settings=settings)
+
+
+# One compiled value and one compiled reverse-mode gradient of the 10 s cost, shared by the tests
+# below (each program costs seconds to compile).
+_COST = jax.jit(_flat_cost)
+_GRAD = jax.jit(jax.grad(_flat_cost), static_argnums=1)
+
+
 @pytest.mark.slow
 def test_gradient_wrt_every_gain_matches_central_differences():
-    f = jax.jit(lambda v: gain_cost(_unflat(v)))
     v = _flat(GAINS)
-    grad = np.asarray(jax.grad(f)(v))
-    fd = H.central_differences(f, v)
+    grad = np.asarray(_GRAD(v))
+    fd = H.central_differences(_COST, v)
     assert np.all(np.abs(grad) > 1e-8), grad  # every gain matters to this cost
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
 @pytest.mark.slow
 def test_forward_mode_equals_reverse_mode():
-    f = lambda v: gain_cost(_unflat(v))  # noqa: E731
     v = _flat(GAINS)
-    rev = jax.grad(f)(v)
-    fwd = jax.jacfwd(f)(v)
+    rev = _GRAD(v)
+    fwd = jax.jit(jax.jacfwd(_flat_cost))(v)
     np.testing.assert_allclose(fwd, rev, rtol=1e-10, atol=1e-14)
 
 
 @pytest.mark.slow
 def test_checkpointed_gradient_equals_plain():
-    f = lambda v, s: gain_cost(_unflat(v), settings=s)  # noqa: E731
     v = _flat(GAINS)
-    plain = jax.grad(f)(v, oj.SimSettings(T=3.0))
-    ckpt = jax.grad(f)(v, oj.SimSettings(T=3.0, checkpoint=True))
+    plain = _GRAD(v)
+    ckpt = _GRAD(v, dataclasses.replace(SETTINGS, checkpoint=True))
     np.testing.assert_allclose(ckpt, plain, rtol=1e-12)
 
 

@@ -215,7 +215,7 @@ def test_a_run_killed_between_any_two_writes_resumes_to_the_same_gains(tmp_path,
 
     def run(out):
         folders.append(out)
-        return _one_gain(method="lbfgs", budget=120, validations=2).run(out, progress=False, evaluate_test=False)
+        return _one_gain(method="lbfgs", budget=90, validations=2).run(out, progress=False, evaluate_test=False)
 
     def same(resumed, full):
         for key in (
@@ -273,7 +273,8 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
     with open(Path(__file__).parents[1] / "experiments" / "configs" / "tune_paper.toml", "rb") as f:
         d = tomllib.load(f)
     d["sim"]["T"] = 5.0
-    d["tune"].update(budget=600, n_train=8, n_val=32, validations=3, n_test=64)
+    # One training set of 8 (the stages have tests of their own): one gradient program to compile.
+    d["tune"].update(budget=600, n_train=8, n_train_max=8, n_val=32, validations=3, n_test=64)
     tuner = T.Tuner.from_dict(d)
     result = tuner.run(tmp_path, progress=False)
     assert result["method"] == "lbfgs" and result["finished"]

@@ -68,19 +68,27 @@ def test_gradients_finite_for_crossing_sample_and_its_batch_neighbours(dtype):
         return jnp.sum(traj.z1**2) * settings.dt + jnp.sum(traj.tau**2) * 1e-3 + s.worst_margin, s
 
     gains = oj.as_arrays(oj.Gains(), jnp.dtype(dtype))
-    (costs, sums) = jax.vmap(per_sample, in_axes=(None, 0))(gains, bias)
+
+    # Each sample's gradient through the batched rollout (one reverse pass per row of the batch's
+    # Jacobian), with the batch's costs and summaries as its aux: one program, called twice.
+    def batch(g, b):
+        costs, sums = jax.vmap(per_sample, in_axes=(None, 0))(g, b)
+        return costs, (costs, sums)
+
+    jac = jax.jit(jax.jacrev(batch, has_aux=True))
+    grads, (costs, sums) = jac(gains, bias)
     assert list(np.asarray(sums.violated)) == [False, True, True]
     assert np.all(np.isfinite(np.asarray(costs)))
-    # Each sample's gradient through the batched rollout (one reverse pass per row of the batch's
-    # Jacobian): finite for the crossing samples, and their sum (the gradient of the batch's total,
-    # what a tuner takes) finite too.
-    grads = jax.jacrev(lambda g: jax.vmap(per_sample, in_axes=(None, 0))(g, bias)[0])(gains)
+    # Finite for the crossing samples, and their sum (the gradient of the batch's total, what a
+    # tuner takes) finite too.
     assert _all_finite(grads)
     assert _all_finite(jtu.tree_map(lambda a: a.sum(axis=0), grads))
-    # The healthy sample's gradient is untouched by its crossing neighbours.
-    alone = jax.grad(lambda g: per_sample(g, bias[0])[0])(gains)
+    # The healthy sample's gradient is untouched by its crossing neighbours: the same program on a
+    # batch of the healthy sample alone, repeated.
+    alone, (_, alone_sums) = jac(gains, jnp.broadcast_to(bias[0], bias.shape))
+    assert not np.any(np.asarray(alone_sums.violated))
     tol = 1e-10 if dtype == "float64" else 1e-4
-    jtu.tree_map(lambda a, b: np.testing.assert_allclose(a[0], b, rtol=tol), grads, alone)
+    jtu.tree_map(lambda a, b: np.testing.assert_allclose(a[0], b[0], rtol=tol), grads, alone)
 
 
 def test_initial_state_outside_barrier_is_flagged_at_time_zero():
