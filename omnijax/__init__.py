@@ -24,6 +24,7 @@ Modules:
   system       the closed-loop system contract (`System`, `Constraint`, `Param`, `check`)
   system_loop  the rollout of any `System` (`simulate`, `SystemTrajectory`, `SystemSummary`)
   robot_system  the paper's robot and BLF law written as a `System`
+  classic      a PID and a sliding-mode law on the same robot, through the same contract
   vec3         the time loop's layout (`Vec3`)
   trig         the time loop's sin/cos
   schema       field parsers, `read_toml` and `ConfigError`

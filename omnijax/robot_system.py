@@ -33,7 +33,7 @@ from omnijax.constraints import StateBounds
 from omnijax.controller import Controller, Gains
 from omnijax.system import Constraint, Param, System
 
-__all__ = ["robot_system", "theta_of", "world_of"]
+__all__ = ["robot_system", "state_constraints", "theta_of", "tracking_cost", "world_of"]
 
 
 def theta_of(gains: Gains) -> dict:
@@ -71,6 +71,31 @@ def _constraints(k1, k2, bounds: StateBounds) -> tuple[Constraint, ...]:
         Constraint("pose", margin_of(lambda x, th, r: vec3.of(x[0]), bounds.pose_max)),
         Constraint("twist", margin_of(lambda x, th, r: vec3.of(x[1]), bounds.twist_max)),
     )
+
+
+def state_constraints(k1, bounds: StateBounds) -> tuple[Constraint, ...]:
+    """The constraints any law on the robot is judged by, none freezing: the tracking error inside
+    the BLF law's first barrier, |x1 - x1d| < k1 ("z1"), and the pose and twist bounds, as the
+    normalised margins of `_constraints` (which adds the BLF law's own z2 barrier and freezes on
+    both, its law being undefined beyond them)."""
+
+    def z1(t, x, z, theta, r):
+        return vec3.map(_barrier.margin, vec3.of(x[0]) - r.pos, vec3.of(k1)).array()
+
+    blf = _constraints(k1, k1, bounds)
+    return (Constraint("z1", z1), blf[2], blf[3])
+
+
+def tracking_cost(tracking: float = 1.0, effort: float = 1e-3):
+    """cost(t, x, u, z, r) = tracking |x1 - x1d|^2 + effort |u|^2, the tuning cost's tracking and
+    effort terms (`tuning.tune.cost`'s defaults) for any law on the robot; the contract's tuner adds
+    the relaxed log-barrier of every constraint margin."""
+
+    def cost(t, x, u, z, r):
+        e = x[0] - r.pos
+        return tracking * jnp.sum(e * e) + effort * jnp.sum(u * u)
+
+    return cost
 
 
 def _identity(t, x, p):
@@ -118,8 +143,10 @@ def robot_system(
     ka_max=None,
     sample=None,
     control_period: float | None = None,
+    cost=None,
 ) -> System:
-    """The paper's closed loop as a `System` (see the module docstring). ka_max (3,): feasible
+    """The paper's closed loop as a `System` (see the module docstring). cost: its running cost
+    (`tracking_cost`; None: zero). ka_max (3,): feasible
     k_a lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit. control_period:
     the sampled controller's period [s], where the world carries a `Sensing` (p["sensing"], as
     `world_of` gives it): the law then measures through `omnijax.sensing.measure` (pose and twist
@@ -160,6 +187,7 @@ def robot_system(
             "gamma_d": Param(g.gamma_d, 0.0),
         },
         constraints=constraints,
+        **({} if cost is None else {"cost": cost}),
         init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
         observe=_identity if control_period is None else _measured(controller, control_period),
         reference=lambda t: _reference.evaluate(reference, t),
