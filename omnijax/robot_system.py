@@ -102,6 +102,14 @@ def _identity(t, x, p):
     return x
 
 
+def _gains(theta) -> Gains:
+    return Gains(theta["ka"], theta["kb"], theta["eps"], theta["gamma_d"])
+
+
+def _zero_cost(t, x, u, z, r):
+    return jnp.zeros((), x[0].dtype)
+
+
 def _measured(controller: Controller, period: float):
     """observe(t, x, p): the pose and twist the sampled law measures at t (`omnijax.sensing`), or
     the state where the world has no p["sensing"]."""
@@ -145,18 +153,15 @@ def robot_system(
     control_period: float | None = None,
     cost=None,
 ) -> System:
-    """The paper's closed loop as a `System` (see the module docstring). cost: its running cost
-    (`tracking_cost`; None: zero). ka_max (3,): feasible
-    k_a lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit. control_period:
+    """The paper's closed loop as a `System` (see the module docstring). ka_max (3,): feasible k_a
+    lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit. control_period:
     the sampled controller's period [s], where the world carries a `Sensing` (p["sensing"], as
     `world_of` gives it): the law then measures through `omnijax.sensing.measure` (pose and twist
     noise of period k = t / control_period, wheel encoders) and its torque arrives delay_periods
-    later (the system's `delay`; SimSettings.max_delay_periods the longest), as the fast path's."""
+    later (the system's `delay`; SimSettings.max_delay_periods the longest), as the fast path's.
+    cost: the running cost (`tracking_cost`; None: zero)."""
     reference = _reference.as_reference(reference)
     k1, k2 = controller.barrier.k1, controller.barrier.k2
-
-    def gains(theta) -> Gains:
-        return Gains(theta["ka"], theta["kb"], theta["eps"], theta["gamma_d"])
 
     def dynamics(t, x, u, p):
         pose, twist = x
@@ -171,11 +176,10 @@ def robot_system(
         sin_t, cos_t = _trig.sincos(pose[2])
         coef = _robot.coefficients(controller.model, input_matrix)
         tau, d_hat_dot, _, _ = _controller.blf_law(
-            coef, gains(theta), controller.barrier, r, pose, twist, z, cos_t, sin_t, law
+            coef, _gains(theta), controller.barrier, r, pose, twist, z, cos_t, sin_t, law
         )
         return _controller.saturate(tau, jnp.broadcast_to(jnp.asarray(controller.torque_max), (3,))).array(), d_hat_dot
 
-    constraints = _constraints(k1, k2, bounds)
     g = controller.gains
     return System(
         dynamics=dynamics,
@@ -186,8 +190,8 @@ def robot_system(
             "eps": Param(g.eps, 0.0),
             "gamma_d": Param(g.gamma_d, 0.0),
         },
-        constraints=constraints,
-        **({} if cost is None else {"cost": cost}),
+        constraints=_constraints(k1, k2, bounds),
+        cost=_zero_cost if cost is None else cost,
         init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
         observe=_identity if control_period is None else _measured(controller, control_period),
         reference=lambda t: _reference.evaluate(reference, t),
