@@ -59,7 +59,7 @@ from omnijax import reference as _reference
 from omnijax import robot, vec3
 from omnijax.constraints import StateBounds
 from omnijax.controller import Controller
-from omnijax.robot_system import robot_system, state_constraints
+from omnijax.robot_system import law_outputs, robot_system, state_constraints
 from omnijax.system import Param, System
 
 __all__ = ["PID_DEFAULTS", "SMC_DEFAULTS", "computed_torque", "pid_system", "smc_system", "windup_bound"]
@@ -93,7 +93,8 @@ def _saturate(tau, torque_max):
     return vec3.map(lambda t, m: jnp.clip(t, -m, m), tau, torque_max)
 
 
-def _base(controller, reference, bounds, input_matrix, sample, control_period, cost, name, control, params, init):
+def _base(controller, reference, bounds, input_matrix, sample, control_period, cost, name, control, params, init,
+          term=None):  # fmt: skip
     base = robot_system(controller, reference, bounds, input_matrix=input_matrix, sample=sample,
                         control_period=control_period, cost=cost)  # fmt: skip
     return dataclasses.replace(
@@ -103,6 +104,7 @@ def _base(controller, reference, bounds, input_matrix, sample, control_period, c
         init=init,
         constraints=state_constraints(controller.barrier.k1, bounds),
         feasible=None,
+        outputs=None if term is None else law_outputs(term),
         name=name,
     )
 
@@ -125,13 +127,15 @@ def pid_system(
     sample=None,
     control_period: float | None = None,
     cost=None,
+    outputs: bool = False,
 ) -> System:
     """The PID law of the module docstring on the paper's robot. theta = {"kp", "ki", "kd"}, each
     (3,) (defaults `PID_DEFAULTS`, or `gains`); z = q (3,), zero at t = 0; tracking_time: T_t [s]
     of the back-calculation, None for no anti-windup. controller: the nominal model, the torque
     limit and (its barrier's k1) the tracking-error constraint; its gains are the BLF law's and
-    unused. cost: the running cost (`robot_system.tracking_cost`; None: zero). The rest as
-    `robot_system`."""
+    unused. cost: the running cost (`robot_system.tracking_cost`; None: zero). outputs: report
+    `robot_system.law_outputs`, the law's term being the integral's torque B^-1 J^T (-q). The rest
+    as `robot_system`."""
     if tracking_time is not None and not (np.isfinite(tracking_time) and tracking_time > 0):
         raise ValueError(f"tracking_time = {tracking_time!r} must be a positive number of seconds, or None")
     coef = robot.as_components(robot.coefficients(controller.model, input_matrix))
@@ -151,9 +155,13 @@ def pid_system(
             q_dot = q_dot - lost * (1.0 / tracking_time)
         return tau_sat.array(), q_dot.array()
 
+    def integral(t, x, z, theta, r):
+        c, s = jnp.cos(x[0][2]), jnp.sin(x[0][2])
+        return vec3.matvec(coef.B_inv, robot.world_to_body(-vec3.of(z), c, s)).array()
+
     return _base(controller, reference, bounds, input_matrix, sample, control_period, cost, "PID", control,
-                 _params(PID_DEFAULTS, _PID_UPPER, gains),
-                 lambda theta, y0, r0: jnp.zeros((3,), y0[0].dtype))  # fmt: skip
+                 _params(PID_DEFAULTS, _PID_UPPER, gains), lambda theta, y0, r0: jnp.zeros((3,), y0[0].dtype),
+                 integral if outputs else None)  # fmt: skip
 
 
 def smc_system(
@@ -166,27 +174,37 @@ def smc_system(
     sample=None,
     control_period: float | None = None,
     cost=None,
+    outputs: bool = False,
 ) -> System:
     """The sliding-mode law of the module docstring on the paper's robot. theta = {"lam", "k",
     "eta"}, each (3,) (defaults `SMC_DEFAULTS`, or `gains`); boundary_layer: phi (a number or
-    (3,), > 0) [m/s, m/s, rad/s]; no controller state. The rest as `pid_system`."""
+    (3,), > 0) [m/s, m/s, rad/s]; no controller state. outputs: the law's term is the switching
+    torque B^-1 J^T (-eta tanh(s / phi)). The rest as `pid_system`."""
     phi = np.broadcast_to(np.asarray(boundary_layer, float), (3,))
     if not (np.all(np.isfinite(phi)) and np.all(phi > 0)):
         raise ValueError(f"boundary_layer = {boundary_layer!r} must be positive and finite")
     coef = robot.as_components(robot.coefficients(controller.model, input_matrix))
     torque_max = jnp.broadcast_to(jnp.asarray(controller.torque_max, float), (3,))
 
+    def switching(c, s, e, e_dot, theta, dtype):
+        """The surface s and the switching acceleration eta tanh(s / phi)."""
+        surface = e_dot + vec3.of(theta["lam"]) * e
+        return surface, vec3.of(theta["eta"]) * vec3.map(jnp.tanh, surface * (1.0 / jnp.asarray(phi, dtype)))
+
     def control(t, y, z, theta, r):
         pose, twist = y
         c, s, e, e_dot, jdot_x2 = _rates(pose, twist, r)
-        lam, k, eta = (vec3.of(theta[n]) for n in ("lam", "k", "eta"))
-        surface = e_dot + lam * e
-        switching = eta * vec3.map(jnp.tanh, surface * (1.0 / jnp.asarray(phi, t.dtype)))
-        a = vec3.of(r.acc) - lam * e_dot - k * surface - switching
+        surface, switch = switching(c, s, e, e_dot, theta, t.dtype)
+        a = vec3.of(r.acc) - vec3.of(theta["lam"]) * e_dot - vec3.of(theta["k"]) * surface - switch
         return _saturate(computed_torque(coef, a, twist, jdot_x2, c, s), torque_max.astype(t.dtype)).array(), ()
 
+    def switching_torque(t, x, z, theta, r):
+        c, s, e, e_dot, _ = _rates(x[0], x[1], r)
+        return vec3.matvec(coef.B_inv, robot.world_to_body(-switching(c, s, e, e_dot, theta, t.dtype)[1], c, s)).array()
+
     return _base(controller, reference, bounds, input_matrix, sample, control_period, cost, "sliding mode", control,
-                 _params(SMC_DEFAULTS, _SMC_UPPER, gains), lambda theta, y0, r0: ())  # fmt: skip
+                 _params(SMC_DEFAULTS, _SMC_UPPER, gains), lambda theta, y0, r0: (),
+                 switching_torque if outputs else None)  # fmt: skip
 
 
 def windup_bound(controller: Controller, theta: dict, e, c, tracking_time: float, input_matrix: str = "printed"):

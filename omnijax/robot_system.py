@@ -33,7 +33,7 @@ from omnijax.constraints import StateBounds
 from omnijax.controller import Controller, Gains
 from omnijax.system import Constraint, Param, System
 
-__all__ = ["robot_system", "state_constraints", "theta_of", "tracking_cost", "world_of"]
+__all__ = ["law_outputs", "robot_system", "state_constraints", "theta_of", "tracking_cost", "world_of"]
 
 
 def theta_of(gains: Gains) -> dict:
@@ -98,6 +98,35 @@ def tracking_cost(tracking: float = 1.0, effort: float = 1e-3):
     return cost
 
 
+def law_outputs(law_term):
+    """outputs(t, x, u, z, theta, r) of a law on the robot (`System.outputs`), at the true state:
+    position_error_sq |x1 - x1d|^2 over x and y [m^2], torque_sq |u|^2 [N^2 m^2], torque_peak
+    max_i |u_i| [N m], and law_term_sq |tau_term|^2 of the law's own term, law_term(t, x, z, theta,
+    r) -> (3,) torques (the BLF law's barrier term, a sliding-mode law's switching term, a PID's
+    integral). A sample's time-means give RMS values (sqrt of the mean), its peaks the largest."""
+
+    def outputs(t, x, u, z, theta, r):
+        e = x[0][:2] - r.pos[:2]
+        term = law_term(t, x, z, theta, r)
+        return {"position_error_sq": jnp.sum(e * e), "torque_sq": jnp.sum(u * u),
+                "torque_peak": jnp.max(jnp.abs(u)), "law_term_sq": jnp.sum(term * term)}  # fmt: skip
+
+    return outputs
+
+
+def _blf_term(controller: Controller, input_matrix: str, law: str):
+    """law_term(t, x, z, theta, r): the BLF law's barrier-term torque -B^-1 h at the state x."""
+
+    def term(t, x, z, theta, r):
+        pose, twist = x
+        sin_t, cos_t = _trig.sincos(pose[2])
+        coef = _robot.coefficients(controller.model, input_matrix)
+        out = _controller.blf_law(coef, _gains(theta), controller.barrier, r, pose, twist, z, cos_t, sin_t, law)
+        return out[3].array()
+
+    return term
+
+
 def _identity(t, x, p):
     return x
 
@@ -152,16 +181,16 @@ def robot_system(
     sample=None,
     control_period: float | None = None,
     cost=None,
+    outputs: bool = False,
 ) -> System:
     """The paper's closed loop as a `System` (see the module docstring). ka_max (3,): feasible k_a
     lie in (0, ka_max], the margins (ka_max - k_a) / ka_max; None: no limit. control_period:
     the sampled controller's period [s], where the world carries a `Sensing` (p["sensing"], as
     `world_of` gives it): the law then measures through `omnijax.sensing.measure` (pose and twist
     noise of period k = t / control_period, wheel encoders) and its torque arrives delay_periods
-    later (the system's `delay`; SimSettings.max_delay_periods the longest), as the fast path's.
-    cost: the running cost (`tracking_cost`; None: zero)."""
+    later (the system's `delay`), as the fast path's. cost: `tracking_cost` (None: zero); outputs:
+    report `law_outputs`, the law's term the barrier term -B^-1 h of (10)."""
     reference = _reference.as_reference(reference)
-    k1, k2 = controller.barrier.k1, controller.barrier.k2
 
     def dynamics(t, x, u, p):
         pose, twist = x
@@ -190,7 +219,7 @@ def robot_system(
             "eps": Param(g.eps, 0.0),
             "gamma_d": Param(g.gamma_d, 0.0),
         },
-        constraints=_constraints(k1, k2, bounds),
+        constraints=_constraints(controller.barrier.k1, controller.barrier.k2, bounds),
         cost=_zero_cost if cost is None else cost,
         init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
         observe=_identity if control_period is None else _measured(controller, control_period),
@@ -198,5 +227,6 @@ def robot_system(
         feasible=None if ka_max is None else _ka_limit(ka_max),
         sample=sample,
         delay=None if control_period is None else _sensing_delay,
+        outputs=law_outputs(_blf_term(controller, input_matrix, law)) if outputs else None,
         name="paper robot",
     )

@@ -25,6 +25,10 @@ A `System` is a frozen dataclass of functions, hashable, so it is a static argum
   feasible(theta) -> array            optional: margins >= 0 where theta is admissible
   sample(key) -> (x0, p)              optional: the scenario distribution, one sample of the
                                       initial state and the world per JAX random key
+  outputs(t, x, u, z, theta, r) -> {name: ()}
+                                      optional: named scalar signals (a tracking error, a torque,
+                                      a term of the law); each sample reports their time-mean
+                                      (the trapezoid rule over [0, T]) and their peak
   delay(p) -> d                       optional, sampled mode: the input delay in control periods
                                       (a traced integer-valued scalar, clipped to [0,
                                       SimSettings.max_delay_periods]): the command computed at
@@ -107,13 +111,15 @@ class System:
     feasible: Callable | None = None
     sample: Callable | None = None
     delay: Callable | None = None
+    outputs: Callable | None = None
     name: str = "system"
 
     def __post_init__(self):
         object.__setattr__(self, "constraints", tuple(self.constraints))
         object.__setattr__(self, "params", dict(self.params))
-        for field in ("dynamics", "control", "cost", "init", "observe", "reference", "feasible", "sample", "delay"):
-            optional = field in ("reference", "feasible", "sample", "delay") and getattr(self, field) is None
+        optional_fields = ("reference", "feasible", "sample", "delay", "outputs")
+        for field in ("dynamics", "control", "cost", "init", "observe", *optional_fields):
+            optional = field in optional_fields and getattr(self, field) is None
             if not optional and not callable(getattr(self, field)):
                 raise ConfigError(f"system {self.name}: {field} must be a function, got {getattr(self, field)!r}")
         if not self.params:
@@ -222,6 +228,12 @@ def check(system: System, theta, x0, p, dtype) -> None:
         raise ConfigError(f"system {system.name}: cost(t, x, u, z, r) must return a scalar, got {_shapes(cost)}")
     if system.feasible is not None:
         _call(system, "feasible(theta)", system.feasible, theta)
+    if system.outputs is not None:
+        o = _call(system, "outputs(t, x, u, z, theta, r)", system.outputs, t, x0, u, z0, theta, r)
+        if not isinstance(o, dict) or not all(getattr(v, "shape", None) == () for v in o.values()):
+            raise ConfigError(
+                f"system {system.name}: outputs(t, x, u, z, theta, r) must return a dict of scalars, got {_shapes(o)}"
+            )
     if system.delay is not None:
         d = _call(system, "delay(p)", system.delay, p)
         if len(jtu.tree_leaves(d)) != 1 or jtu.tree_leaves(d)[0].shape != ():

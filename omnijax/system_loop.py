@@ -56,7 +56,9 @@ class SystemSummary(NamedTuple):
     min_margin: {name: ()} per constraint (the smallest entry over the grid); worst_margin: the
     smallest of them all (inf without constraints); cost: the running cost's integral over [0, T];
     barrier: the integral of the relaxed log-barrier of every margin entry, summed (the tuning
-    cost's barrier term: `omnijax.barrier.relaxed_log_barrier` at `simulate`'s barrier_delta)."""
+    cost's barrier term: `omnijax.barrier.relaxed_log_barrier` at `simulate`'s barrier_delta);
+    output_mean, output_peak: {name: ()} of `System.outputs`, their time-mean over [0, T]
+    (trapezoid rule) and largest value on the grid (empty without outputs)."""
 
     violated: jnp.ndarray
     first_violation_time: jnp.ndarray
@@ -67,6 +69,8 @@ class SystemSummary(NamedTuple):
     worst_margin: jnp.ndarray
     cost: jnp.ndarray
     barrier: jnp.ndarray
+    output_mean: dict
+    output_peak: dict
 
 
 class _Acc(NamedTuple):
@@ -77,6 +81,8 @@ class _Acc(NamedTuple):
     fail_time: jnp.ndarray
     cost: jnp.ndarray
     barrier: jnp.ndarray
+    out_sum: dict
+    out_peak: dict
 
 
 def cast(tree, dtype):
@@ -173,6 +179,39 @@ def _book(acc: _Acc, m: dict, now: dict, t, cost, weight, delta) -> _Acc:
     )
 
 
+def _book_outputs(acc: _Acc, o: dict, weight) -> _Acc:
+    """The accumulator after one grid point's outputs: their trapezoid sums and their peaks;
+    weight None: the first accumulator, of the outputs' names (o their shapes)."""
+    dtype = acc.cost.dtype
+    if weight is None:
+        return acc._replace(
+            out_sum=dict.fromkeys(o, jnp.zeros((), dtype)), out_peak=dict.fromkeys(o, jnp.asarray(-jnp.inf, dtype))
+        )
+    o = {key: jnp.asarray(v, dtype) for key, v in o.items()}
+    return acc._replace(
+        out_sum={key: acc.out_sum[key] + weight * v for key, v in o.items()},
+        out_peak={key: jnp.maximum(acc.out_peak[key], v) for key, v in o.items()},
+    )
+
+
+def _first_acc(system: System, T, outputs) -> _Acc:
+    """The accumulator before the first grid point; outputs: the shapes of `System.outputs`."""
+    names = [c.name for c in system.constraints]
+    false, zero = jnp.zeros((), bool), jnp.zeros((), T.dtype)
+    acc = _Acc(
+        violated=dict.fromkeys(names, false),
+        first_time=dict.fromkeys(names, T),
+        min_margin=dict.fromkeys(names, jnp.asarray(jnp.inf, T.dtype)),
+        failed=false,
+        fail_time=T,
+        cost=zero,
+        barrier=zero,
+        out_sum={},
+        out_peak={},
+    )
+    return acc if outputs is None else _book_outputs(acc, outputs, None)
+
+
 def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta: float):
     dtype = jnp.dtype(settings.dtype)
     n = settings.n_steps
@@ -185,17 +224,10 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta
     z0 = cast(system.init(theta, system.observe(t0, x0, p), r0), dtype)
     u0, dz0 = system.control(t0, system.observe(t0, x0, p), z0, theta, r0)
     y0 = (x0, z0)
-    names = [c.name for c in system.constraints]
-    false = jnp.zeros((), bool)
-    acc0 = _Acc(
-        violated=dict.fromkeys(names, false),
-        first_time=dict.fromkeys(names, T),
-        min_margin=dict.fromkeys(names, jnp.asarray(jnp.inf, dtype)),
-        failed=false,
-        fail_time=T,
-        cost=jnp.zeros((), dtype),
-        barrier=jnp.zeros((), dtype),
+    acc0 = _first_acc(
+        system, T, None if system.outputs is None else jax.eval_shape(system.outputs, t0, x0, u0, z0, theta, r0)
     )
+    false = jnp.zeros((), bool)
     freeze = tuple(c.name for c in system.constraints if c.freeze)
     # carry: the proposed state, the recorded state, the law's state (inside the barriers), frozen,
     # the command applied, sampled mode's pending dz/dt, the delayed commands (newest first, zeros
@@ -221,6 +253,8 @@ def _loop(system: System, theta, x0, p, settings: SimSettings, save: bool, delta
         weight = jnp.where((k == 0) | (k == n), 0.5 * dt, dt)
         c = jnp.asarray(system.cost(t, y[0], u, y[1], r), dtype)
         acc = _book(acc, m, now, t, weight * jnp.where(jnp.isfinite(c), c, 0.0), weight, delta)
+        if system.outputs is not None:
+            acc = _book_outputs(acc, system.outputs(t, y[0], u, y[1], theta, r), weight)
         inside = where_tree(frozen, inside, y)
         out = (t, y[0], y[1], u, m) if save else None
         return (proposal, y, inside, frozen, u, dz_pending, queue, acc), out
@@ -245,6 +279,8 @@ def _summarise(acc: _Acc, T) -> SystemSummary:
         worst_margin=worst,
         cost=acc.cost,
         barrier=acc.barrier,
+        output_mean={key: v / T for key, v in acc.out_sum.items()},
+        output_peak=acc.out_peak,
     )
 
 

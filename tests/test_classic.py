@@ -270,3 +270,29 @@ def test_tuning_each_law_lowers_its_fresh_cost_and_violates_no_more_often_than_i
         assert np.all(r.theta[k] > p.lower) and np.all(r.theta[k] <= p.upper), (k, r.theta[k])
     before, after = (stats.proportion(v, 64) for v in (r.violations_before, r.violations_after))
     assert after["clopper_pearson"][1] <= before["clopper_pearson"][1]
+
+
+@pytest.mark.parametrize("name", ["blf", "smc"])
+def test_outputs_report_the_time_mean_and_peak_of_their_signals_and_change_nothing_else(name):
+    """`System.outputs` (here `robot_system.law_outputs`): each sample's time-mean (trapezoid rule
+    over the grid) and peak of every signal, as the saved trajectory gives them; the rollout itself
+    is the one without outputs."""
+    settings = SimSettings(T=1.0, dt=0.01, mode="sampled", control_period=0.02)
+    x0, p = rs.world_of(SCENARIO)
+    if name == "blf":
+        plain, with_outputs = (rs.robot_system(CONTROLLER, outputs=o) for o in (False, True))
+    else:
+        plain, with_outputs = (_system(name, outputs=o) for o in (False, True))
+    theta = default_theta(plain)
+    (t0, s0), (t1, s1) = (simulate(s, theta, x0, p, settings) for s in (plain, with_outputs))
+    np.testing.assert_array_equal(np.asarray(t1.x[0]), np.asarray(t0.x[0]))
+    assert s0.output_mean == {} and set(s1.output_mean) == set(s1.output_peak) == {
+        "position_error_sq", "torque_sq", "torque_peak", "law_term_sq"}  # fmt: skip
+    t, pose, u = np.asarray(t1.t), np.asarray(t1.x[0]), np.asarray(t1.u)
+    ref = np.stack([H.figure_eight(tk)[0] for tk in t])
+    err = np.sum((pose[:, :2] - ref[:, :2]) ** 2, axis=1)
+    for key, signal in (("position_error_sq", err), ("torque_sq", np.sum(u * u, axis=1)),
+                        ("torque_peak", np.max(np.abs(u), axis=1))):  # fmt: skip
+        np.testing.assert_allclose(float(s1.output_mean[key]), np.trapezoid(signal, t) / 1.0, rtol=1e-10)
+        np.testing.assert_allclose(float(s1.output_peak[key]), signal.max(), rtol=1e-12)
+    assert 0 < float(s1.output_mean["law_term_sq"]) <= float(s1.output_peak["law_term_sq"])
