@@ -60,6 +60,7 @@ from omnijax import robot, vec3
 from omnijax.constraints import StateBounds
 from omnijax.controller import Controller
 from omnijax.robot_system import law_outputs, robot_system, state_constraints
+from omnijax.rollout import as_arrays
 from omnijax.system import Param, System
 
 __all__ = ["PID_DEFAULTS", "SMC_DEFAULTS", "computed_torque", "pid_system", "smc_system", "windup_bound"]
@@ -87,6 +88,14 @@ def computed_torque(coef: robot.Coefficients, a, twist, jdot_x2, c, s) -> vec3.V
     B^-1 (J^T (a - Jdot x2) - A x2 - a2 S(x2))."""
     x2_dot = robot.world_to_body(vec3.of(a) - jdot_x2, c, s)
     return vec3.matvec(coef.B_inv, x2_dot - coef.A * vec3.of(twist) - coef.a2 * robot.coriolis(twist))
+
+
+def _nominal(controller: Controller, input_matrix: str, dtype):
+    """The controller's nominal coefficients (`robot.as_components`) and torque limit (3,), in the
+    rollout's dtype."""
+    c = as_arrays(controller, dtype)
+    coef = robot.as_components(robot.coefficients(c.model, input_matrix))
+    return coef, jnp.broadcast_to(jnp.asarray(c.torque_max), (3,))
 
 
 def _saturate(tau, torque_max):
@@ -138,17 +147,16 @@ def pid_system(
     as `robot_system`."""
     if tracking_time is not None and not (np.isfinite(tracking_time) and tracking_time > 0):
         raise ValueError(f"tracking_time = {tracking_time!r} must be a positive number of seconds, or None")
-    coef = robot.as_components(robot.coefficients(controller.model, input_matrix))
-    torque_max = jnp.broadcast_to(jnp.asarray(controller.torque_max, float), (3,))
 
     def control(t, y, z, theta, r):
         pose, twist = y
+        coef, torque_max = _nominal(controller, input_matrix, t.dtype)
         c, s, e, e_dot, jdot_x2 = _rates(pose, twist, r)
         q = vec3.of(z)
         kp, ki, kd = (vec3.of(theta[k]) for k in ("kp", "ki", "kd"))
         a = vec3.of(r.acc) - kp * e - kd * e_dot - q
         tau = computed_torque(coef, a, twist, jdot_x2, c, s)
-        tau_sat = _saturate(tau, torque_max.astype(t.dtype))
+        tau_sat = _saturate(tau, torque_max)
         q_dot = ki * e
         if tracking_time is not None:
             lost = robot.body_to_world(vec3.matvec(coef.B, tau_sat - tau), c, s)
@@ -156,6 +164,7 @@ def pid_system(
         return tau_sat.array(), q_dot.array()
 
     def integral(t, x, z, theta, r):
+        coef, _ = _nominal(controller, input_matrix, t.dtype)
         c, s = jnp.cos(x[0][2]), jnp.sin(x[0][2])
         return vec3.matvec(coef.B_inv, robot.world_to_body(-vec3.of(z), c, s)).array()
 
@@ -183,8 +192,6 @@ def smc_system(
     phi = np.broadcast_to(np.asarray(boundary_layer, float), (3,))
     if not (np.all(np.isfinite(phi)) and np.all(phi > 0)):
         raise ValueError(f"boundary_layer = {boundary_layer!r} must be positive and finite")
-    coef = robot.as_components(robot.coefficients(controller.model, input_matrix))
-    torque_max = jnp.broadcast_to(jnp.asarray(controller.torque_max, float), (3,))
 
     def switching(c, s, e, e_dot, theta, dtype):
         """The surface s and the switching acceleration eta tanh(s / phi)."""
@@ -193,12 +200,14 @@ def smc_system(
 
     def control(t, y, z, theta, r):
         pose, twist = y
+        coef, torque_max = _nominal(controller, input_matrix, t.dtype)
         c, s, e, e_dot, jdot_x2 = _rates(pose, twist, r)
         surface, switch = switching(c, s, e, e_dot, theta, t.dtype)
         a = vec3.of(r.acc) - vec3.of(theta["lam"]) * e_dot - vec3.of(theta["k"]) * surface - switch
-        return _saturate(computed_torque(coef, a, twist, jdot_x2, c, s), torque_max.astype(t.dtype)).array(), ()
+        return _saturate(computed_torque(coef, a, twist, jdot_x2, c, s), torque_max).array(), ()
 
     def switching_torque(t, x, z, theta, r):
+        coef, _ = _nominal(controller, input_matrix, t.dtype)
         c, s, e, e_dot, _ = _rates(x[0], x[1], r)
         return vec3.matvec(coef.B_inv, robot.world_to_body(-switching(c, s, e, e_dot, theta, t.dtype)[1], c, s)).array()
 

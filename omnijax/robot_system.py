@@ -31,6 +31,7 @@ from omnijax import trig as _trig
 from omnijax import vec3
 from omnijax.constraints import StateBounds
 from omnijax.controller import Controller, Gains
+from omnijax.rollout import as_arrays as _cast
 from omnijax.system import Constraint, Param, System
 
 __all__ = ["law_outputs", "robot_system", "state_constraints", "theta_of", "tracking_cost", "world_of"]
@@ -44,11 +45,9 @@ def theta_of(gains: Gains) -> dict:
 def world_of(scenario) -> tuple:
     """(x0, p) of an `omnijax.Scenario` (its initial d_hat is the controller's: `robot_system`);
     p["sensing"] its `Sensing`, where it has one."""
-    from omnijax.rollout import as_arrays
-
     x0 = (jnp.asarray(scenario.initial.pose), jnp.asarray(scenario.initial.twist))
     dtype = x0[0].dtype
-    p = {"plant": as_arrays(scenario.plant, dtype), "disturbance": as_arrays(scenario.disturbance, dtype)}
+    p = {"plant": _cast(scenario.plant, dtype), "disturbance": _cast(scenario.disturbance, dtype)}
     if getattr(scenario, "sensing", None) is not None:
         p["sensing"] = scenario.sensing.as_arrays(dtype)
     return x0, p
@@ -63,7 +62,9 @@ def _constraints(k1, k2, bounds: StateBounds) -> tuple[Constraint, ...]:
         return _controller.errors(r, pose, twist, cos_t, sin_t, jnp.asarray(theta["ka"]))
 
     def margin_of(field, bound):
-        return lambda t, x, z, theta, r: vec3.map(_barrier.margin, field(x, theta, r), vec3.of(bound)).array()
+        return lambda t, x, z, theta, r: vec3.map(
+            _barrier.margin, field(x, theta, r), vec3.of(_cast(bound, x[0].dtype))
+        ).array()
 
     return (
         Constraint("z1", margin_of(lambda x, th, r: errors(x, th, r).z1, k1), freeze=True),
@@ -80,7 +81,7 @@ def state_constraints(k1, bounds: StateBounds) -> tuple[Constraint, ...]:
     both, its law being undefined beyond them)."""
 
     def z1(t, x, z, theta, r):
-        return vec3.map(_barrier.margin, vec3.of(x[0]) - r.pos, vec3.of(k1)).array()
+        return vec3.map(_barrier.margin, vec3.of(x[0]) - r.pos, vec3.of(_cast(k1, x[0].dtype))).array()
 
     blf = _constraints(k1, k1, bounds)
     return (Constraint("z1", z1), blf[2], blf[3])
@@ -120,8 +121,9 @@ def _blf_term(controller: Controller, input_matrix: str, law: str):
     def term(t, x, z, theta, r):
         pose, twist = x
         sin_t, cos_t = _trig.sincos(pose[2])
-        coef = _robot.coefficients(controller.model, input_matrix)
-        out = _controller.blf_law(coef, _gains(theta), controller.barrier, r, pose, twist, z, cos_t, sin_t, law)
+        c = _cast(controller, pose.dtype)  # the designer's constants in the rollout's dtype
+        coef = _robot.coefficients(c.model, input_matrix)
+        out = _controller.blf_law(coef, _gains(theta), c.barrier, r, pose, twist, z, cos_t, sin_t, law)
         return out[3].array()
 
     return term
@@ -203,11 +205,10 @@ def robot_system(
     def control(t, y, z, theta, r):
         pose, twist = y
         sin_t, cos_t = _trig.sincos(pose[2])
-        coef = _robot.coefficients(controller.model, input_matrix)
-        tau, d_hat_dot, _, _ = _controller.blf_law(
-            coef, _gains(theta), controller.barrier, r, pose, twist, z, cos_t, sin_t, law
-        )
-        return _controller.saturate(tau, jnp.broadcast_to(jnp.asarray(controller.torque_max), (3,))).array(), d_hat_dot
+        c = _cast(controller, pose.dtype)  # the designer's constants in the rollout's dtype
+        coef = _robot.coefficients(c.model, input_matrix)
+        tau, d_hat_dot, _, _ = _controller.blf_law(coef, _gains(theta), c.barrier, r, pose, twist, z, cos_t, sin_t, law)
+        return _controller.saturate(tau, jnp.broadcast_to(jnp.asarray(c.torque_max), (3,))).array(), d_hat_dot
 
     g = controller.gains
     return System(
@@ -223,7 +224,7 @@ def robot_system(
         cost=_zero_cost if cost is None else cost,
         init=lambda theta, y0, r0: jnp.asarray(d_hat0, y0[0].dtype),
         observe=_identity if control_period is None else _measured(controller, control_period),
-        reference=lambda t: _reference.evaluate(reference, t),
+        reference=lambda t: _reference.evaluate(_cast(reference, t.dtype), t),
         feasible=None if ka_max is None else _ka_limit(ka_max),
         sample=sample,
         delay=None if control_period is None else _sensing_delay,

@@ -182,6 +182,9 @@ FIGSIZE = {
     "baselines": (11, 4.2),
     "saturation": (11, 4.2),
     "sensing": (14, 4.2),
+    "laws_hold": (11, 4.2),
+    "laws_front": (7, 4.5),
+    "laws_sensing": (14, 4.2),
 }
 
 

@@ -219,7 +219,7 @@ def test_the_laws_refuse_bad_designs():
 def test_each_law_runs_with_the_sensing_model_and_zero_sensors_change_nothing(name):
     """The robot's sensing (pose and twist noise, encoders, a delay of 2 periods) through the
     contract's observe and delay: finite, different from the true state's rollout; zero-valued
-    sensors (std 0, delay 0) give that rollout exactly."""
+    sensors (std 0, delay 0) give that rollout to rounding (two compiled programs: 1e-12)."""
     from omnijax.sensing import Sensing
 
     system = _system(name, control_period=0.02)
@@ -237,7 +237,7 @@ def test_each_law_runs_with_the_sensing_model_and_zero_sensors_change_nothing(na
         assert np.all(np.isfinite(runs[label])) and not bool(summary.failed)
         if label == "noisy":
             np.testing.assert_array_equal(np.asarray(traj.u)[:4], 0.0)  # zero until the first command arrives (4 steps)
-    np.testing.assert_array_equal(runs["zero"], runs["none"])
+    np.testing.assert_allclose(runs["zero"], runs["none"], rtol=1e-12, atol=1e-15)  # two programs: rounding apart
     assert np.max(np.abs(runs["noisy"] - runs["none"])) > 1e-4
 
 

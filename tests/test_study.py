@@ -14,7 +14,7 @@ from omnijax import config as C
 from tests import helpers as H
 from tuning import cli, io
 from tuning.study import config as study
-from tuning.study import plots, sensing, sensing_report
+from tuning.study import laws, plots, sensing, sensing_report
 from tuning.study import report as study_report
 from tuning.study import runner as study_run
 
@@ -35,6 +35,11 @@ FIGURES = {
     "sensing/pose_noise_std.png": "sensing",
     "sensing/delay_periods.png": "sensing",
     "sensing/encoder_counts.png": "sensing",
+    "laws/laws_hold.png": "laws_hold",
+    "laws/laws_front.png": "laws_front",
+    "laws/sensing_pose_noise_std.png": "laws_sensing",
+    "laws/sensing_delay_periods.png": "laws_sensing",
+    "laws/sensing_encoder_counts.png": "laws_sensing",
 }
 
 
@@ -63,6 +68,12 @@ def _tiny() -> dict:
         pose_noise_std=[0.0, 0.1],
         delay_periods=[0, 3],
         encoder_counts=[math.inf, 16],
+        # The laws part: 8 test samples per variant and factor, 4 per sensing point, 4 training samples.
+        n_laws=16,
+        n_laws_train=4,
+        n_laws_sensing=8,
+        laws_falsify_starts=2,
+        laws_falsify_steps=2,
     )
     return d
 
@@ -112,6 +123,7 @@ def test_report_and_every_figure_it_shows_exist(tiny_run):
         "Input saturation",
         "Sensing",
         "Does tuning for accuracy cost robustness to noise?",
+        "Is the barrier worth it?",
     ):
         assert section in report, section
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
@@ -136,7 +148,8 @@ def test_the_study_figures_show_the_saved_results(tiny_run, tmp_path):
     # the PNGs the study wrote, pixel for pixel.
     _, out = tiny_run
     results = {
-        name: io.read_json(out / name / "result.json") for name in ("sweeps", "baselines", "saturation", "sensing")
+        name: io.read_json(out / name / "result.json")
+        for name in ("sweeps", "baselines", "saturation", "sensing", "laws")
     }
     figures = {
         "sweeps/sweep_eps_gamma.png": plots.heatmaps(results["sweeps"]["eps_gamma"]),
@@ -144,6 +157,12 @@ def test_the_study_figures_show_the_saved_results(tiny_run, tmp_path):
         "baselines/baselines.png": plots.baselines(results["baselines"]["rows"], study.LAW_LABELS),
         "saturation/saturation.png": plots.saturation(results["saturation"]["levels"]),
         **{f"sensing/{g}.png": plots.sensing(g, results["sensing"]) for g in sensing.GRIDS},
+        "laws/laws_hold.png": plots.laws_hold(results["laws"]["rows"], laws.VARIANTS),
+        "laws/laws_front.png": plots.laws_front(results["laws"]["rows"], laws.VARIANTS),
+        **{
+            f"laws/sensing_{g}.png": plots.laws_sensing(g, results["laws"]["sensing"][g], laws.LAWS)
+            for g in sensing.GRIDS
+        },
     }
     for name, fig in figures.items():
         again = io.save_figure(fig, tmp_path / "again.png")
@@ -190,6 +209,49 @@ def test_key_numbers_are_finite_and_probabilities_lie_in_their_intervals(tiny_ru
     assert levels["0.3"]["peak_torque_mean"] <= 0.3 + 1e-6 < levels["inf"]["peak_torque_mean"]
     claims = parts["paper"]["claims"]
     assert claims["all_constraints_held"] and min(claims["min_margin"].values()) > 0
+
+
+@pytest.mark.slow
+def test_the_laws_part_compares_every_law_on_the_same_samples_and_tunes_each_the_same_way(tiny_run):
+    """The laws part: every variant at every factor on the same fresh test samples, the BLF law with
+    the paper's gains violating on exactly the samples the fast path (`tuning.mc`) says it does; each
+    law tuned on the same budget, keeping its start where the tuned gains validate worse; the falsifier's worst
+    scenario inside the searched box."""
+    from tuning import mc as _mc
+    from tuning.tune.objective import TEST_OFFSET
+
+    _, out = tiny_run
+    r = io.read_json(out / "laws" / "result.json")
+    tiny = study.from_dict(_tiny(), 0.5)
+    n = r["n_per_point"]
+    assert n == 8 and r["test_index_range"] == [TEST_OFFSET, TEST_OFFSET + n]
+    scales = list(tiny.settings.disturbance_scale)
+    assert [(x["variant"], x["disturbance_scale"]) for x in r["rows"]] == [
+        (v, f) for f in scales for v in laws.VARIANTS
+    ]
+    for f in scales:
+        mc = _mc.from_dict(tiny.law_tables("blf", f))
+        fast = _mc.Evaluator(mc).summaries_for(_mc.stack_controllers([mc.cfg.controller]), TEST_OFFSET, n)
+        blf = next(x for x in r["rows"] if x["variant"] == "blf_paper" and x["disturbance_scale"] == f)
+        want = [TEST_OFFSET + int(i) for i in np.flatnonzero(np.asarray(fast["violated"])[0])]
+        assert [v["index"] for v in blf["violating_samples"]] == want[:10], f
+        assert blf["satisfaction"]["successes"] == n - len(want)
+    t = r["tuning"]
+    assert t["n_train"] == 4 and t["evaluations_allowed"] == max(2, int(200 // (5.0 * 4)))
+    for law, rec in t["laws"].items():
+        assert rec["evaluations"] <= t["evaluations_allowed"] + 1, law  # L-BFGS-B stops within one line search
+        better = rec["validation_cost_after"] <= rec["validation_cost_before"]
+        better &= rec["validation_violations_after"] <= rec["validation_violations_before"]
+        assert rec["kept"] == ("tuned" if better else "start"), law  # never worse than the start on validation
+        assert set(rec["tuned"]) == set(rec["start"])
+    assert set(r["falsify"]) == {"blf", "pid", "smc"}
+    support = {s.name: s.support() for s in _mc.from_dict(tiny.law_tables("blf", 1.0)).space.sampled}
+    for law, f in r["falsify"].items():  # the worst scenario lies in the searched box
+        assert f["worst"].keys() == support.keys(), law
+        assert all(support[k][0] - 1e-6 <= v <= support[k][1] + 1e-6 for k, v in f["worst"].items()), law
+    for grid in sensing.GRIDS:
+        g = r["sensing"][grid]
+        assert list(g["rows"]) == ["blf", "pid", "smc"] and all(len(v) == len(g["levels"]) for v in g["rows"].values())
 
 
 def _level_rows(result: dict, variant: str) -> dict:

@@ -48,6 +48,7 @@ __all__ = [
     "draw",
     "falsify",
     "monte_carlo",
+    "summaries",
     "tune",
     "verdicts",
 ]
@@ -62,6 +63,11 @@ def draw(sample, n: int, seed: int = 0, start: int = 0):
 
 def _first(tree):
     return jax.tree_util.tree_map(lambda a: a[0], tree)
+
+
+def _constant(sample, key):
+    """sample(key) of a given sample: the check's one sample where the batches are given."""
+    return sample
 
 
 def _sampler(system: System, sample):
@@ -113,7 +119,7 @@ def _last_feasible(system: System, start: np.ndarray, end: np.ndarray, unravel, 
     return end if s == 1.0 else start + s * (end - start)
 
 
-def _summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:
+def summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:
     """The batch's summaries, the batch sharded over every device of every process (padded to a
     multiple of their number by repeating its last sample, the padding dropped; every process
     passes the same batch and gets the whole result, `tuning.cluster`)."""
@@ -123,9 +129,10 @@ def _summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:
     x0, p = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]), (x0, p))
     mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
     x0, p = cluster.put((x0, p), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch")))
-    theta = cluster.put(theta, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    theta = cluster.put(cast(theta, jnp.dtype(settings.dtype)), replicated)
     s = cluster.fetch(_batched(system, settings, delta)(theta, x0, p))
-    return jax.tree_util.tree_map(lambda a: a[:n], s)
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
 
 
 @functools.lru_cache(maxsize=32)
@@ -170,7 +177,7 @@ def chunk(system: System, theta, sample, start: int, n: int, seed: int, settings
     """The summaries (NumPy) of samples start .. start + n - 1 of `sample` under a checked theta
     (`checked`): one compiled batch per (system, settings, n), sharded over every device."""
     x0, p = cast(draw(sample, n, seed, start), jnp.dtype(settings.dtype))
-    return _summaries(system, theta, x0, p, settings)
+    return summaries(system, theta, x0, p, settings)
 
 
 def verdicts(s: SystemSummary, confidence: float = 0.95) -> MonteCarloResult:
@@ -215,15 +222,18 @@ def _bounds(system: System, theta0) -> list:
 
 def tune(system: System, sample=None, settings: SimSettings = SimSettings(), theta0=None, n_train: int = 64,
          n_val: int = 256, seed: int = 0, barrier: float = 0.01, barrier_delta: float = 0.05,
-         max_iter: int = 100, evaluate=None) -> TuneResult:  # fmt: skip
+         max_iter: int = 100, evaluate=None, batches=None,
+         max_evaluations: int | None = None) -> TuneResult:  # fmt: skip
     """Minimise mean(cost + barrier x barrier term) over n_train samples (seed's first), by L-BFGS-B
     with exact reverse-mode gradients, inside the params' bounds and `System.feasible`'s set (its
     margins' relaxed log-barrier joins the barrier term; where L-BFGS-B still ends outside, the
     result is the last feasible point on the way from theta0 to it); judge theta0 and the result on
     n_val fresh samples (the ones after them). sample: default `System.sample`. evaluate(fun, x)
     -> (value, gradient), where given, stands between L-BFGS-B and the objective fun (a log that a
-    resumed run replays: `tuning.system_commands`)."""
-    sample = _sampler(system, sample)
+    resumed run replays: `tuning.system_commands`). batches: (train, val), each a batched (x0, p),
+    instead of drawing them (sample unused; another tool's samples). max_evaluations: L-BFGS-B's
+    limit on objective evaluations (a budget), besides max_iter."""
+    sample = _sampler(system, sample if batches is None else functools.partial(_constant, _first(batches[0])))
     for name, v in (("n_train", n_train), ("n_val", n_val), ("max_iter", max_iter)):
         if not (isinstance(v, int) and v >= 1):
             raise ConfigError(f"{name} = {v!r} must be an integer >= 1")
@@ -231,8 +241,10 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
         raise ConfigError(f"barrier = {barrier!r} must be a finite number >= 0")
     theta0 = checked(system, theta0, sample, settings, seed)
     dtype = jnp.dtype(settings.dtype)
-    train = cast(draw(sample, n_train, seed), dtype)
-    val = cast(draw(sample, n_val, seed, n_train), dtype)
+    if batches is None:
+        train, val = cast(draw(sample, n_train, seed), dtype), cast(draw(sample, n_val, seed, n_train), dtype)
+    else:
+        train, val = (cast(b, dtype) for b in batches)
     flat0, unravel = ravel_pytree(theta0)
 
     def per_sample(flat, x0, p):
@@ -249,7 +261,7 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
         return jnp.sum(jnp.where(ok, v, 0.0)) / count, jnp.sum(jnp.where(ok[:, None], g, 0.0), axis=0) / count
 
     def judge(flat):
-        s = _summaries(system, unravel(jnp.asarray(flat, dtype)), val[0], val[1], settings, barrier_delta)
+        s = summaries(system, unravel(jnp.asarray(flat, dtype)), val[0], val[1], settings, barrier_delta)
         return float(np.mean(s.cost + barrier * s.barrier)), int(np.sum(s.violated))
 
     def fun(x):
@@ -258,8 +270,9 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
 
     before = judge(flat0)
     objective = fun if evaluate is None else (lambda x: evaluate(fun, x))
+    options = {"maxiter": max_iter, **({} if max_evaluations is None else {"maxfun": max_evaluations})}
     res = optimize.minimize(objective, np.asarray(flat0, np.float64), jac=True, method="L-BFGS-B",
-                            bounds=_bounds(system, theta0), options={"maxiter": max_iter})  # fmt: skip
+                            bounds=_bounds(system, theta0), options=options)  # fmt: skip
     end = _last_feasible(system, np.asarray(flat0, np.float64), res.x, unravel)
     after = judge(end)
     theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(end, dtype)).items()}

@@ -3,7 +3,9 @@
 Modules:
 
   config    the built-in study (`DEFAULT`), `[study]`, the configs of its parts
-  parts     the seven parts: paper, mc, tune, sweeps, baselines, saturation, sensing
+  parts     the eight parts: paper, mc, tune, sweeps, baselines, saturation, sensing, laws
+  laws      the laws part: the BLF law against a tuned PID and sliding-mode law
+  laws_report     the laws part's section of the report
   sensing         the sensing part: noise, delay, encoders
   sensing_report  the sensing part's section of the report
   batches   the sweep every grid uses: G points on the same samples in equal blocks

@@ -37,7 +37,7 @@ __all__ = [
     "part_configs",
 ]
 
-PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation", "sensing")
+PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation", "sensing", "laws")
 LAW_LABELS = {
     "blf": "BLF backstepping (paper, eqs. 10, 12)",
     "quadratic": "quadratic-Lyapunov backstepping (no barrier terms)",
@@ -104,6 +104,11 @@ DEFAULT = {
         "pose_noise_std": [0.0, 0.01, 0.02, 0.05, 0.1, 0.2],
         "delay_periods": [0, 1, 2, 3, 4, 6, 8],
         "encoder_counts": [math.inf, 1024, 256, 64, 32, 16],
+        "n_laws": 500,
+        "n_laws_train": 32,
+        "n_laws_sensing": 100,
+        "laws_falsify_starts": 4,
+        "laws_falsify_steps": 10,
     },
 }
 SENSING_LAWS = ("blf", "quadratic")  # the sensing part's laws: the paper's and the quadratic baseline
@@ -126,7 +131,10 @@ class StudySettings:
     (1: the distribution itself); n_sensing: samples per point of the sensing part's grids, each of
     which varies one sensor with the others exact: pose_noise_std [m, m, rad] (one std for x, y
     and theta), delay_periods [control periods] (the largest sizes the torque queue) and
-    encoder_counts [counts per wheel revolution] (inf: no quantisation)."""
+    encoder_counts [counts per wheel revolution] (inf: no quantisation); n_laws: test samples per
+    variant and scenario set of the laws part, n_laws_train its training samples (not scaled: the
+    tune part's first), n_laws_sensing per point of its sensing grids, laws_falsify_starts and
+    laws_falsify_steps the falsifier's budget per tuned law (0 starts: no falsification)."""
 
     n_mc: int = field(10000, schema.Integer(lo=1))
     n_test: int = field(4000, schema.Integer(lo=1))
@@ -146,6 +154,11 @@ class StudySettings:
     encoder_counts: tuple = field(
         (math.inf, 1024, 256, 64, 32, 16), schema.ListOf(schema.OrInfinity(schema.Integer(lo=1)))
     )
+    n_laws: int = field(500, schema.Integer(lo=1))
+    n_laws_train: int = field(32, schema.Integer(lo=1))
+    n_laws_sensing: int = field(100, schema.Integer(lo=1))
+    laws_falsify_starts: int = field(4, schema.Integer(lo=0))
+    laws_falsify_steps: int = field(10, schema.Integer(lo=1))
 
     def scaled(self, name: str, scale: float) -> int:
         return max(1, round(getattr(self, name) * scale))

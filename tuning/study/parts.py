@@ -1,4 +1,4 @@
-"""The seven parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
+"""The eight parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
 
 paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
 mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
@@ -10,6 +10,8 @@ saturation   P(satisfy) and tracking against the per-wheel torque limit
 sensing      pose-measurement noise, input delay and encoder quantisation, each a grid, for the BLF
              law with the paper's and the tuned gains and the quadratic baseline
              (`tuning.study.sensing`)
+laws         the BLF law against a PID and a sliding-mode law, each tuned the same way, through the
+             system contract (`tuning.study.laws`)
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from tuning import io
 from tuning import mc as _mc
 from tuning.study.batches import sweep as _sweep
 from tuning.study.config import LAW_LABELS, Study
+from tuning.study.laws import part_laws
 from tuning.study.sensing import part_sensing
 from tuning.tune.tuner import Tuner
 
@@ -214,4 +217,5 @@ PART_FUNCTIONS = {
     "baselines": part_baselines,
     "saturation": part_saturation,
     "sensing": part_sensing,
+    "laws": part_laws,
 }

@@ -166,3 +166,76 @@ def sensing(grid: str, result: dict) -> Figure:
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Sensing: {_SENSING_X[grid]}, {result['n_per_point']} scenarios per point, the same at every point")
     return fig
+
+
+def laws_hold(rows: list, variants: dict) -> Figure:
+    """The laws part: P(all constraints hold) with Clopper-Pearson bars and mean RMS position error
+    against the factor on the disturbance ranges, one line per variant, on the same test samples."""
+    fig = Figure(figsize=(11, 4.2), layout="tight")
+    axes = fig.subplots(1, 2)
+    for k, (v, label) in enumerate(variants.items()):
+        mine = [r for r in rows if r["variant"] == v]
+        x = np.array([r["disturbance_scale"] for r in mine]) * (1 + 0.015 * (k - 3))  # side by side
+        p, bars = _p_and_errorbars(mine)
+        style = "-" if v.endswith("tuned") else "--"
+        axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3, linestyle=style, label=label)
+        axes[1].plot(x, [r["rms_position_error_mean"] for r in mine], marker="o", linestyle=style, label=label)
+    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
+    axes[1].set_ylabel("mean RMS position error [m]")
+    axes[1].set_yscale("log")
+    for ax in axes:
+        ax.set_xlabel("disturbance bias and amplitude ranges x factor")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Is the barrier worth it? Each law on the same fresh test samples")
+    return fig
+
+
+def laws_front(rows: list, variants: dict) -> Figure:
+    """The laws part: tracking against effort (mean RMS position error against mean RMS torque), one
+    point per variant and disturbance factor, the factors of one variant joined."""
+    fig = Figure(figsize=(7, 4.5), layout="tight")
+    ax = fig.subplots()
+    for v, label in variants.items():
+        mine = sorted((r for r in rows if r["variant"] == v), key=lambda r: r["disturbance_scale"])
+        x = [r["rms_torque_mean"] for r in mine]
+        y = [r["rms_position_error_mean"] for r in mine]
+        ax.plot(x, y, marker="o", linestyle="-" if v.endswith("tuned") else "--", label=label)
+        ax.annotate(f"x{mine[-1]['disturbance_scale']:g}", (x[-1], y[-1]), fontsize=7)
+    ax.set_xlabel("mean RMS torque per wheel [N m]")
+    ax.set_ylabel("mean RMS position error [m]")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("Tracking against effort (points: disturbance factors, joined per law)", fontsize=10)
+    return fig
+
+
+def laws_sensing(grid: str, table: dict, labels: dict) -> Figure:
+    """The laws part's sensing grids for the tuned laws: P(all constraints hold), mean RMS position
+    error and the mean RMS torque of each law's own term (the BLF law's barrier term, the PID's
+    integral, the sliding-mode law's switching term: its chattering under noise)."""
+    x, ticks, scale = _sensing_x(grid, table["levels"])
+    fig = Figure(figsize=(14, 4.2), layout="tight")
+    axes = fig.subplots(1, 3)
+    for k, (law, rows) in enumerate(table["rows"].items()):
+        xs = x * (1 + 0.03 * (k - 1)) if scale == "log" else x + 0.06 * (k - 1)
+        p, bars = _p_and_errorbars(rows)
+        axes[0].errorbar(xs, p, yerr=bars, marker="o", capsize=3, label=f"{labels[law]}, tuned")
+        axes[1].plot(xs, [r["rms_position_error_mean"] for r in rows], marker="o", label=labels[law])
+        axes[2].plot(xs, [r["rms_term_torque_mean"] for r in rows], marker="o", label=labels[law])
+    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
+    axes[1].set_ylabel("mean RMS position error [m]")
+    axes[2].set_ylabel("mean RMS torque of the law's own term [N m]")
+    axes[2].set_yscale("log")
+    for ax in axes:
+        ax.set_xscale(scale)
+        ax.set_xticks(x, ticks)
+        ax.minorticks_off()
+        ax.set_xlabel(_SENSING_X[grid])
+        ax.grid(alpha=0.3)
+        if grid == "encoder_counts":
+            ax.invert_xaxis()
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"The tuned laws under sensing: {_SENSING_X[grid]}, the same samples at every point")
+    return fig

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from tuning.mc import fmt
-from tuning.study import sensing_report
+from tuning.study import laws_report, sensing_report
 from tuning.study.config import LAW_LABELS
 from tuning.tune import methods as _methods
 from tuning.tune.report import comparison_table
@@ -68,6 +68,17 @@ def _headline_rows(results: dict) -> list:
                     "the distribution" if r["disturbance_scale"] == 1 else f"disturbances x {r['disturbance_scale']:g}"
                 )
                 rows.append((_baseline_label(r["law"]), where, r))
+    if "laws" in results:
+        laws = results["laws"]
+        scales = sorted({r["disturbance_scale"] for r in laws["rows"]})
+        for r in laws["rows"]:
+            if r["variant"].endswith("tuned") and r["disturbance_scale"] in (scales[0], scales[-1]):
+                f = r["disturbance_scale"]
+                where = "fresh test samples" if f == 1 else f"fresh test samples, disturbances x {f:g}"
+                law = r["variant"].split("_")[0]
+                kept = laws["tuning"]["laws"][law]["kept"] == "start"
+                label = laws["variants"][r["variant"]] + (": its start kept" if kept else "")
+                rows.append((f"{label} (part 8, through the contract)", where, r))
     return rows
 
 
@@ -321,6 +332,7 @@ _SECTIONS = {
     "baselines": _baselines,
     "saturation": _saturation,
     "sensing": sensing_report.section,
+    "laws": laws_report.section,
 }
 
 
