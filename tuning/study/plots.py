@@ -62,25 +62,37 @@ def heatmaps(table: dict) -> Figure:
     return fig
 
 
-def baselines(rows: list, labels: dict) -> Figure:
-    """P(all constraints hold) with Clopper-Pearson bars and RMS tracking error, per control law,
-    against the factor on the disturbance ranges."""
+def _against_disturbance(lines, title: str, legend: int = 8, log_error: bool = False) -> Figure:
+    """P(all constraints hold) with Clopper-Pearson bars and mean RMS position error against the
+    factor on the disturbance ranges; lines: (label, rows, spread, line style keywords), each drawn
+    at its factors times (1 + spread), side by side."""
     fig = Figure(figsize=(11, 4.2), layout="tight")
     axes = fig.subplots(1, 2)
-    for k, (law, label) in enumerate(labels.items()):
-        mine = [r for r in rows if r["law"] == law]
-        x = np.array([r["disturbance_scale"] for r in mine]) * (1 + 0.02 * (k - 1))  # side by side
+    for label, mine, spread, style in lines:
+        x = np.array([r["disturbance_scale"] for r in mine]) * (1 + spread)  # side by side
         p, bars = _p_and_errorbars(mine)
-        axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3, label=label)
-        axes[1].plot(x, [r["rms_position_error_mean"] for r in mine], marker="o", label=label)
+        axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3, label=label, **style)
+        axes[1].plot(x, [r["rms_position_error_mean"] for r in mine], marker="o", label=label, **style)
     axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
     axes[1].set_ylabel("mean RMS position error [m]")
+    if log_error:
+        axes[1].set_yscale("log")
     for ax in axes:
         ax.set_xlabel("disturbance bias and amplitude ranges x factor")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Baselines on the same scenarios")
+    axes[0].legend(fontsize=legend)
+    fig.suptitle(title)
     return fig
+
+
+def baselines(rows: list, labels: dict) -> Figure:
+    """P(all constraints hold) with Clopper-Pearson bars and RMS tracking error, per control law,
+    against the factor on the disturbance ranges."""
+    lines: list[tuple[str, list, float, dict]] = [
+        (label, [r for r in rows if r["law"] == law], 0.02 * (k - 1), {})
+        for k, (law, label) in enumerate(labels.items())
+    ]
+    return _against_disturbance(lines, "Baselines on the same scenarios")
 
 
 def saturation(rows: list) -> Figure:
@@ -137,58 +149,57 @@ def _sensing_x(grid: str, levels) -> tuple[np.ndarray, list[str], str]:
     )
 
 
-def sensing(grid: str, result: dict) -> Figure:
-    """P(all constraints hold) with Clopper-Pearson bars, mean RMS position error and mean peak torque
-    of the barrier term against one sensor grid, one line per variant (encoder counts fall to the right)."""
-    table = result["grids"][grid]
-    x, labels, scale = _sensing_x(grid, table["levels"])
+def _sensing_panels(grid: str, levels, lines, third_label: str, title: str) -> Figure:
+    """The three panels of a sensing grid: P(all constraints hold) with Clopper-Pearson bars, mean
+    RMS position error and a torque (log scale), one line per (label, rows, key of the torque)."""
+    x, ticks, scale = _sensing_x(grid, levels)
     fig = Figure(figsize=(14, 4.2), layout="tight")
     axes = fig.subplots(1, 3)
-    for k, (variant, label) in enumerate(result["variants"].items()):
-        rows = table["rows"][variant]
+    for k, (label, rows, key) in enumerate(lines):
         xs = x * (1 + 0.03 * (k - 1)) if scale == "log" else x + 0.06 * (k - 1)  # side by side
         p, bars = _p_and_errorbars(rows)
         axes[0].errorbar(xs, p, yerr=bars, marker="o", capsize=3, label=label)
         axes[1].plot(xs, [r["rms_position_error_mean"] for r in rows], marker="o", label=label)
-        axes[2].plot(xs, [r["peak_barrier_torque_mean"] for r in rows], marker="o", label=label)
+        axes[2].plot(xs, [r[key] for r in rows], marker="o", label=label)
     axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
     axes[1].set_ylabel("mean RMS position error [m]")
-    axes[2].set_ylabel("mean peak |barrier-term torque| [N m]")
+    axes[2].set_ylabel(third_label)
     axes[2].set_yscale("log")
     for ax in axes:
         ax.set_xscale(scale)
-        ax.set_xticks(x, labels)
+        ax.set_xticks(x, ticks)
         ax.minorticks_off()
         ax.set_xlabel(_SENSING_X[grid])
         ax.grid(alpha=0.3)
         if grid == "encoder_counts":
             ax.invert_xaxis()
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Sensing: {_SENSING_X[grid]}, {result['n_per_point']} scenarios per point, the same at every point")
+    fig.suptitle(title)
     return fig
+
+
+def sensing(grid: str, result: dict) -> Figure:
+    """P(all constraints hold) with Clopper-Pearson bars, mean RMS position error and mean peak torque
+    of the barrier term against one sensor grid, one line per variant (encoder counts fall to the right)."""
+    table = result["grids"][grid]
+    lines = [(label, table["rows"][v], "peak_barrier_torque_mean") for v, label in result["variants"].items()]
+    title = f"Sensing: {_SENSING_X[grid]}, {result['n_per_point']} scenarios per point, the same at every point"
+    return _sensing_panels(grid, table["levels"], lines, "mean peak |barrier-term torque| [N m]", title)
 
 
 def laws_hold(rows: list, variants: dict) -> Figure:
     """The laws part: P(all constraints hold) with Clopper-Pearson bars and mean RMS position error
     against the factor on the disturbance ranges, one line per variant, on the same test samples."""
-    fig = Figure(figsize=(11, 4.2), layout="tight")
-    axes = fig.subplots(1, 2)
-    for k, (v, label) in enumerate(variants.items()):
-        mine = [r for r in rows if r["variant"] == v]
-        x = np.array([r["disturbance_scale"] for r in mine]) * (1 + 0.015 * (k - 3))  # side by side
-        p, bars = _p_and_errorbars(mine)
-        style = "-" if v.endswith("tuned") else "--"
-        axes[0].errorbar(x, p, yerr=bars, marker="o", capsize=3, linestyle=style, label=label)
-        axes[1].plot(x, [r["rms_position_error_mean"] for r in mine], marker="o", linestyle=style, label=label)
-    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
-    axes[1].set_ylabel("mean RMS position error [m]")
-    axes[1].set_yscale("log")
-    for ax in axes:
-        ax.set_xlabel("disturbance bias and amplitude ranges x factor")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle("Is the barrier worth it? Each law on the same fresh test samples")
-    return fig
+    lines = [
+        (
+            label,
+            [r for r in rows if r["variant"] == v],
+            0.015 * (k - 3),
+            {"linestyle": "-" if v.endswith("tuned") else "--"},
+        )
+        for k, (v, label) in enumerate(variants.items())
+    ]
+    return _against_disturbance(lines, "Is the barrier worth it? Each law on the same fresh test samples", 7, True)
 
 
 def laws_front(rows: list, variants: dict) -> Figure:
@@ -215,27 +226,6 @@ def laws_sensing(grid: str, table: dict, labels: dict) -> Figure:
     """The laws part's sensing grids for the tuned laws: P(all constraints hold), mean RMS position
     error and the mean RMS torque of each law's own term (the BLF law's barrier term, the PID's
     integral, the sliding-mode law's switching term: its chattering under noise)."""
-    x, ticks, scale = _sensing_x(grid, table["levels"])
-    fig = Figure(figsize=(14, 4.2), layout="tight")
-    axes = fig.subplots(1, 3)
-    for k, (law, rows) in enumerate(table["rows"].items()):
-        xs = x * (1 + 0.03 * (k - 1)) if scale == "log" else x + 0.06 * (k - 1)
-        p, bars = _p_and_errorbars(rows)
-        axes[0].errorbar(xs, p, yerr=bars, marker="o", capsize=3, label=f"{labels[law]}, tuned")
-        axes[1].plot(xs, [r["rms_position_error_mean"] for r in rows], marker="o", label=labels[law])
-        axes[2].plot(xs, [r["rms_term_torque_mean"] for r in rows], marker="o", label=labels[law])
-    axes[0].set_ylabel("P(all constraints hold), 95 % Clopper-Pearson")
-    axes[1].set_ylabel("mean RMS position error [m]")
-    axes[2].set_ylabel("mean RMS torque of the law's own term [N m]")
-    axes[2].set_yscale("log")
-    for ax in axes:
-        ax.set_xscale(scale)
-        ax.set_xticks(x, ticks)
-        ax.minorticks_off()
-        ax.set_xlabel(_SENSING_X[grid])
-        ax.grid(alpha=0.3)
-        if grid == "encoder_counts":
-            ax.invert_xaxis()
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"The tuned laws under sensing: {_SENSING_X[grid]}, the same samples at every point")
-    return fig
+    lines = [(f"{labels[law]}, tuned", rows, "rms_term_torque_mean") for law, rows in table["rows"].items()]
+    title = f"The tuned laws under sensing: {_SENSING_X[grid]}, the same samples at every point"
+    return _sensing_panels(grid, table["levels"], lines, "mean RMS torque of the law's own term [N m]", title)
