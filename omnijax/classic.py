@@ -58,7 +58,7 @@ import numpy as np
 from omnijax import reference as _reference
 from omnijax import robot, vec3
 from omnijax.constraints import StateBounds
-from omnijax.controller import Controller
+from omnijax.controller import Controller, saturate
 from omnijax.robot_system import law_outputs, robot_system, state_constraints
 from omnijax.rollout import as_arrays
 from omnijax.system import Param, System
@@ -96,10 +96,6 @@ def _nominal(controller: Controller, input_matrix: str, dtype):
     c = as_arrays(controller, dtype)
     coef = robot.as_components(robot.coefficients(c.model, input_matrix))
     return coef, jnp.broadcast_to(jnp.asarray(c.torque_max), (3,))
-
-
-def _saturate(tau, torque_max):
-    return vec3.map(lambda t, m: jnp.clip(t, -m, m), tau, torque_max)
 
 
 def _base(controller, reference, bounds, input_matrix, sample, control_period, cost, name, control, params, init,
@@ -156,7 +152,7 @@ def pid_system(
         kp, ki, kd = (vec3.of(theta[k]) for k in ("kp", "ki", "kd"))
         a = vec3.of(r.acc) - kp * e - kd * e_dot - q
         tau = computed_torque(coef, a, twist, jdot_x2, c, s)
-        tau_sat = _saturate(tau, torque_max)
+        tau_sat = saturate(tau, torque_max)
         q_dot = ki * e
         if tracking_time is not None:
             lost = robot.body_to_world(vec3.matvec(coef.B, tau_sat - tau), c, s)
@@ -204,7 +200,7 @@ def smc_system(
         c, s, e, e_dot, jdot_x2 = _rates(pose, twist, r)
         surface, switch = switching(c, s, e, e_dot, theta, t.dtype)
         a = vec3.of(r.acc) - vec3.of(theta["lam"]) * e_dot - vec3.of(theta["k"]) * surface - switch
-        return _saturate(computed_torque(coef, a, twist, jdot_x2, c, s), torque_max).array(), ()
+        return saturate(computed_torque(coef, a, twist, jdot_x2, c, s), torque_max).array(), ()
 
     def switching_torque(t, x, z, theta, r):
         coef, _ = _nominal(controller, input_matrix, t.dtype)

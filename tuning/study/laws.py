@@ -50,6 +50,7 @@ from tuning.mc.outcomes import MAX_LISTED
 from tuning.mc.scenarios import scenario_of, with_seed
 from tuning.study.config import Study
 from tuning.study.sensing import GRIDS, points
+from tuning.tune.cost import CostWeights
 from tuning.tune.objective import TEST_OFFSET
 from tuning.tune.tuner import Tuner
 
@@ -145,7 +146,14 @@ def _row(s, confidence: float, first_index: int) -> dict:
 
 
 def _cost_table(study: Study) -> dict:
-    return {**{"tracking": 1.0, "effort": 1e-3, "barrier": 0.01, "delta": 0.05}, **study.raw.get("cost", {})}
+    """The study's [cost] weights of tracking, effort and the barrier, and its delta (the `[cost]`
+    table's defaults where it leaves one out)."""
+    defaults = CostWeights()
+    keys = ("tracking", "effort", "barrier", "delta")
+    return {
+        **{k: getattr(defaults, k) for k in keys},
+        **{k: v for k, v in study.raw.get("cost", {}).items() if k in keys},
+    }
 
 
 def _tune_all(study: Study, tuner: Tuner, laws: dict, settings: SimSettings) -> tuple[dict, dict]:
