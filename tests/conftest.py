@@ -20,7 +20,13 @@ import tempfile
 
 import pytest
 
-SESSION_CACHE = tempfile.mkdtemp(prefix="omnijax-test-compile-cache-")
+# The pytest process that starts the session makes the folder; its pytest-xdist workers inherit it
+# through the environment, so that a program one worker compiled the other reads back, and only
+# the process that made it removes it.
+_OWNER = "OMNIJAX_TEST_SESSION_CACHE" not in os.environ
+if _OWNER:
+    os.environ["OMNIJAX_TEST_SESSION_CACHE"] = tempfile.mkdtemp(prefix="omnijax-test-compile-cache-")
+SESSION_CACHE = os.environ["OMNIJAX_TEST_SESSION_CACHE"]
 os.environ["OMNIJAX_COMPILE_CACHE"] = SESSION_CACHE
 
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
@@ -42,7 +48,8 @@ compile_cache.configure(SESSION_CACHE)  # every program, however fast it compile
 
 
 def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(SESSION_CACHE, ignore_errors=True)
+    if _OWNER:
+        shutil.rmtree(SESSION_CACHE, ignore_errors=True)
 
 
 MAPPINGS_BEFORE_CLEARING = 30_000  # of the kernel's 65,530 per process (vm.max_map_count)
