@@ -66,6 +66,40 @@ CASES = {
     "--tune-rounds -1": (MC, ["falsify", "--tune-rounds", "-1"], "--tune-rounds = -1 must be >= 1"),
     "--cpu-devices -1": (SIM, ["simulate", "--cpu-devices", "-1"], "argument --cpu-devices: -1 must be >= 1"),
     "--cpu-devices 0": (SIM, ["simulate", "--cpu-devices", "0"], "argument --cpu-devices: 0 must be >= 1"),
+    # The chance constraint (tuning.tune.chance) and the sensing distributions it tunes over.
+    "tune.max_violation = 0": (TUNE + "max_violation = 0\n", ["tune"], "tune.max_violation = 0.0 must lie in (0, 1)"),
+    "tune.max_violation = 1": (TUNE + "max_violation = 1\n", ["tune"], "tune.max_violation = 1.0 must lie in (0, 1)"),
+    "tune.confidence = 1": (
+        TUNE + "max_violation = 0.01\nconfidence = 1.0\n",
+        ["tune"],
+        "tune.confidence = 1.0 must lie in (0, 1)",
+    ),
+    "tune.confidence = 0": (TUNE + "max_violation = 0.01\nconfidence = 0\n", ["tune"], "tune.confidence = 0.0 must"),
+    "a chance constraint with risk = cvar_cost": (
+        TUNE + 'max_violation = 0.01\nrisk = "cvar_cost"\n',
+        ["tune"],
+        "tune.risk = 'cvar_cost' with tune.max_violation = 0.01",
+    ),
+    "a sensing distribution in continuous mode": (
+        TUNE + "[sensing]\npose_noise_std = [{uniform = [0.0, 0.05]}, 0.0, 0.0]\n",
+        ["tune"],
+        "[sensing] needs sim.mode = 'sampled', not 'continuous'",
+    ),
+    "a sampled delay in continuous mode": (
+        TUNE + "[sensing]\ndelay_periods = {integers = [0, 6]}\n",
+        ["tune"],
+        "[sensing] needs sim.mode = 'sampled', not 'continuous'",
+    ),
+    "a uniform delay": (
+        MC.replace("[sim]\n", '[sim]\nmode = "sampled"\n') + "[sensing]\ndelay_periods = {uniform = [0, 6]}\n",
+        ["mc"],
+        "sensing.delay_periods = {uniform = ...}: an integer field; its distribution is {integers = [lo, hi]}",
+    ),
+    "a delay of fractional periods": (
+        MC.replace("[sim]\n", '[sim]\nmode = "sampled"\n') + "[sensing]\ndelay_periods = {integers = [0, 2.5]}\n",
+        ["mc"],
+        "sensing.delay_periods.integers = [0.0, 2.5]: needs integers 0 <= lo <= hi",
+    ),
     "a 10^6-entry list": ("[gains]\nka = [" + ", ".join(["1.0"] * 10**6) + "]\n", ["simulate"], "gains.ka = [1.0, "),
 }
 

@@ -222,7 +222,10 @@ def test_validate_refuses_a_non_finite_delay_naming_the_field(d):
     "sensing, text",
     [
         ({"encoder_counts": {"uniform": [100, 200]}}, "sensing.encoder_counts cannot be a distribution"),
-        ({"delay_periods": {"uniform": [0, 2]}}, "sensing.delay_periods cannot be a distribution"),
+        (
+            {"delay_periods": {"uniform": [0, 2]}},
+            "sensing.delay_periods = {uniform = ...}: an integer field; its distribution is {integers = [lo, hi]}",
+        ),
         ({"seed": {"uniform": [0, 9]}}, "sensing.seed cannot be a distribution"),
         (
             {"pose_noise_std": [{"normal": [0.01, 0.005]}, 0.0, 0.0]},

@@ -100,3 +100,45 @@ def test_tuning_stays_inside_the_feasible_set_and_an_infeasible_theta_is_refused
     assert Y.feasibility(limited, r.theta) >= 0
     with pytest.raises(ConfigError, match=r"theta is not feasible: feasible\(theta\)\[0\] = -0.2"):
         Y.monte_carlo(limited, {"k": jnp.asarray([1.0, 1.0])}, start, n=4, settings=settings)
+
+
+@pytest.mark.slow
+def test_a_chance_constrained_tune_holds_its_constraint_and_its_certificate_counts_the_fresh_samples():
+    """A kick v ~ U(0, 2) makes |x| peak at v peak(k), so P(violation) = 1 - C / (2 peak(k)) in closed
+    form: 0.45 at the Riccati gain the cost alone finds. Under P(violation) <= 0.1 the tuned gain
+    violates on at most 10 % of its training samples, its exact probability is within the
+    sampling error of 32 training samples of 0.1, and its certificate counts what a Monte Carlo run
+    of the same fresh samples counts."""
+    settings = oj.SimSettings(T=8.0, dt=0.02)
+    chance = Y.Chance(max_violation=0.1, confidence=0.99, outer_iterations=4)
+
+    def peak(
+        k,
+    ):  # max_t x(t) of x'' + k2 x' + k1 x = 0 from (0, 1), under- or overdamped: (e^{r1 t} - e^{r2 t}) / (r1 - r2)
+        r1, r2 = np.roots([1.0, k[1], k[0]]).astype(complex)
+        t = np.linspace(1e-6, 20.0, 200_001)
+        return float(np.max(((np.exp(r1 * t) - np.exp(r2 * t)) / (r1 - r2)).real))
+
+    def p_violation(k):
+        return max(0.0, 1.0 - C / (2 * peak(np.asarray(k, float))))
+
+    assert peak(np.asarray(THETA["k"])) == pytest.approx(_peak_per_unit_velocity(1.0, 1.5), rel=1e-8)
+
+    assert p_violation(THETA["k"]) > 0.4
+    r = Y.tune(DI, _velocity_kick, settings, theta0=THETA, n_train=32, n_val=16, barrier=0.0, chance=chance)
+    train = Y.chunk(DI, r.theta, _velocity_kick, 0, 32, 0, settings)
+    assert np.sum(train.violated) <= 0.1 * 32
+    k = np.asarray(r.theta["k"])
+    assert p_violation(k) < 0.1 + 0.1
+    cert = r.certificate
+    n = cert["rows"][0]["n"]
+    assert n == Y.stats.samples_to_certify(0.1, 0.01 / 2) and [row["label"] for row in cert["rows"]] == [
+        "tuned",
+        "initial",
+    ]
+    fresh = [Y.chunk(DI, th, _velocity_kick, 48, n, 0, settings) for th in (r.theta, THETA)]
+    assert [row["failures"] for row in cert["rows"]] == [int(np.sum(f.violated)) for f in fresh]
+    assert cert["rows"][1]["certified"] is False  # the start violates on about 45 % of them
+    assert cert["kept"] == ("tuned" if cert["rows"][0]["certified"] else None)
+    with pytest.raises(ConfigError, match=r"Chance.max_violation = 1.5 must lie in \(0, 1\)"):
+        Y.Chance(max_violation=1.5)

@@ -207,15 +207,21 @@ def test_a_killed_run_resumes_to_the_same_gains(tmp_path, method):
         )
 
 
+# The chance constraint (tuning.tune.chance) with an active constraint: its multipliers are in the log.
+CHANCE = {"max_violation": 0.25, "margin_target": 0.9, "outer_iterations": 2, "inner_iterations": 1, "budget": 160}
+
+
 @pytest.mark.slow
-def test_a_run_killed_between_any_two_writes_resumes_to_the_same_gains(tmp_path, monkeypatch):
+@pytest.mark.parametrize("chance", [{}, CHANCE], ids=["unconstrained", "chance-constrained"])
+def test_a_run_killed_between_any_two_writes_resumes_to_the_same_gains(tmp_path, monkeypatch, chance):
     """Fault injection: the checkpoint is one file, so a kill at any write leaves the state of the
     last finished iteration, and the resumed run replays its log to the uninterrupted result."""
     folders = []
 
     def run(out):
         folders.append(out)
-        return _one_gain(method="lbfgs", budget=90, validations=2).run(out, progress=False, evaluate_test=False)
+        tuner = _one_gain(**{"method": "lbfgs", "budget": 90, "validations": 2, **chance})
+        return tuner.run(out, progress=False, evaluate_test=False)
 
     def same(resumed, full):
         for key in (
@@ -238,6 +244,9 @@ def test_a_run_killed_between_any_two_writes_resumes_to_the_same_gains(tmp_path,
     names = [w.rsplit("/", 1)[-1] for w in written]
     assert names[0] == "tune_state.json" and names.count("checkpoint.npz") >= 3
     assert names[-4:] == ["log.csv", "gains.toml", "summary.json", "manifest.json"]
+    if chance:  # the constraint was active: the multiplier and the penalty grew, and the resumed run retraced them
+        rows = _log(tmp_path / "reference")
+        assert {r["outer"] for r in rows} == {"0", "1"} and float(rows[-1]["multiplier"]) > 0
 
 
 def _log(folder):

@@ -25,6 +25,7 @@ Modules:
   plots          the figures of one rollout
   optim          optax's update under strict dtype promotion
   systems        Monte Carlo, tuning and falsification of any `omnijax.system.System`, from Python
+  system_batch   the batches they run: samples drawn, the system checked once, sharded summaries
   system_file    a user's system from a file (`--system FILE.py:FUNCTION`, `[system]`) and its tables
   system_commands  simulate, mc, tune and falsify of a user's system: run folders, resume, output
 

@@ -33,13 +33,24 @@ from scipy import optimize
 from omnijax.barrier import relaxed_log_barrier
 from omnijax.schema import ConfigError
 from omnijax.settings import SimSettings
-from omnijax.system import System, check, default_theta
+from omnijax.system import System
 from omnijax.system_loop import SystemSummary, cast, simulate
-from tuning import cluster, optim
-from tuning.mc import start as _start
+from tuning import optim
 from tuning.mc import stats
+from tuning.system_batch import (
+    checked,
+    chunk,
+    constant_sample,
+    draw,
+    feasibility,
+    first_of,
+    last_feasible,
+    sampler,
+    summaries,
+)
 
 __all__ = [
+    "Chance",
     "FalsifyResult",
     "MonteCarloResult",
     "TuneResult",
@@ -47,100 +58,12 @@ __all__ = [
     "chunk",
     "draw",
     "falsify",
+    "feasibility",
     "monte_carlo",
     "summaries",
     "tune",
     "verdicts",
 ]
-
-
-def draw(sample, n: int, seed: int = 0, start: int = 0):
-    """Samples start .. start + n - 1 of sample(key) -> (x0, p), batched (a leading axis n): sample
-    i is drawn from `jax.random.fold_in(key(seed), i)`, so it does not depend on n or on chunks."""
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(start, start + n))
-    return jax.vmap(sample)(keys)
-
-
-def _first(tree):
-    return jax.tree_util.tree_map(lambda a: a[0], tree)
-
-
-def _constant(sample, key):
-    """sample(key) of a given sample: the check's one sample where the batches are given."""
-    return sample
-
-
-def _sampler(system: System, sample):
-    """The scenario distribution: the one given, else the system's own (`System.sample`)."""
-    sample = system.sample if sample is None else sample
-    if not callable(sample):
-        raise ConfigError(
-            f"system {system.name}: no scenario distribution: give sample(key) -> (x0, p), or System.sample"
-        )
-    return sample
-
-
-def checked(system: System, theta, sample, settings: SimSettings, seed: int):
-    """theta (default: the params' defaults) cast to the settings' dtype, once `system` has been
-    checked on the first sample of `sample` (`omnijax.system.check`: a ConfigError naming the
-    function)."""
-    if not isinstance(system, System):
-        raise ConfigError(f"system must be an omnijax.system.System, got {type(system).__name__}")
-    dtype = jnp.dtype(settings.dtype)
-    theta = cast(default_theta(system, dtype) if theta is None else theta, dtype)
-    x0, p = cast(draw(sample, 1, seed), dtype)
-    check(system, theta, _first(x0), _first(p), dtype)
-    m = feasibility(system, theta)
-    if m is not None and not np.all(m >= 0):
-        k = int(np.argmin(m))
-        raise ConfigError(
-            f"system {system.name}: theta is not feasible: feasible(theta)[{k}] = {m[k]:.6g} < 0 "
-            f"(theta = { {n: np.asarray(v).tolist() for n, v in theta.items()} })"
-        )
-    return theta
-
-
-def feasibility(system: System, theta) -> np.ndarray | None:
-    """`System.feasible`'s margins at theta, flattened (>= 0: admissible); None without one."""
-    if system.feasible is None:
-        return None
-    return np.atleast_1d(np.asarray(system.feasible(theta), np.float64)).ravel()
-
-
-def _last_feasible(system: System, start: np.ndarray, end: np.ndarray, unravel, iterations: int = 50) -> np.ndarray:
-    """end if feasible; else the last feasible point of the segment from the feasible start to end
-    (bisection on the fraction of the way)."""
-
-    def ok(s):
-        m = feasibility(system, unravel(jnp.asarray(start + s * (end - start))))
-        return m is None or bool(np.all(m >= 0))
-
-    s = _start.largest(ok, 0.0, 1.0, iterations)
-    return end if s == 1.0 else start + s * (end - start)
-
-
-def summaries(system, theta, x0, p, settings, delta=0.05) -> SystemSummary:
-    """The batch's summaries, the batch sharded over every device of every process (padded to a
-    multiple of their number by repeating its last sample, the padding dropped; every process
-    passes the same batch and gets the whole result, `tuning.cluster`)."""
-    n = jax.tree_util.tree_leaves(x0)[0].shape[0]
-    devices = jax.devices()
-    pad = -n % len(devices)
-    x0, p = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]), (x0, p))
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    x0, p = cluster.put((x0, p), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch")))
-    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    theta = cluster.put(cast(theta, jnp.dtype(settings.dtype)), replicated)
-    s = cluster.fetch(_batched(system, settings, delta)(theta, x0, p))
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
-
-
-@functools.lru_cache(maxsize=32)
-def _batched(system: System, settings: SimSettings, delta: float):
-    """The jitted batch of summaries, one per (system, settings, delta): chunks compile once."""
-    return jax.jit(
-        jax.vmap(lambda theta, x0, p: simulate(system, theta, x0, p, settings, False, delta)[1], (None, 0, 0))
-    )
 
 
 @dataclasses.dataclass
@@ -166,18 +89,11 @@ def monte_carlo(system: System, theta=None, sample=None, n: int = 1000, seed: in
     chunk_size."""
     if not (isinstance(n, int) and n >= 1) or not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ConfigError(f"n = {n!r} and chunk_size = {chunk_size!r} must be integers >= 1")
-    sample = _sampler(system, sample)
+    sample = sampler(system, sample)
     theta = checked(system, theta, sample, settings, seed)
     parts = [chunk(system, theta, sample, start, min(chunk_size, n - start), seed, settings)
              for start in range(0, n, chunk_size)]  # fmt: skip
     return verdicts(jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts), confidence)
-
-
-def chunk(system: System, theta, sample, start: int, n: int, seed: int, settings: SimSettings) -> SystemSummary:
-    """The summaries (NumPy) of samples start .. start + n - 1 of `sample` under a checked theta
-    (`checked`): one compiled batch per (system, settings, n), sharded over every device."""
-    x0, p = cast(draw(sample, n, seed, start), jnp.dtype(settings.dtype))
-    return summaries(system, theta, x0, p, settings)
 
 
 def verdicts(s: SystemSummary, confidence: float = 0.95) -> MonteCarloResult:
@@ -195,7 +111,10 @@ class TuneResult:
     """theta: the tuned parameters; theta0: the start; train_cost: the training objective at the
     end; validation_before / validation_after: the mean objective on fresh validation samples at
     theta0 and theta; violations_before / violations_after: their violated samples; iterations,
-    evaluations: L-BFGS-B's; message: its stopping reason."""
+    evaluations: L-BFGS-B's (summed over the outer iterations of a chance constraint); message: its
+    stopping reason; certificate: with a `Chance`, `tuning.tune.chance.certify` of theta and theta0
+    on fresh samples (theta is then the first certified of the two, or the tuned one where neither
+    is); None without."""
 
     theta: dict
     theta0: dict
@@ -207,6 +126,37 @@ class TuneResult:
     iterations: int
     evaluations: int
     message: str
+    certificate: dict | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Chance:
+    """A chance constraint for `tune`: minimise the mean cost subject to P(any constraint violated)
+    <= max_violation, by an augmented Lagrangian on the CVaR surrogate (margins of at least
+    margin_target in the tail; `penalty` is rho's start; `outer_iterations` multiplier updates),
+    then certified at `confidence` on n_certify fresh samples (0: the planner's size for zero
+    failures); see `tuning.tune.chance`."""
+
+    max_violation: float
+    confidence: float = 0.999
+    margin_target: float = 0.0
+    penalty: float = 10.0
+    outer_iterations: int = 5
+    n_certify: int = 0
+
+    def __post_init__(self):
+        for name in ("max_violation", "confidence"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 < v < 1.0):
+                raise ConfigError(f"Chance.{name} = {v!r} must lie in (0, 1)")
+        if not (math.isfinite(self.margin_target) and self.margin_target >= 0):
+            raise ConfigError(f"Chance.margin_target = {self.margin_target!r} must be a finite number >= 0")
+        if not (math.isfinite(self.penalty) and self.penalty > 0):
+            raise ConfigError(f"Chance.penalty = {self.penalty!r} must be a finite number > 0")
+        for name in ("outer_iterations", "n_certify"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= (1 if name == "outer_iterations" else 0)):
+                raise ConfigError(f"Chance.{name} = {v!r} must be an integer >= {int(name == 'outer_iterations')}")
 
 
 def _bounds(system: System, theta0) -> list:
@@ -223,7 +173,7 @@ def _bounds(system: System, theta0) -> list:
 def tune(system: System, sample=None, settings: SimSettings = SimSettings(), theta0=None, n_train: int = 64,
          n_val: int = 256, seed: int = 0, barrier: float = 0.01, barrier_delta: float = 0.05,
          max_iter: int = 100, evaluate=None, batches=None,
-         max_evaluations: int | None = None) -> TuneResult:  # fmt: skip
+         max_evaluations: int | None = None, chance: Chance | None = None) -> TuneResult:  # fmt: skip
     """Minimise mean(cost + barrier x barrier term) over n_train samples (seed's first), by L-BFGS-B
     with exact reverse-mode gradients, inside the params' bounds and `System.feasible`'s set (its
     margins' relaxed log-barrier joins the barrier term; where L-BFGS-B still ends outside, the
@@ -232,13 +182,16 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
     -> (value, gradient), where given, stands between L-BFGS-B and the objective fun (a log that a
     resumed run replays: `tuning.system_commands`). batches: (train, val), each a batched (x0, p),
     instead of drawing them (sample unused; another tool's samples). max_evaluations: L-BFGS-B's
-    limit on objective evaluations (a budget), besides max_iter."""
-    sample = _sampler(system, sample if batches is None else functools.partial(_constant, _first(batches[0])))
+    limit on objective evaluations (a budget), besides max_iter. chance: a `Chance` constraint,
+    then certified on the fresh samples after the validation ones (`TuneResult.certificate`)."""
+    sample = sampler(system, sample if batches is None else functools.partial(constant_sample, first_of(batches[0])))
     for name, v in (("n_train", n_train), ("n_val", n_val), ("max_iter", max_iter)):
         if not (isinstance(v, int) and v >= 1):
             raise ConfigError(f"{name} = {v!r} must be an integer >= 1")
     if not (math.isfinite(barrier) and barrier >= 0):
         raise ConfigError(f"barrier = {barrier!r} must be a finite number >= 0")
+    if chance is not None and not system.constraints:
+        raise ConfigError("tune(chance=...) needs a system with constraints: P(violation) of none is 0")
     theta0 = checked(system, theta0, sample, settings, seed)
     dtype = jnp.dtype(settings.dtype)
     if batches is None:
@@ -246,38 +199,126 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
     else:
         train, val = (cast(b, dtype) for b in batches)
     flat0, unravel = ravel_pytree(theta0)
-
-    def per_sample(flat, x0, p):
-        theta = unravel(flat)
-        s = simulate(system, theta, x0, p, settings, False, barrier_delta)[1]
-        steer = 0.0 if system.feasible is None else jnp.sum(relaxed_log_barrier(system.feasible(theta), barrier_delta))
-        return s.cost + barrier * (s.barrier + steer)
-
-    @jax.jit
-    def value_and_grad(flat, batch):
-        v, g = jax.vmap(jax.value_and_grad(per_sample), in_axes=(None, 0, 0))(flat, *batch)
-        ok = jnp.isfinite(v) & jnp.all(jnp.isfinite(g), axis=1)  # a failed sample is left out
-        count = jnp.maximum(jnp.sum(ok).astype(v.dtype), 1.0)
-        return jnp.sum(jnp.where(ok, v, 0.0)) / count, jnp.sum(jnp.where(ok[:, None], g, 0.0), axis=0) / count
+    per_sample = _per_sample(system, settings, unravel, barrier, barrier_delta)
 
     def judge(flat):
         s = summaries(system, unravel(jnp.asarray(flat, dtype)), val[0], val[1], settings, barrier_delta)
         return float(np.mean(s.cost + barrier * s.barrier)), int(np.sum(s.violated))
 
+    before = judge(flat0)
+    options = {"maxiter": max_iter, **({} if max_evaluations is None else {"maxfun": max_evaluations})}
+    minimise = functools.partial(_minimise, evaluate=evaluate, bounds=_bounds(system, theta0), options=options)
+    x0 = np.asarray(flat0, np.float64)
+    if chance is None:
+        res = minimise(_mean_objective(per_sample, train, dtype), x0)
+        fun, nit, nfev, message = float(res.fun), int(res.nit), int(res.nfev), str(res.message)
+    else:
+        fun, nit, nfev, message, res = _augmented_lagrangian(per_sample, train, dtype, chance, minimise, x0)
+    end = last_feasible(system, x0, res.x, unravel)
+    certificate = None
+    if chance is not None:  # the tuned point and the start on the same fresh samples; the first certified kept
+        first = n_train + n_val if batches is None else 0
+        candidates = [("tuned", end), ("initial", x0)]
+        certificate = _certify(system, sample, settings, seed, first, chance, unravel, candidates)
+        end = x0 if certificate["kept"] == "initial" else end
+    after = judge(end)
+    theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(end, dtype)).items()}
+    return TuneResult(theta, {k: np.asarray(v) for k, v in theta0.items()}, fun, before[0], after[0],
+                      before[1], after[1], nit, nfev, message, certificate)  # fmt: skip
+
+
+def _per_sample(system: System, settings: SimSettings, unravel, barrier: float, barrier_delta: float):
+    """(the tuning objective, the worst margin) of one sample (flat, x0, p)."""
+
+    def per_sample(flat, x0, p):
+        theta = unravel(flat)
+        s = simulate(system, theta, x0, p, settings, False, barrier_delta)[1]
+        steer = 0.0 if system.feasible is None else jnp.sum(relaxed_log_barrier(system.feasible(theta), barrier_delta))
+        return s.cost + barrier * (s.barrier + steer), s.worst_margin
+
+    return per_sample
+
+
+def _minimise(fun, x0, evaluate, bounds, options):
+    objective = fun if evaluate is None else (lambda x: evaluate(fun, x))
+    return optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds, options=options)
+
+
+def _mean_objective(per_sample, train, dtype):
+    """L-BFGS-B's objective: the mean over the training samples, a failed sample left out."""
+
+    @jax.jit
+    def value_and_grad(flat, batch):
+        v, g = jax.vmap(jax.value_and_grad(lambda *a: per_sample(*a)[0]), in_axes=(None, 0, 0))(flat, *batch)
+        ok = jnp.isfinite(v) & jnp.all(jnp.isfinite(g), axis=1)  # a failed sample is left out
+        count = jnp.maximum(jnp.sum(ok).astype(v.dtype), 1.0)
+        return jnp.sum(jnp.where(ok, v, 0.0)) / count, jnp.sum(jnp.where(ok[:, None], g, 0.0), axis=0) / count
+
     def fun(x):
         v, g = value_and_grad(jnp.asarray(x, dtype), train)
         return float(v), np.asarray(g, np.float64)
 
-    before = judge(flat0)
-    objective = fun if evaluate is None else (lambda x: evaluate(fun, x))
-    options = {"maxiter": max_iter, **({} if max_evaluations is None else {"maxfun": max_evaluations})}
-    res = optimize.minimize(objective, np.asarray(flat0, np.float64), jac=True, method="L-BFGS-B",
-                            bounds=_bounds(system, theta0), options=options)  # fmt: skip
-    end = _last_feasible(system, np.asarray(flat0, np.float64), res.x, unravel)
-    after = judge(end)
-    theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(end, dtype)).items()}
-    return TuneResult(theta, {k: np.asarray(v) for k, v in theta0.items()}, float(res.fun), before[0], after[0],
-                      before[1], after[1], int(res.nit), int(res.nfev), str(res.message))  # fmt: skip
+    return fun
+
+
+FAILED_MARGIN = -1.0  # the margin a failed (non-finite) sample counts with in the chance surrogate: violated
+
+
+def _augmented_lagrangian(per_sample, train, dtype, chance: Chance, minimise, x0):
+    """`tuning.tune.chance`'s augmented Lagrangian on the training samples: (the last objective,
+    iterations, evaluations, message, the last L-BFGS-B result)."""
+    from tuning.tune import chance as _chance
+
+    @jax.jit
+    def value_and_grad(flat, batch, multipliers):
+        def both(flat, x0, p):
+            out = jnp.stack(per_sample(flat, x0, p))
+            return out, out
+
+        jac, vals = jax.vmap(jax.jacrev(both, has_aux=True), in_axes=(None, 0, 0))(flat, *batch)  # (n, 2, P), (n, 2)
+        ok = jnp.all(jnp.isfinite(vals), axis=1) & jnp.all(jnp.isfinite(jac), axis=(1, 2))
+        count = jnp.maximum(jnp.sum(ok).astype(vals.dtype), 1.0)
+
+        def loss(v, m):  # a failed sample: out of the mean, a violation in the surrogate (no gradient)
+            g = _chance.surrogate(jnp.where(ok, m, FAILED_MARGIN), chance.max_violation, chance.margin_target)
+            return jnp.sum(jnp.where(ok, v, 0.0)) / count + _chance.lagrangian_term(g, multipliers), g
+
+        (value, g), (dv, dm) = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(vals[:, 0], vals[:, 1])
+        weights = jnp.where(ok[:, None], jnp.stack([dv, dm], axis=1), 0.0)  # d loss / d (objective, margin)
+        grad = jnp.einsum("ik,ikp->p", weights, jnp.where(ok[:, None, None], jac, 0.0))
+        return value, grad, g
+
+    lam, rho, g_before, nit, nfev = 0.0, chance.penalty, None, 0, 0
+    x = x0
+    for _ in range(chance.outer_iterations):
+        m = jnp.asarray([lam, rho], dtype)
+
+        def fun(x, m=m):
+            v, grad, _ = value_and_grad(jnp.asarray(x, dtype), train, m)
+            return float(v), np.asarray(grad, np.float64)
+
+        res = minimise(fun, x)
+        x, nit, nfev = res.x, nit + int(res.nit), nfev + int(res.nfev)
+        g = float(value_and_grad(jnp.asarray(x, dtype), train, m)[2])
+        lam, rho = _chance.update(lam, rho, g, g_before)
+        g_before = g
+    return float(res.fun), nit, nfev, str(res.message), res
+
+
+def _certify(system, sample, settings, seed, first: int, chance: Chance, unravel, candidates) -> dict:
+    """`tuning.tune.chance.certify` of the candidates ((label, flat theta), ...) on the same fresh
+    samples first .. first + N - 1 of `sample`."""
+    from tuning.tune import chance as _chance
+
+    n = _chance.certificate_size(chance.max_violation, chance.confidence, len(candidates), chance.n_certify)
+    dtype = jnp.dtype(settings.dtype)
+    x0, p = cast(draw(sample, n, seed, first), dtype)
+    outcomes = []
+    for label, flat in candidates:
+        s = summaries(system, unravel(jnp.asarray(flat, dtype)), x0, p, settings)
+        outcomes.append((label, np.asarray(s.violated), np.asarray(s.worst_margin)))
+    summary = f"sample(key) of the system, samples {first} .. {first + n - 1} of seed {seed}"
+    return _chance.certify(chance.max_violation, chance.confidence, outcomes, {"summary": summary})
 
 
 @dataclasses.dataclass

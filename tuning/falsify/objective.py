@@ -126,7 +126,8 @@ class SoftMin:
 @dataclasses.dataclass(frozen=True)
 class Box:
     """The search box in unit coordinates (static): the sampled components' supports lo, hi (dim,)
-    (geometric where `log`), and n_pwc waveform intervals of pwc_interval seconds (0: none)."""
+    (geometric where `log`, rounded to an integer where `integer`: a sampled delay), and n_pwc
+    waveform intervals of pwc_interval seconds (0: none)."""
 
     space: ScenarioSpace
     lo: tuple
@@ -134,6 +135,7 @@ class Box:
     log: tuple
     n_pwc: int
     pwc_interval: float
+    integer: tuple = ()
 
     @classmethod
     def of(cls, space: ScenarioSpace, n_pwc: int, pwc_interval: float) -> Box:
@@ -145,6 +147,7 @@ class Box:
             tuple(s.kind == "loguniform" for s in space.sampled),
             n_pwc,
             pwc_interval,
+            tuple(s.kind == "integers" for s in space.sampled),
         )
 
     @property
@@ -164,6 +167,8 @@ class Box:
             geometric = jnp.exp(log_lo + (log_hi - log_lo) * u)
             x = jnp.where(log, geometric, lo + (hi - lo) * u)
             x = jnp.clip(x, lo, hi)  # exp(log lo) may round just outside the box
+            if any(self.integer):
+                x = jnp.where(jnp.asarray(self.integer), jnp.round(x), x)
         else:
             x = jnp.zeros((0,), dt)
         pwc = d_max * (2.0 * s[k:] - 1.0)

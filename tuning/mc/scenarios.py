@@ -2,12 +2,17 @@
 
 In the `[initial]`, `[disturbance]`, `[plant]` and `[sensing]` tables of a config, any scalar -- and
 any component of a 3-list -- may be a distribution table instead of a number (in `[sensing]`, the
-noise standard deviations: the encoder's counts, the delay and the seed are fixed):
+noise standard deviations and the delay: the encoder's counts and the seed are fixed):
 
     {uniform = [lo, hi]}            lo <= hi
     {normal = [mean, std]}          std >= 0 (drawn within +-U_MAX std, see below)
     {loguniform = [lo, hi]}         0 < lo <= hi
     {truncnormal = [mean, std, lo, hi]}   std > 0, lo < hi
+    {integers = [lo, hi]}           every integer of [lo, hi] equally likely, integers 0 <= lo <= hi:
+                                    the only kind of `[sensing] delay_periods`, and only there
+
+A sampled delay's nominal value is its largest, hi: the torque queue's length
+(`SimSettings.max_delay_periods`) is static and sized by the nominal config.
 
 Every sample i draws a standard normal vector u_i (one entry per random component, in the canonical
 order: [initial], [disturbance], [plant], keys in schema order, then components) from the key
@@ -42,7 +47,8 @@ from omnijax.schema import ConfigError, number
 from tuning.mc import start as _start
 
 U_MAX = 8.5
-KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4}
+KINDS = {"uniform": 2, "normal": 2, "loguniform": 2, "truncnormal": 4, "integers": 2}
+INTEGER_FIELDS = {("sensing", "delay_periods")}  # sampled by {integers = [lo, hi]} alone
 SAMPLED_SECTIONS = ("initial", "disturbance", "plant", "sensing")
 # Lower bounds of the sampleable fields that have one: (bound, strict).
 _LOWER = {
@@ -54,7 +60,7 @@ _LOWER = {
     ("sensing", "twist_noise_std"): (0.0, False),
 }
 _NOT_SAMPLEABLE = {("disturbance", k) for k in ("noise_terms", "noise_seed", "pwc", "pwc_interval")} | {
-    ("sensing", k) for k in ("encoder_counts", "delay_periods", "seed")
+    ("sensing", k) for k in ("encoder_counts", "seed")
 }
 # Config key -> field of the Scenario pytree.
 _FIELD = {("initial", "dhat"): ("initial", "d_hat")}
@@ -76,15 +82,18 @@ class Sampled:
 
     def support(self) -> tuple[float, float]:
         p = self.params
-        if self.kind in ("uniform", "loguniform"):
+        if self.kind in ("uniform", "loguniform", "integers"):
             return p[0], p[1]
         if self.kind == "normal":
             return p[0] - U_MAX * p[1], p[0] + U_MAX * p[1]
         return p[2], p[3]
 
     def center(self) -> float:
-        """The nominal value: midpoint, mean, geometric mean, or the mean clipped into [lo, hi]."""
+        """The nominal value: midpoint, mean, geometric mean, the mean clipped into [lo, hi], or
+        (integers) the largest value (see the module)."""
         p = self.params
+        if self.kind == "integers":
+            return int(p[1])
         if self.kind == "uniform":
             return 0.5 * (p[0] + p[1])
         if self.kind == "loguniform":
@@ -115,7 +124,19 @@ def _parse_distribution(path: str, table: dict) -> tuple[str, tuple]:
         raise ConfigError(f"{path}.loguniform = {list(p)}: needs 0 < lo <= hi")
     if kind == "truncnormal" and (p[1] <= 0 or p[2] >= p[3]):
         raise ConfigError(f"{path}.truncnormal = {list(p)}: needs std > 0 and lo < hi")
+    if kind == "integers" and not (all(float(v).is_integer() for v in p) and 0 <= p[0] <= p[1]):
+        raise ConfigError(f"{path}.integers = {list(p)}: needs integers 0 <= lo <= hi")
     return kind, p
+
+
+def _check_kind(path: str, section: str, key: str, kind: str) -> None:
+    """{integers = ...} for an integer field and for nothing else."""
+    integer = (section, key) in INTEGER_FIELDS
+    if integer and kind != "integers":
+        raise ConfigError(f"{path} = {{{kind} = ...}}: an integer field; its distribution is {{integers = [lo, hi]}}")
+    if kind == "integers" and not integer:
+        fields = sorted(".".join(f) for f in INTEGER_FIELDS)
+        raise ConfigError(f"{path} = {{integers = ...}}: integers are for {fields} alone")
 
 
 def split(d: dict) -> tuple[dict, tuple[Sampled, ...]]:
@@ -144,6 +165,7 @@ def split(d: dict) -> tuple[dict, tuple[Sampled, ...]]:
                 idx = i if isinstance(value, list) else None
                 if isinstance(v, dict):
                     kind, p = _parse_distribution(path + ("" if idx is None else f"[{idx}]"), v)
+                    _check_kind(path, section, key, kind)
                     s = Sampled(section, key, idx, kind, p)
                     _check_support(s)
                     sampled.append(s)
@@ -243,6 +265,8 @@ def _from_u(s: Sampled, u):
     if s.kind == "normal":
         return p[0] + p[1] * u
     phi = jstats.norm.cdf(u)
+    if s.kind == "integers":
+        return jnp.clip(jnp.floor(p[0] + (p[1] - p[0] + 1) * phi), p[0], p[1])
     if s.kind == "uniform":
         return p[0] + (p[1] - p[0]) * phi
     if s.kind == "loguniform":
@@ -316,7 +340,7 @@ def sample_config(resolved: dict, space: ScenarioSpace, x, noise_seed) -> dict:
     """A plain config (for `omnijax simulate`) that reproduces one sample exactly."""
     d = copy.deepcopy(resolved)
     for j, s in enumerate(space.sampled):
-        value = float(x[j])
+        value = int(x[j]) if s.kind == "integers" else float(x[j])
         if s.index is None:
             d[s.section][s.key] = value
         else:

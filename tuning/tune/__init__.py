@@ -8,6 +8,7 @@ Modules:
   tuner       `[tune]` and `Tuner`: the problem every method solves, k_a's feasibility limits
   oracle      the one door of every evaluation: counted, budgeted, logged and replayed
   methods     L-BFGS (the default), Adam, CMA-ES and random search
+  chance      the chance constraint: its CVaR surrogate, the augmented Lagrangian, the certificate
   loop        the run on disk: validation, the best gains, resume, the outputs
   report      the start and the tuned gains on fresh test samples, with paired cost differences
   plots       learning curves

@@ -3,6 +3,10 @@
 Validation follows the budget, the same for every method: the start, then the first iterate at or
 past each of `validations` equal shares of the training budget, and the last iterate. The best
 validated iterate is the result; `patience` validations in a row without improvement end the run.
+With a chance constraint (`[tune] max_violation`, `tuning.tune.chance`) the best is the lowest
+validation cost among the iterates whose surrogate holds on the validation samples (where none
+does, the smallest surrogate), and the run ends with the certificate of `tuning.tune.chance.certify`
+on the fresh test samples.
 
 Files in the run folder: `tune_state.json` (the config the folder belongs to, `tuning.runs.claim`),
 `checkpoint.npz` (the oracle's log of every evaluation and the rows so far, one atomic file,
@@ -21,6 +25,7 @@ import numpy as np
 
 from omnijax.schema import ConfigError
 from tuning import io, lock, runs
+from tuning.tune import chance
 from tuning.tune import methods as _methods
 from tuning.tune import report as _report
 from tuning.tune.oracle import Budget, Oracle, Stop
@@ -41,8 +46,9 @@ class _Run:
         self.marks = [s.budget * (k + 1) / s.validations for k in range(s.validations)]
         self.rows: list[dict] = []
         self.validation: list[tuple[float, float]] = []  # (training rollouts, validation loss)
+        self.constraint: list[float | None] = []  # the chance constraint's surrogate at each validation
         self.best_theta: np.ndarray | None = None
-        self.best_val, self.bad = math.inf, 0
+        self.best_val, self.best_key, self.bad = math.inf, (math.inf, math.inf), 0
         self.new_iterations = 0
         self.last = np.asarray(tuner.theta0(), np.float64)  # the latest iterate
         self.stopped_by = "converged"  # or "budget", "patience", "interrupted"
@@ -50,10 +56,12 @@ class _Run:
         self.fingerprint = meta["fingerprint"]  # of the run's config, checked against the checkpoint's
 
     def validate(self, theta) -> float:
-        val = self.oracle.validate(theta)
+        val, g = self.oracle.validate(theta)
         self.validation.append((self.oracle.spent, val))
-        if val < self.best_val:
-            self.best_theta, self.best_val, self.bad = np.asarray(theta), val, 0
+        self.constraint.append(g)
+        key = (0.0, val) if g is None or g <= 0.0 else (1.0, g)  # feasible first, then the least infeasible
+        if key < self.best_key:
+            self.best_theta, self.best_val, self.best_key, self.bad = np.asarray(theta), val, key, 0
         else:
             self.bad += 1
         return val
@@ -119,8 +127,9 @@ def _run(tuner, out: Path, progress: bool, stop_after: int | None, evaluate_test
         r = _Run(tuner, out, meta, stop_after, bar)
         r.validate(theta0)
         finished = True
+        method = _methods.METHODS[s.method] if s.max_violation is None else chance.augmented_lagrangian
         try:
-            _methods.METHODS[s.method](r.oracle, tuner, theta0)
+            method(r.oracle, tuner, theta0)
         except Budget:
             r.stopped_by = "budget"
         except Stop:
@@ -165,6 +174,7 @@ def _write(tuner, out: Path, r: _Run, finished: bool, evaluate_test: bool) -> di
         "best_validation_cost": r.best_val,
         "initial_validation_cost": r.validation[0][1],
         "validation": r.validation,
+        **({} if s.max_violation is None else {"validation_constraint": r.constraint}),
         "best_gains": gain_columns(best),
         "last_gains": gain_columns(tuner.param.to_gains(np.asarray(r.last, np.float64))),
         "ka_limits": tuner.ka_limits.tolist(),
@@ -173,11 +183,34 @@ def _write(tuner, out: Path, r: _Run, finished: bool, evaluate_test: bool) -> di
     io.write_csv(out / "log.csv", [{k: ("" if v is None else v) for k, v in row.items()} for row in r.rows])
     write_gains_toml(best, out / "gains.toml")
     if finished and evaluate_test:
-        result["test"] = _report.compare_on_test_set(tuner, {"tuned": best})
+        result["test"] = _report.compare_on_test_set(tuner, {"tuned": best}, _test_size(tuner))
         io.write_text(out / "comparison.md", _report.comparison_table(result["test"]) + "\n")
+        if "certificate" in result["test"]:
+            write_gains_toml(_kept(tuner, result, best), out / "gains.toml")
         from tuning.tune import plots
 
         io.save_figure(plots.learning_curves(r.rows, r.validation, s.method), out / "learning_curves.png")
     io.write_json(out / "summary.json", result)
     io.write_manifest(out, "tune", tuner.resolved(), seed=tuner.mc.sampling.seed)
     return result
+
+
+def _test_size(tuner) -> int:
+    """The fresh test samples: `[tune] n_test`, or with a chance constraint at least the
+    certificate's (`tuning.tune.chance.certificate_size`, for the tuned gains and the start)."""
+    s = tuner.settings
+    if s.max_violation is None:
+        return s.n_test
+    return max(s.n_test, chance.certificate_size(s.max_violation, s.confidence, 2, s.n_certify))
+
+
+def _kept(tuner, result: dict, best):
+    """The gains a chance-constrained run keeps: the first certified candidate, else the best tuned
+    (the summary says that none is certified); `result` gets "certified" and "kept_gains"."""
+    cert = result["test"]["certificate"]
+    result["certified"] = cert["certified"]
+    if cert["kept"] == "initial":
+        best = tuner.mc.cfg.controller.gains
+    result["kept"] = cert["kept"]
+    result["kept_gains"] = gain_columns(best)
+    return best

@@ -9,7 +9,8 @@ scenarios (counterexamples of `tuning.falsify`) that every minibatch is averaged
 
 Per sample: `tuning.mc.sample.rollout` with the cost's running integrand (`tuning.tune.cost`);
 the batch value is the mean of the weighted totals, or a CVaR of them, or the mean plus a CVaR of
-the negated worst margins (`risk`).
+the negated worst margins (`risk`); with a chance constraint (`[tune] max_violation`), the mean
+and the augmented Lagrangian's term of its surrogate (`tuning.tune.chance`).
 
 With a `mesh` of several devices (of one process or of several, `tuning.cluster`) the minibatch is
 split over the devices by `shard_map`: each device rolls out its share of the samples, and one
@@ -32,6 +33,7 @@ from jax.sharding import Mesh, PartitionSpec
 from omnijax.settings import SimSettings
 from tuning.mc import sample as _sample
 from tuning.mc.scenarios import ScenarioSpace
+from tuning.tune import chance as _chance
 from tuning.tune import cost as _cost
 from tuning.tune.params import Parameterisation
 
@@ -80,6 +82,8 @@ class Objective:
     alpha: float = 0.9
     margin_weight: float = 1.0
     mesh: Mesh | None = None  # the devices a minibatch is split over (None or one device: not split)
+    max_violation: float | None = None  # eps of the chance constraint (`tuning.tune.chance`); None: none
+    margin_target: float = 0.0  # its margin target s
 
     def _one(self, problem, gains, x, noise_seed, pwc=None, pwc_interval=None):
         controller = problem.controller._replace(gains=gains)
@@ -119,8 +123,13 @@ class Objective:
                             out_specs=replicated, check_vma=False)(problem, gains, padded)  # fmt: skip
         return jax.tree.map(lambda a: a[:n], out)
 
-    def value(self, theta, problem, indices, extra: Fixed | None = None, count=None):
+    def value(self, theta, problem, indices, extra: Fixed | None = None, count=None, multipliers=None):
         """(loss (), aux dict) of the minibatch `indices` (n,) (and the fixed scenarios `extra`).
+
+        With a chance constraint (max_violation), aux also holds "objective", the mean cost f, and
+        "constraint", its surrogate g (`tuning.tune.chance.surrogate`; <= 0: satisfied on these
+        samples); the loss is f, or with multipliers = (lam, rho) (traced, shape=(2,)) the augmented
+        Lagrangian f + `tuning.tune.chance.lagrangian_term`.
 
         count (a traced int, or None: n): only the first `count` samples count, the others are
         padding (`Tuner.value_and_grad` pads L-BFGS's smaller stages to the largest one's shape, so
@@ -138,7 +147,14 @@ class Objective:
             value = jnp.mean(terms.total) + self.margin_weight * _cost.cvar(-margin, self.alpha)
         else:
             value = mean(terms.total)
+        chance = {}
+        if self.max_violation is not None:
+            g = _chance.surrogate(margin, self.max_violation, self.margin_target)
+            chance = {"objective": value, "constraint": g}
+            if multipliers is not None:
+                value = value + _chance.lagrangian_term(chance["constraint"], multipliers)
         aux = {
+            **chance,
             **{name: mean(getattr(terms, name)) for name in _cost.TERMS},
             "violating": total_of(violated),
             "worst_margin": lowest(margin),
@@ -175,9 +191,9 @@ def _reducers(n: int, count, dtype):
 
 
 @functools.partial(jax.jit, static_argnames="objective")
-def loss(objective: Objective, theta, problem, indices, extra=None, count=None):
+def loss(objective: Objective, theta, problem, indices, extra=None, count=None, multipliers=None):
     """(value, aux) of `Objective.value`, jitted."""
-    return objective.value(theta, problem, indices, extra, count)
+    return objective.value(theta, problem, indices, extra, count, multipliers)
 
 
 @functools.partial(jax.jit, static_argnames="objective")
@@ -201,19 +217,21 @@ def sample_costs(objective: Objective, thetas, problem, indices):
 
 
 @functools.partial(jax.jit, static_argnames="objective")
-def value_and_grad(objective: Objective, theta, problem, indices, extra=None, count=None):
-    """(value, aux, d value / d theta) by reverse mode (count: `Objective.value`'s)."""
-    (value, aux), grad = jax.value_and_grad(objective.value, has_aux=True)(theta, problem, indices, extra, count)
+def value_and_grad(objective: Objective, theta, problem, indices, extra=None, count=None, multipliers=None):
+    """(value, aux, d value / d theta) by reverse mode (count, multipliers: `Objective.value`'s)."""
+    (value, aux), grad = jax.value_and_grad(objective.value, has_aux=True)(
+        theta, problem, indices, extra, count, multipliers
+    )
     return value, aux, grad
 
 
 @functools.partial(jax.jit, static_argnames="objective")
-def value_and_grad_forward(objective: Objective, theta, problem, indices, extra=None, count=None):
-    """(value, aux, d value / d theta) by forward mode (one tangent per parameter; count:
-    `Objective.value`'s)."""
+def value_and_grad_forward(objective: Objective, theta, problem, indices, extra=None, count=None, multipliers=None):
+    """(value, aux, d value / d theta) by forward mode (one tangent per parameter; count,
+    multipliers: `Objective.value`'s)."""
 
     def value_and_aux(t):
-        value, aux = objective.value(t, problem, indices, extra, count)
+        value, aux = objective.value(t, problem, indices, extra, count, multipliers)
         return value, (value, aux)
 
     grad, (value, aux) = jax.jacfwd(value_and_aux, has_aux=True)(theta)

@@ -100,14 +100,17 @@ class Oracle:
         self.spent += thetas.shape[0] * n
         return np.asarray(out["values"])
 
-    def value_and_grad(self, theta, indices) -> tuple[float, np.ndarray, dict]:
-        """(loss, gradient (P,), aux) at theta on the samples `indices` (n gradient rows)."""
+    def value_and_grad(self, theta, indices, multipliers=None) -> tuple[float, np.ndarray, dict]:
+        """(loss, gradient (P,), aux) at theta on the samples `indices` (n gradient rows); multipliers
+        (lam, rho): of the chance constraint's augmented Lagrangian."""
         theta = np.asarray(theta, np.float64)
         n = len(indices)
         query = {"theta": theta.tolist(), "indices": [int(indices[0]), int(indices[-1]), n]}
+        if multipliers is not None:
+            query["multipliers"] = [float(m) for m in multipliers]
 
         def compute():
-            value, aux, grad = self.tuner.value_and_grad(theta, indices, self.mode)
+            value, aux, grad = self.tuner.value_and_grad(theta, indices, self.mode, multipliers)
             aux = {k: float(v) for k, v in aux.items()}
             return {"value": float(value), "grad": np.asarray(grad, np.float64).tolist(), "aux": aux}
 
@@ -118,17 +121,22 @@ class Oracle:
         self.spent += cost
         return out["value"], np.asarray(out["grad"]), out["aux"]
 
-    def validate(self, theta) -> float:
-        """The validation loss at theta (n_val forward rollouts, outside the training budget)."""
+    def validate(self, theta) -> tuple[float, float | None]:
+        """(the validation loss, the chance constraint's surrogate there or None) at theta (n_val
+        forward rollouts, outside the training budget)."""
         theta = np.asarray(theta, np.float64)
         idx = self.tuner.val_indices()
 
         def compute():
-            return {"value": float(self.tuner.evaluate(theta, idx)[0])}
+            value, aux = self.tuner.evaluate(theta, idx)
+            out = {"value": float(value)}
+            if "constraint" in aux:
+                out["constraint"] = float(aux["constraint"])
+            return out
 
         out = self._answer("validation", {"theta": theta.tolist()}, 0.0, compute)
         self.counts = self.counts._replace(validation_rows=self.counts.validation_rows + len(idx))
-        return out["value"]
+        return out["value"], out.get("constraint")
 
     def iterate(self, theta, value: float, **extra: Any) -> None:
         """The method ended an iteration at theta (its training loss there: `value`)."""

@@ -16,6 +16,7 @@ import numpy as np
 from omnijax.controller import Gains
 from tuning import mc as _mc
 from tuning.mc import fmt
+from tuning.tune import chance
 from tuning.tune import objective as _objective
 from tuning.tune.objective import TEST_OFFSET
 from tuning.tune.params import gain_columns
@@ -27,15 +28,17 @@ def _mean_se(x: np.ndarray) -> dict:
     return {"mean": float(np.mean(x)), "se": float(np.std(x, ddof=1) / math.sqrt(len(x))) if len(x) > 1 else 0.0}
 
 
-def compare_on_test_set(tuner, tuned: dict[str, Gains]) -> dict:
+def compare_on_test_set(tuner, tuned: dict[str, Gains], n_test: int | None = None) -> dict:
     """The config's (start) gains, "initial", and each labelled gain set of `tuned` on the same
-    n_test samples from TEST_OFFSET on, as one compiled, sharded batch each for the outcomes and the
-    costs. Every row: the gains, `tuning.mc.outcome` with a certificate, the test cost (mean and
-    standard error) and, for the tuned sets, the paired difference of cost from the start's."""
+    n_test samples (default `[tune] n_test`) from TEST_OFFSET on, as one compiled, sharded batch
+    each for the outcomes and the costs. Every row: the gains, `tuning.mc.outcome` with a
+    certificate, the test cost (mean and standard error) and, for the tuned sets, the paired
+    difference of cost from the start's. With a chance constraint, "certificate" holds
+    `tuning.tune.chance.certify` of the tuned sets and then the start, on these samples."""
     mc = tuner.mc
     labelled = [("initial", mc.cfg.controller.gains), *tuned.items()]
     controllers = [mc.cfg.controller._replace(gains=Gains(*(np.asarray(x, float) for x in g))) for _, g in labelled]
-    n_test = tuner.settings.n_test
+    n_test = n_test or tuner.settings.n_test
     batch = _mc.Evaluator(mc).summaries_for(_mc.stack_controllers(controllers), TEST_OFFSET, n_test)
     thetas = jnp.asarray(np.stack([tuner.param.from_gains(g) for _, g in labelled]), tuner.dtype)
     idx = jnp.arange(TEST_OFFSET, TEST_OFFSET + n_test, dtype=jnp.int32)
@@ -49,6 +52,11 @@ def compare_on_test_set(tuner, tuned: dict[str, Gains]) -> dict:
         if i:
             rows[label]["test_cost_minus_initial"] = _mean_se(costs[i] - costs[0])
     rows["test_index_range"] = [TEST_OFFSET, TEST_OFFSET + n_test]
+    s = tuner.settings
+    if s.max_violation is not None:
+        order = [*range(1, len(labelled)), 0]  # the tuned sets first, the start last
+        outcomes = [(labelled[i][0], batch["violated"][i], batch["worst_margin"][i]) for i in order]
+        rows["certificate"] = chance.certify(s.max_violation, s.confidence, outcomes, chance.distribution(mc.space))
     return rows
 
 
@@ -59,7 +67,7 @@ def comparison_table(test: dict) -> str:
         "| mean peak torque [N m] | violations / n | P(violation) [Clopper-Pearson 95 %] |",
         "|---|---|---|---|---|---|---|",
     ]
-    rows = [(label, r) for label, r in test.items() if label != "test_index_range"]
+    rows = [(label, r) for label, r in test.items() if label not in ("test_index_range", "certificate")]
     for label, r in rows:
         sat, cost = r["satisfaction"], r["test_cost"]
         lines.append(
@@ -67,4 +75,5 @@ def comparison_table(test: dict) -> str:
             f"| {r['rms_position_error_p95']:.4g} | {r['peak_torque_mean']:.3g} "
             f"| {fmt.count(sat)} | {fmt.p_violation(sat)} |"
         )
-    return "\n".join(lines + fmt.violating_rows(rows))
+    cert = [] if "certificate" not in test else ["", *chance.statement(test["certificate"])]
+    return "\n".join(lines + fmt.violating_rows(rows) + cert)

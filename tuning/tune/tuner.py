@@ -92,6 +92,15 @@ class TuneSettings:
     margin_weight: float = field(1.0, schema.NONNEGATIVE)  # of CVaR of -min margin (risk = "cvar_margin")
     gradient: str = field("forward", schema.Choice(("forward", "reverse", "auto")))
     n_test: int = field(1000, schema.Integer(lo=1, hi=MAX_TEST))
+    # The chance constraint (tuning.tune.chance): P(any constraint violated) <= max_violation, certified
+    # at `confidence` on n_certify fresh samples (0: the planner's size for zero failures).
+    max_violation: float | None = field(None, schema.UnitInterval())
+    confidence: float = field(0.999, schema.UnitInterval())
+    n_certify: int = field(0, schema.Integer(lo=0, hi=MAX_TEST))
+    margin_target: float = field(0.0, schema.NONNEGATIVE)
+    penalty: float = field(10.0, schema.POSITIVE)  # rho's start
+    outer_iterations: int = field(5, schema.Integer(lo=1))
+    inner_iterations: int = field(20, schema.Integer(lo=1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,6 +133,26 @@ class Tuner:
             )
         if s.pad_stages and s.risk != "mean":
             raise schema.ConfigError(f"tune.pad_stages = true needs risk = 'mean', not {s.risk!r}")
+        if s.max_violation is not None:
+            self._check_chance()
+
+    def _check_chance(self) -> None:
+        """What the chance constraint (`tuning.tune.chance`) does not combine with, refused by name."""
+        s = self.settings
+        if s.risk != "mean":
+            raise schema.ConfigError(
+                f"tune.risk = {s.risk!r} with tune.max_violation = {s.max_violation}: the chance constraint is its "
+                "own risk measure (CVaR of the margins, as a constraint); it needs risk = 'mean'"
+            )
+        if s.method != "lbfgs":
+            raise schema.ConfigError(
+                f"tune.method = {s.method!r} with tune.max_violation = {s.max_violation}: the augmented Lagrangian's "
+                "inner solves are L-BFGS-B's; it needs method = 'lbfgs'"
+            )
+        if s.pad_stages:
+            raise schema.ConfigError("tune.pad_stages = true does not combine with tune.max_violation")
+        if self.fixed is not None:
+            raise schema.ConfigError("counterexample rounds do not combine with tune.max_violation")
 
     @classmethod
     def from_dict(cls, d: dict, optimizer=None, **overrides) -> Tuner:
@@ -181,8 +210,9 @@ class Tuner:
         sim = self.sim if self.sim is not None else dataclasses.replace(cfg.settings, checkpoint=True)
         mesh = Mesh(np.array(jax.devices()), ("samples",))  # every device of every process
         return _objective.Objective(
-            self.mc.space, sim, self.weights, self.param, self.mc.sampling.seed, s.risk, s.alpha, s.margin_weight, mesh
-        )
+            self.mc.space, sim, self.weights, self.param, self.mc.sampling.seed, s.risk, s.alpha, s.margin_weight, mesh,
+            s.max_violation, s.margin_target,
+        )  # fmt: skip
 
     @functools.cached_property
     def problem(self) -> Problem:
@@ -203,16 +233,18 @@ class Tuner:
         thetas = jnp.asarray(thetas, self.dtype)
         return _objective.population_loss(self.objective, thetas, self.problem, jnp.asarray(indices), self.fixed)
 
-    def value_and_grad(self, theta, indices, mode: str | None = None):
+    def value_and_grad(self, theta, indices, mode: str | None = None, multipliers=None):
         """(loss, aux, gradient) at theta on the samples `indices`; mode "forward" or "reverse"
         (default `[tune] gradient`; "auto": forward here, a run chooses once by `choose_gradient_mode`);
-        with pad_stages, L-BFGS's batch padded to one shape (`padded_size`)."""
+        with pad_stages, L-BFGS's batch padded to one shape (`padded_size`); multipliers (lam, rho):
+        the chance constraint's augmented Lagrangian (`tuning.tune.chance`)."""
         mode = mode or ("forward" if self.settings.gradient == "auto" else self.settings.gradient)
         fn = _objective.GRADIENTS[mode]
         theta = jnp.asarray(theta, self.dtype)
         size = self.padded_size(len(indices))
         if size is None:
-            return fn(self.objective, theta, self.problem, jnp.asarray(indices), self.fixed)
+            m = None if multipliers is None else jnp.asarray(multipliers, self.dtype)
+            return fn(self.objective, theta, self.problem, jnp.asarray(indices), self.fixed, None, m)
         idx = np.asarray(indices, np.int32)
         idx = np.concatenate([idx, np.full(size - idx.size, idx[0], np.int32)])  # copies of a sample of the set
         count = jnp.asarray(len(indices), jnp.int32)
@@ -311,7 +343,9 @@ class Tuner:
         """The measured counterpart of `[tune] grad_cost` for a batch of len(indices): the wall time
         of one value-and-gradient over that of one forward evaluation of the same samples, compiled,
         best of `repeats` each; with the rows the measurement itself ran (outside the training budget)."""
-        grad = best_seconds(lambda: self.value_and_grad(theta, indices, mode), repeats)
+        # The program the run ran: with a chance constraint, the augmented Lagrangian's (its multipliers traced).
+        multipliers = None if self.settings.max_violation is None else (0.0, self.settings.penalty)
+        grad = best_seconds(lambda: self.value_and_grad(theta, indices, mode, multipliers), repeats)
         forward = best_seconds(lambda: self.evaluate(theta, indices), repeats)
         rows = (repeats + 1) * len(indices)
         return {"grad_cost": grad / forward, "gradient_rows": rows, "forward_rows": rows}
