@@ -30,7 +30,17 @@ from tuning import mc as _mc
 from tuning.study.batches import sweep
 from tuning.study.config import Study
 
-__all__ = ["GRIDS", "NO_TUNE_NOTE", "VARIANTS", "part_sensing", "points", "setting", "severity_order", "tuned_gains"]
+__all__ = [
+    "GRIDS",
+    "NO_TUNE_NOTE",
+    "VARIANTS",
+    "evaluate",
+    "part_sensing",
+    "points",
+    "setting",
+    "severity_order",
+    "tuned_gains",
+]
 
 GRIDS = {  # the [study] key of each grid: what it sweeps
     "pose_noise_std": "pose noise std [m, m, rad]",
@@ -86,7 +96,7 @@ def tuned_gains(study_folder: Path) -> dict | None:
     return io.read_json(path)["best_gains"] if path.exists() else None
 
 
-def _evaluate(study: Study, law: str, gain_sets: list, settings: list) -> tuple[list[dict], float]:
+def evaluate(study: Study, law: str, gain_sets: list, settings: list) -> tuple[list[dict], float]:
     """Per gain set (None: the paper's), `flatten_summary` arrays (U, n, ...) at the U sensor
     settings, all in one batch of this law."""
     mc = _mc.from_dict(study.sensing_tables(law))
@@ -139,8 +149,8 @@ def part_sensing(study: Study, out: Path, progress: bool) -> dict:
     settings, where = points(study.settings)
     columns = tuned_gains(out.parent)
     blf_gains = [None] + ([] if columns is None else [gains_from_columns(columns)])
-    blf, confidence = _evaluate(study, "blf", blf_gains, settings)
-    (quadratic,), _ = _evaluate(study, "quadratic", [None], settings)
+    blf, confidence = evaluate(study, "blf", blf_gains, settings)
+    (quadratic,), _ = evaluate(study, "quadratic", [None], settings)
     per_variant = {
         "blf_paper": blf[0],
         "quadratic_paper": quadratic,

@@ -5,8 +5,8 @@ past each of `validations` equal shares of the training budget, and the last ite
 validated iterate is the result; `patience` validations in a row without improvement end the run.
 With a chance constraint (`[tune] max_violation`, `tuning.tune.chance`) the best is the lowest
 validation cost among the iterates whose surrogate holds on the validation samples (where none
-does, the smallest surrogate), and the run ends with the certificate of `tuning.tune.chance.certify`
-on the fresh test samples.
+does, the smallest surrogate), patience counts only once one does, and the run ends with the
+certificate of `tuning.tune.chance.certify` on the fresh test samples.
 
 Files in the run folder: `tune_state.json` (the config the folder belongs to, `tuning.runs.claim`),
 `checkpoint.npz` (the oracle's log of every evaluation and the rows so far, one atomic file,
@@ -62,8 +62,8 @@ class _Run:
         key = (0.0, val) if g is None or g <= 0.0 else (1.0, g)  # feasible first, then the least infeasible
         if key < self.best_key:
             self.best_theta, self.best_val, self.best_key, self.bad = np.asarray(theta), val, key, 0
-        else:
-            self.bad += 1
+        elif self.best_key[0] == 0.0:  # patience counts from the first feasible iterate: before it, the
+            self.bad += 1  # augmented Lagrangian's outer iterations are still raising the penalty
         return val
 
     def on_iterate(self, theta, value: float, extra: dict) -> None:

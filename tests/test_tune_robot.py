@@ -1,0 +1,60 @@
+"""Tuned for the robot as it runs (`experiments/tune_robot.py`, `benchmarks.tune_robot`): its config is
+the study's tuning problem plus the sensing distribution and the chance constraint, the front reads
+its grid as stated, and the committed result is what the README and docs/tune_robot show."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from benchmarks import tune_robot as tr
+from omnijax import config as OC
+from tuning import io, readme
+from tuning.study import config as study_config
+from tuning.tune.tuner import Tuner
+
+ROOT = Path(__file__).resolve().parents[1]
+CHANCE_KEYS = {"max_violation", "confidence", "margin_target", "budget", "n_test"}
+
+
+def test_the_config_is_the_studys_tuning_problem_with_sensing_and_a_chance_constraint():
+    d = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot.toml")
+    study = study_config.from_dict(study_config.DEFAULT, 1.0).tune_tables
+    assert set(d) == set(study) | {"sensing"}
+    for section in study:
+        if section == "tune":
+            assert {k: v for k, v in d[section].items() if k not in CHANCE_KEYS} == {
+                k: v for k, v in study[section].items() if k not in CHANCE_KEYS
+            }
+        else:
+            assert d[section] == study[section], section
+    tuner = Tuner.from_dict(d)  # valid as written
+    assert (tuner.settings.max_violation, tuner.settings.confidence) == (0.01, 0.999)
+    assert tuner.mc.cfg.settings.max_delay_periods == 6
+    assert "sensing.delay_periods" in tuner.mc.space.names
+
+
+def _row(d, p, p_hat):
+    return {"delay_periods": d, "pose_noise_std": p, "satisfaction": {"p_hat": p_hat}, "rms_position_error_mean": 0.1}
+
+
+def test_the_front_is_the_largest_level_before_the_first_drop_below_one_minus_eps():
+    rows = [_row(0, 0.0, 1.0), _row(2, 0.0, 0.995), _row(4, 0.0, 0.98), _row(6, 0.0, 1.0)]
+    rows += [_row(0, 0.01, 0.99), _row(0, 0.05, 0.5)]
+    assert tr.largest_holding(rows, 0.01, "delay_periods") == 2  # d = 6 holds again, after the first drop
+    assert tr.largest_holding(rows, 0.01, "pose_noise_std") == 0.01
+    assert tr.largest_holding([_row(0, 0.0, 0.9)], 0.01, "delay_periods") == -1  # not even the exact sensors
+    f = tr.front({"g": rows}, 0.01)["g"]
+    assert f == {"tracking_m": 0.1, "largest_delay_holding": 2, "largest_noise_holding": 0.01}
+
+
+@pytest.mark.artifacts
+def test_the_readme_block_and_the_tables_are_the_rendering_of_the_committed_result():
+    result = io.read_json(ROOT / "docs" / "tune_robot" / "tune_robot.json")
+    table = tr.report(result)
+    begin, end = readme.markers("tune-robot")
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(re.escape(begin) + r"\n\n(.*?)\n\n" + re.escape(end), text, re.S)
+    assert block is not None and block.group(1) == table
+    assert (ROOT / "docs" / "tune_robot" / "tune_robot.md").read_text(encoding="utf-8") == table + "\n"
+    assert result["front"] == tr.front(result["grid"], result["eps"])
