@@ -114,6 +114,7 @@ SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
         "twist_noise_std": _NONNEG_VEC,
         "encoder_counts": schema.OrInfinity(schema.Integer(lo=1)),
         "delay_periods": schema.Integer(lo=0, hi=_settings.MAX_DELAY_PERIODS),
+        "delay_start": schema.Choice(_settings.DELAY_STARTS),  # a static setting: SimSettings.delay_start
         "seed": schema.SEED,
     },
 }
@@ -206,7 +207,11 @@ def _build(r: dict) -> SimConfig:
             f"[sensing] needs sim.mode = 'sampled', not {sim['mode']!r}: the controller measures, and its delay is "
             "counted, once a control period"
         )
-    settings = _make_settings(sim, r["robot"]["input_matrix"], 0 if sensing is None else sensing["delay_periods"])
+    sensing = None if sensing is None else dict(sensing)
+    delay_start = "zero" if sensing is None else sensing.pop("delay_start", "zero")
+    settings = _make_settings(
+        sim, r["robot"]["input_matrix"], 0 if sensing is None else sensing["delay_periods"], delay_start
+    )
     dist = r["disturbance"]
     noise = (((), (), ()),) * 3
     if dist["noise_terms"] > 0 and any(s > 0 for s in dist["noise_std"]):
@@ -265,10 +270,14 @@ def _with_derived_bounds(cons: dict, barrier, reference, settings) -> dict:
     return cons
 
 
-def _make_settings(sim: dict, input_matrix: str, max_delay: int = 0) -> _settings.SimSettings:
+def _make_settings(
+    sim: dict, input_matrix: str, max_delay: int = 0, delay_start: str = "zero"
+) -> _settings.SimSettings:
     kw = {k: sim[k] for k in (*_SIM_KEYS, "control_period") if k in sim}
     try:
-        return _settings.SimSettings(**kw, input_matrix=input_matrix, max_delay_periods=max_delay)
+        return _settings.SimSettings(
+            **kw, input_matrix=input_matrix, max_delay_periods=max_delay, delay_start=delay_start
+        )
     except ValueError as e:
         raise ConfigError(str(e)) from None
 

@@ -66,6 +66,8 @@ def _law(controller, scenario, reference, coef_c, settings, period, boundary, sa
         out = boundary(t, (command, d_hat_dot, tau_h, measured))
         if not queue:
             return out, queue
+        if settings.delay_start == "first_command":  # the queue starts full of the first command
+            queue = tuple(vec3.map(lambda a, c: jnp.where(k == 0, c, a), held, out[0]) for held in queue)
         applied, queue = _sensing.delayed(queue, out[0], jnp.clip(sensing.delay_periods, 0, len(queue)))
         return (applied,) + out[1:], queue
 

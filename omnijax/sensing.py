@@ -6,7 +6,8 @@ In sampled mode (`SimSettings.mode = "sampled"`) the law runs every control peri
   pose     x1_m = x1 + n_p                       n_p ~ N(0, diag(pose_noise_std^2)), white at 1/T_c
   twist    x2_m = Q(x2 + n_v)                    n_v ~ N(0, diag(twist_noise_std^2))
   encoder  Q(v) = r_c M_c^-1 (2 pi / (N T_c)) round(M v T_c N / (2 pi r))      (N counts per revolution)
-  delay    the torque computed from the measurement at t_k is applied from t_{k+d} (zero before t_d)
+  delay    the torque computed from the measurement at t_k is applied from t_{k+d} (before t_d: zero,
+           or with `SimSettings.delay_start = "first_command"` the first command)
 
 M is the wheel kinematics of the three-wheel layout (`wheel_matrix`): wheel i's rolling speed is
 r phi_i' = (M x2)_i. An encoder of N counts per revolution, read once a period, counts

@@ -16,6 +16,7 @@ from omnijax import robot as _robot
 
 MODES = ("continuous", "sampled")
 DTYPES = ("float64", "float32")
+DELAY_STARTS = ("zero", "first_command")
 
 MAX_DELAY_PERIODS = 1000
 """The longest input delay, in control periods (a queue of that many torques is carried)."""
@@ -41,7 +42,10 @@ class SimSettings:
     (the default, for a process that turned on XLA's multi-output fusion as the command line does)
     or True (where it is off; see `omnijax.fusion`; no effect on other backends, no effect on results);
     max_delay_periods: the longest input delay of a `Sensing` a rollout can apply, in control periods (the length of its
-    torque queue; sampled mode only; the delay itself, 0 .. this, is traced).
+    torque queue; sampled mode only; the delay itself, 0 .. this, is traced);
+    delay_start: what a delayed loop applies before its first command arrives (at t = d T_c): "zero" torque (the
+    queue starts empty) or "first_command" (the queue starts full of the first command, as if it had been known in
+    advance).
     """
 
     T: float = 45.0
@@ -56,6 +60,7 @@ class SimSettings:
     unroll: int = 1
     fusion_boundaries: bool = False
     max_delay_periods: int = 0
+    delay_start: str = "zero"
 
     def __post_init__(self):
         check_settings(self)
@@ -119,5 +124,7 @@ def check_settings(s: SimSettings) -> None:
             f"sim.max_delay_periods = {d!r}: an input delay needs sim.mode = 'sampled' (the delay is counted in "
             f"control periods), not {s.mode!r}"
         )
+    if s.delay_start not in DELAY_STARTS:
+        raise ValueError(f"sensing.delay_start = {s.delay_start!r} must be one of {DELAY_STARTS}")
     if not isinstance(s.unroll, int) or s.unroll < 1:
         raise ValueError(f"sim.unroll = {s.unroll!r} must be an integer >= 1")

@@ -134,7 +134,10 @@ def _advance(system: System, theta, p, settings: SimSettings, dt):
 
         def command():
             u, dz = system.control(t, system.observe(t, x_law, p), z_law, theta, r)
-            applied, q = _delayed(queue, u, delay)
+            q = queue
+            if q and settings.delay_start == "first_command":  # the queue starts full of the first command
+                q = tuple(where_tree(k == 0, u, qi) for qi in q)
+            applied, q = _delayed(q, u, delay)
             return applied, dz, q
 
         u, dz_pending, queue = lax.cond(k % s == 0, command, lambda: (u_held, dz_pending, queue))

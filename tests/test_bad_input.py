@@ -100,6 +100,11 @@ CASES = {
         ["mc"],
         "sensing.delay_periods.integers = [0.0, 2.5]: needs integers 0 <= lo <= hi",
     ),
+    "an unknown delay start": (
+        MC.replace("[sim]\n", '[sim]\nmode = "sampled"\n') + '[sensing]\ndelay_periods = 2\ndelay_start = "late"\n',
+        ["mc"],
+        "sensing.delay_start = 'late' must be one of",
+    ),
     "a 10^6-entry list": ("[gains]\nka = [" + ", ".join(["1.0"] * 10**6) + "]\n", ["simulate"], "gains.ka = [1.0, "),
 }
 

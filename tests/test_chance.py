@@ -113,6 +113,11 @@ def test_a_sampled_delay_draws_every_integer_of_its_range_equally_often():
     assert float(sc.sensing.delay_periods) == 4.0 and int(sc.sensing.seed) == 9
     exported = S.sample_config(cfg.resolved, space, np.asarray([4.0]), 9)
     assert exported["sensing"]["delay_periods"] == 4 and isinstance(exported["sensing"]["delay_periods"], int)
+    # The start of the delayed loop, a static setting of the scenario's [sensing].
+    d["sensing"]["delay_start"] = "first_command"
+    cfg, _ = S.from_config(d)
+    assert cfg.settings.delay_start == "first_command" and cfg.resolved["sensing"]["delay_start"] == "first_command"
+    assert cfg.scenario.sensing.delay_periods == 6
     # The certificate names it among the distribution its fresh samples come from.
     assert "sensing.delay_periods ~ integers[0.0, 6.0]" in chance.distribution(space)["summary"]
 

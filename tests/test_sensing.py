@@ -6,6 +6,7 @@ Most tests share one compiled rollout (`SETTINGS`, f64, three periods of torque 
 the encoder, the delay and the plant are all traced, so each is a new value, not a new program.
 """
 
+import dataclasses
 import math
 
 import jax
@@ -124,6 +125,24 @@ def test_delay_applies_the_command_of_exactly_d_periods_before(d, undelayed):
     np.testing.assert_array_equal(tau[lag], first)
     if d > 0:
         assert not np.array_equal(tau, np.asarray(undelayed[0].tau))
+
+
+@pytest.mark.slow  # a program of its own (the queue filled at the first period)
+def test_a_delayed_loop_can_start_from_its_first_command_instead_of_zero(undelayed):
+    """SimSettings.delay_start = "first_command": before the first command arrives, the queue holds it
+    (as if known in advance), so the first d periods apply it instead of zero; afterwards the command
+    of exactly d periods before, as with the zero start."""
+    d, lag = 2, 2 * SUB
+    settings = dataclasses.replace(SETTINGS, delay_start="first_command")
+    scenario = oj.Scenario(sensing=oj.Sensing(POSE_STD, TWIST_STD, delay_periods=d, seed=11))
+    traj, _ = oj.simulate(oj.Controller(), scenario, settings=settings)
+    tau, cmd = np.asarray(traj.tau), np.asarray(traj.measured.tau_command)
+    first = np.asarray(undelayed[0].tau[0])
+    np.testing.assert_array_equal(cmd[0], first)
+    np.testing.assert_array_equal(tau[: lag + 1], np.repeat(first[None], lag + 1, axis=0))
+    np.testing.assert_array_equal(tau[lag:], cmd[: ROWS - lag])
+    with pytest.raises(ValueError, match=r"sensing\.delay_start = 'late' must be one of"):
+        dataclasses.replace(SETTINGS, delay_start="late")
 
 
 # ----------------------------------------------------------------------------------------------------

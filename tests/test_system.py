@@ -259,6 +259,11 @@ def test_a_delayed_command_arrives_d_periods_late_and_zero_before():
     t = np.asarray(traj.t[0])
     for k in range(4):
         np.testing.assert_array_equal(np.asarray(traj.u[k]), (t >= 0.1 * k - 1e-9).astype(float))
+    # delay_start = "first_command": the queue starts full of the first command, so u = 1 from t = 0.
+    first = dataclasses.replace(settings, delay_start="first_command")
+    traj, _ = jax.vmap(lambda d: L.simulate(one, {"u": jnp.asarray(1.0)}, jnp.zeros(()), {"d": d}, first))(d)
+    np.testing.assert_allclose(traj.x[:, -1], 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(traj.u), 1.0)
 
 
 def test_float32_runs_in_float32_and_agrees_with_float64():

@@ -34,6 +34,13 @@ def test_the_config_is_the_studys_tuning_problem_with_sensing_and_a_chance_const
     assert "sensing.delay_periods" in tuner.mc.space.names
 
 
+def test_the_first_command_config_differs_only_by_its_start_of_the_delayed_loop():
+    base = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot.toml")
+    first = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot_first_command.toml")
+    assert first["sensing"].pop("delay_start") == "first_command" and first == base
+    assert Tuner.from_dict(OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot_first_command.toml"))
+
+
 def _row(d, p, p_hat):
     return {"delay_periods": d, "pose_noise_std": p, "satisfaction": {"p_hat": p_hat}, "rms_position_error_mean": 0.1}
 
