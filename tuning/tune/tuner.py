@@ -50,6 +50,9 @@ SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * S
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 MAX_TEST = schema.MAX_SAMPLES + 1 - TEST_OFFSET  # test indices [TEST_OFFSET, TEST_OFFSET + n_test) fit int32
 SIGMA = 0.3  # `[tune] sigma`'s default, and that of a gain a sigma table leaves out
+# The chance constraint's keys of [tune] (tuning.tune.chance).
+CHANCE_KEYS = ("max_violation", "confidence", "n_certify", "margin_target", "penalty", "outer_iterations",
+               "inner_iterations")  # fmt: skip
 STAGES = "stages"  # fresh_batches = "stages": CMA-ES and random search on L-BFGS's nested training sets
 
 
@@ -370,9 +373,13 @@ class Tuner:
 
     def guard_config(self) -> dict:
         """What a run folder's files depend on (`tuning.runs.claim`): the chunk-relevant Monte Carlo
-        config, `[tune]`, `[cost]`, the start gains and the counterexamples."""
+        config, `[tune]` (without the chance constraint's keys where there is none, so that a folder
+        of an unconstrained run written before they existed still resumes), `[cost]`, the start
+        gains and the counterexamples."""
         r = chunk_config(self.mc)
         r["tune"] = dataclasses.asdict(self.settings)
+        if self.settings.max_violation is None:
+            r["tune"] = {k: v for k, v in r["tune"].items() if k not in CHANCE_KEYS}
         r["cost"] = dataclasses.asdict(self.weights)
         if self.fixed is not None:
             r["counterexamples"] = io.jsonable(self.fixed)
