@@ -103,6 +103,27 @@ def test_tune_lowers_the_validation_cost_and_resumes_from_its_evaluations(tmp_pa
 
 
 @pytest.mark.slow
+def test_a_chance_constrained_tune_of_a_user_system_certifies_states_it_and_resumes(tmp_path, capsys):
+    tune = {"n_train": 16, "n_val": 16, "max_iter": 4, "max_violation": 0.1, "confidence": 0.99,
+            "outer_iterations": 2, "n_certify": 40}  # fmt: skip
+    cfg = _config(tmp_path, "cartpole_tune.toml", tune=tune)
+    out = tmp_path / "tune"
+    assert cli.main(["tune", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    first = io.read_json(out / "result.json")
+    cert = first["certificate"]
+    assert [r["label"] for r in cert["rows"]] == ["tuned", "initial"] and {r["n"] for r in cert["rows"]} == {40}
+    assert first["certified"] == cert["certified"] and (cert["eps"], cert["confidence"]) == (0.1, 0.99)
+    assert "certificate: P(any constraint violated) <= 0.1 at confidence 0.99" in printed
+    # The outer iterations replay from the log: a kill halfway ends the same.
+    log = (out / "evaluations.jsonl").read_text().splitlines()
+    (out / "evaluations.jsonl").write_text("\n".join(log[: len(log) // 2]) + "\n")
+    (out / "result.json").unlink()
+    assert cli.main(["tune", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert io.read_json(out / "result.json") == first
+
+
+@pytest.mark.slow
 def test_falsify_finds_a_margin_no_worse_than_any_start_and_it_re_simulates(tmp_path):
     cfg = _config(tmp_path, "cartpole_falsify.toml", falsify={"starts": 4, "steps": 30})
     out = tmp_path / "falsify"

@@ -220,6 +220,10 @@ def tune(run: UserRun, out) -> dict:
     t = run.tune
     out = _folder(out, "tune", run, run.sampling.seed)
     log = _Evaluations(out / "evaluations.jsonl")
+    chance = None
+    if t.max_violation is not None:
+        chance = systems.Chance(t.max_violation, t.confidence, t.margin_target, outer_iterations=t.outer_iterations,
+                                n_certify=t.n_certify)  # fmt: skip
     r = systems.tune(
         run.system,
         None,
@@ -232,6 +236,7 @@ def tune(run: UserRun, out) -> dict:
         t.barrier_delta,
         t.max_iter,
         evaluate=log,
+        chance=chance,
     )
     result = {
         "system": run.system.name,
@@ -248,6 +253,7 @@ def tune(run: UserRun, out) -> dict:
         "iterations": r.iterations,
         "evaluations": r.evaluations,
         "message": r.message,
+        **({} if r.certificate is None else {"certificate": r.certificate, "certified": r.certificate["certified"]}),
     }
     if cluster.writer():
         io.write_json(out / "result.json", result)
@@ -361,10 +367,13 @@ def _mc_lines(name: str, r: dict, plots: bool) -> list[str]:
 
 
 def _tune_lines(name: str, r: dict) -> list[str]:
+    from tuning.tune import chance
+
     v = r["validation"]
     return [
         f"{name}: validation cost {v['before']:.5g} -> {v['after']:.5g}, violations {v['violations_before']} -> "
         f"{v['violations_after']} of {v['n']}; {r['iterations']} L-BFGS-B iterations ({r['message']})",
         "theta: " + ", ".join(f"{k} = {np.round(x, 4).tolist()}" for k, x in r["theta"].items()),
+        *([] if "certificate" not in r else chance.statement(r["certificate"])),
         "wrote result.json, tuned.toml (a [theta] table), evaluations.jsonl, manifest.json",
     ]

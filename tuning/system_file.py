@@ -62,6 +62,13 @@ class Tune:
     barrier: float = field(0.01, S.NONNEGATIVE)
     barrier_delta: float = field(0.05, S.Real(lo=0.0, hi=1.0, hi_strict=False))
     max_iter: int = field(50, S.Integer(lo=1, hi=100_000))
+    # A chance constraint (tuning.systems.Chance): P(any constraint violated) <= max_violation, certified
+    # at `confidence` on fresh samples; None: none.
+    max_violation: float | None = field(None, S.UnitInterval())
+    confidence: float = field(0.999, S.UnitInterval())
+    margin_target: float = field(0.0, S.NONNEGATIVE)
+    outer_iterations: int = field(5, S.Integer(lo=1, hi=1000))
+    n_certify: int = field(0, S.Integer(lo=0, hi=S.MAX_SAMPLES))
 
 
 def _name(path: str, value: Any) -> str:
