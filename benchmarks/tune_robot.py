@@ -45,7 +45,8 @@ def report(result: dict) -> str:
     lines = ["| delay range | pose noise std up to | certified | violations / n (test) | bound | tune wall [s] |",
              "|---|---|---|---|---|---|"]  # fmt: skip
     for d, r in result["runs"].items():
-        row = r["certificate"]["rows"][0]
+        rows = r["certificate"]["rows"]
+        row = next((x for x in rows if x["label"] == r["kept"]), rows[0])  # the kept candidate's, else the tuned
         lines.append(
             f"| 0 .. {d} | {r['noise_std_max']:g} | {'yes' if r['certified'] else 'no'} | "
             f"{row['failures']} / {row['n']} | {row['violation_upper_bound']:.3g} | {r['wall_s']:.0f} |"
@@ -69,12 +70,10 @@ def report(result: dict) -> str:
 
 def figure(result: dict):
     """P(hold) against the delay and the noise for every gain set, and the front."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig = Figure(figsize=(15, 4.2))
+    axes = fig.subplots(1, 3)
     for name, rows in result["grid"].items():
         for ax, key in zip(axes[:2], ("delay_periods", "pose_noise_std")):
             r = along(rows, key)

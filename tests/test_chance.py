@@ -59,6 +59,17 @@ def test_the_augmented_lagrangian_term_is_c1_and_its_slope_is_the_multiplier_upd
     assert chance.update(0.0, 10.0, 0.2, None) == (2.0, 100.0)  # violated, no earlier value: rho grows
     assert chance.update(2.0, 100.0, 0.01, 0.2) == (3.0, 100.0)  # fell by more than 3/4: rho stays
     assert chance.update(3.0, 100.0, -0.05, 0.01) == (0.0, 100.0)  # satisfied: the multiplier decays
+    assert chance.update(3.0, 100.0, math.nan, 0.01) == (3.0, 1000.0)  # not finite: kept, the penalty grown
+
+
+def test_a_violated_sample_counts_as_one_whatever_its_frozen_margin():
+    """A failed rollout is frozen with the margin of its last finite state (>= 0, or not finite):
+    the surrogate counts it as violated, with a margin of at most -VIOLATED and no gradient."""
+    m = jnp.asarray([0.5, -0.2, 0.3, jnp.nan])
+    violated = jnp.asarray([False, True, True, True])
+    np.testing.assert_array_equal(chance.counted_margin(m, violated), [0.5, -0.2, -chance.VIOLATED, -chance.VIOLATED])
+    g = jax.grad(lambda m: chance.surrogate(chance.counted_margin(m, violated), 0.5, 0.0))(m)
+    assert np.all(np.isfinite(g)) and float(g[2]) == 0.0 and float(g[3]) == 0.0
 
 
 def test_the_certificate_on_known_counts():

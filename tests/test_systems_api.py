@@ -142,3 +142,5 @@ def test_a_chance_constrained_tune_holds_its_constraint_and_its_certificate_coun
     assert cert["kept"] == ("tuned" if cert["rows"][0]["certified"] else None)
     with pytest.raises(ConfigError, match=r"Chance.max_violation = 1.5 must lie in \(0, 1\)"):
         Y.Chance(max_violation=1.5)
+    with pytest.raises(ConfigError, match="does not take batches"):
+        Y.tune(DI, settings=settings, theta0=THETA, chance=chance, batches=(start := Y.draw(_velocity_kick, 4), start))

@@ -71,6 +71,16 @@ class Tune:
     n_certify: int = field(0, S.Integer(lo=0, hi=S.MAX_SAMPLES))
 
 
+CHANCE_KEYS = ("max_violation", "confidence", "margin_target", "outer_iterations", "n_certify")
+
+
+def _tune_table(tune: Tune) -> dict:
+    """[tune] as resolved: without the chance constraint's keys where there is none, so that a run
+    folder written before they existed still resumes."""
+    d = dataclasses.asdict(tune)
+    return d if tune.max_violation is not None else {k: v for k, v in d.items() if k not in CHANCE_KEYS}
+
+
 def _name(path: str, value: Any) -> str:
     if not (isinstance(value, str) and value.isidentifier()):
         S.fail(path, value, "must be the name of a function")
@@ -274,7 +284,7 @@ def load(config: str | None, system: str | None = None, overrides: dict | None =
         "theta": {k: v.tolist() for k, v in params.items()},
         "sim": {f.name: getattr(settings, f.name) for f in dataclasses.fields(SimSettings) if f.name in _SIM},
         "sampling": dataclasses.asdict(sampling),
-        "tune": dataclasses.asdict(tune),
+        "tune": _tune_table(tune),
         "falsify": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(falsify).items()},
     }
     run = UserRun(sys_, params, settings, sampling, tune, falsify, module, resolved)

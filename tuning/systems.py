@@ -192,6 +192,8 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
         raise ConfigError(f"barrier = {barrier!r} must be a finite number >= 0")
     if chance is not None and not system.constraints:
         raise ConfigError("tune(chance=...) needs a system with constraints: P(violation) of none is 0")
+    if chance is not None and batches is not None:
+        raise ConfigError("tune(chance=...) certifies on fresh samples of `sample`: it does not take batches")
     theta0 = checked(system, theta0, sample, settings, seed)
     dtype = jnp.dtype(settings.dtype)
     if batches is None:
@@ -228,13 +230,13 @@ def tune(system: System, sample=None, settings: SimSettings = SimSettings(), the
 
 
 def _per_sample(system: System, settings: SimSettings, unravel, barrier: float, barrier_delta: float):
-    """(the tuning objective, the worst margin) of one sample (flat, x0, p)."""
+    """(the tuning objective, the worst margin, violated) of one sample (flat, x0, p)."""
 
     def per_sample(flat, x0, p):
         theta = unravel(flat)
         s = simulate(system, theta, x0, p, settings, False, barrier_delta)[1]
         steer = 0.0 if system.feasible is None else jnp.sum(relaxed_log_barrier(system.feasible(theta), barrier_delta))
-        return s.cost + barrier * (s.barrier + steer), s.worst_margin
+        return s.cost + barrier * (s.barrier + steer), s.worst_margin, s.violated
 
     return per_sample
 
@@ -261,32 +263,35 @@ def _mean_objective(per_sample, train, dtype):
     return fun
 
 
-FAILED_MARGIN = -1.0  # the margin a failed (non-finite) sample counts with in the chance surrogate: violated
-
-
 def _augmented_lagrangian(per_sample, train, dtype, chance: Chance, minimise, x0):
-    """`tuning.tune.chance`'s augmented Lagrangian on the training samples: (the last objective,
-    iterations, evaluations, message, the last L-BFGS-B result)."""
+    """`tuning.tune.chance`'s augmented Lagrangian on the training samples: (the mean objective at
+    the end, iterations, evaluations, message, the last L-BFGS-B result). max_iter and
+    max_evaluations bound each of the outer iterations' inner solves."""
     from tuning.tune import chance as _chance
 
     @jax.jit
     def value_and_grad(flat, batch, multipliers):
         def both(flat, x0, p):
-            out = jnp.stack(per_sample(flat, x0, p))
-            return out, out
+            j, m, violated = per_sample(flat, x0, p)
+            out = jnp.stack([j, m])
+            return out, (out, violated)
 
-        jac, vals = jax.vmap(jax.jacrev(both, has_aux=True), in_axes=(None, 0, 0))(flat, *batch)  # (n, 2, P), (n, 2)
-        ok = jnp.all(jnp.isfinite(vals), axis=1) & jnp.all(jnp.isfinite(jac), axis=(1, 2))
+        # (n, 2, P), ((n, 2), (n,)): the objective's and the margin's gradients, their values, violated
+        jac, (vals, violated) = jax.vmap(jax.jacrev(both, has_aux=True), in_axes=(None, 0, 0))(flat, *batch)
+        finite = jnp.all(jnp.isfinite(vals), axis=1)
+        ok = finite & jnp.all(jnp.isfinite(jac), axis=(1, 2))  # a sample's gradient counts where finite
         count = jnp.maximum(jnp.sum(ok).astype(vals.dtype), 1.0)
+        margin = _chance.counted_margin(vals[:, 1], violated | ~finite)  # a failed sample: a violation
 
-        def loss(v, m):  # a failed sample: out of the mean, a violation in the surrogate (no gradient)
-            g = _chance.surrogate(jnp.where(ok, m, FAILED_MARGIN), chance.max_violation, chance.margin_target)
-            return jnp.sum(jnp.where(ok, v, 0.0)) / count + _chance.lagrangian_term(g, multipliers), g
+        def loss(v, m):
+            g = _chance.surrogate(m, chance.max_violation, chance.margin_target)
+            f = jnp.sum(jnp.where(ok, v, 0.0)) / count
+            return f + _chance.lagrangian_term(g, multipliers), (g, f)
 
-        (value, g), (dv, dm) = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(vals[:, 0], vals[:, 1])
+        (value, (g, f)), (dv, dm) = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(vals[:, 0], margin)
         weights = jnp.where(ok[:, None], jnp.stack([dv, dm], axis=1), 0.0)  # d loss / d (objective, margin)
         grad = jnp.einsum("ik,ikp->p", weights, jnp.where(ok[:, None, None], jac, 0.0))
-        return value, grad, g
+        return value, grad, g, f
 
     lam, rho, g_before, nit, nfev = 0.0, chance.penalty, None, 0, 0
     x = x0
@@ -294,15 +299,15 @@ def _augmented_lagrangian(per_sample, train, dtype, chance: Chance, minimise, x0
         m = jnp.asarray([lam, rho], dtype)
 
         def fun(x, m=m):
-            v, grad, _ = value_and_grad(jnp.asarray(x, dtype), train, m)
+            v, grad, _, _ = value_and_grad(jnp.asarray(x, dtype), train, m)
             return float(v), np.asarray(grad, np.float64)
 
         res = minimise(fun, x)
         x, nit, nfev = res.x, nit + int(res.nit), nfev + int(res.nfev)
-        g = float(value_and_grad(jnp.asarray(x, dtype), train, m)[2])
+        _, _, g, f = (float(a) if np.ndim(a) == 0 else a for a in value_and_grad(jnp.asarray(x, dtype), train, m))
         lam, rho = _chance.update(lam, rho, g, g_before)
         g_before = g
-    return float(res.fun), nit, nfev, str(res.message), res
+    return f, nit, nfev, str(res.message), res
 
 
 def _certify(system, sample, settings, seed, first: int, chance: Chance, unravel, candidates) -> dict:

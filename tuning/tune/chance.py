@@ -11,28 +11,30 @@ every constraint held). The constraint is replaced on the training samples by
 the mean of the largest eps n values of -m (the boundary value weighted by its fraction; eps n < 1:
 the largest alone), plus the margin target s = `[tune] margin_target` >= 0. CVaR is at least the
 value-at-risk, so g <= 0 means at most eps n training samples have m < s: P(violation) <= eps on
-those samples, with every sample of the tail at least s inside. Its gradient is the tail's mean
-gradient, exact by automatic differentiation (`tail_cvar`).
+those samples. A violated sample counts with a margin of at most -VIOLATED whatever its frozen
+state's margin (`counted_margin`: a failed rollout is a violation here too). The gradient is the
+tail's mean gradient, exact by automatic differentiation (`tail_cvar`).
 
 **The method.** An augmented Lagrangian (Powell-Hestenes-Rockafellar, for one inequality):
 
     L(theta; lam, rho) = f(theta) + (max(0, lam + rho g(theta))^2 - lam^2) / (2 rho)
 
 is minimised over theta by L-BFGS-B from the previous solution (`[tune] inner_iterations` at most),
-then lam <- max(0, lam + rho g) and, where the constraint is violated and g fell by less than a
-quarter, rho <- 10 rho; `[tune] outer_iterations` times, on L-BFGS's training stages (outer
-iteration k on stage min(k, last)). The multiplier is learned, not guessed: `[tune] penalty` is only
-rho's start.
+then lam <- max(0, lam + rho g) and, where the constraint is violated and g did not fall below a
+quarter of its previous value (or is not finite), rho <- 10 rho; `[tune] outer_iterations` times,
+on L-BFGS's training stages (outer iteration k on stage min(k, last)). The multiplier is learned,
+not guessed: `[tune] penalty` is only rho's start.
 
-**The certificate.** The candidates are the best iterate that satisfied the constraint on the
-validation samples and the start gains, in that order. Each is run on the same N fresh test samples
+**The certificate.** The candidates are the best validated iterate (the lowest validation cost
+among those whose surrogate holds on the validation samples, else the least infeasible) and the
+start gains, in that order: C = CANDIDATES = 2. Each is run on the same N fresh test samples
 (indices the tuner never saw), and counts as certified when its one-sided Clopper-Pearson bound on
-P(violation) at confidence 1 - beta/C (C candidates: a union bound, so that choosing among them
-keeps 1 - beta) is at most eps (`tuning.mc.stats.certificate`). N is `[tune] n_certify` or, by
-default, the planner's size for zero failures, `tuning.mc.stats.samples_to_certify(eps, beta / C)`
-(688 for eps = 1e-2, beta = 1e-3, C = 1). The first certified candidate is kept; where none is,
-the run says so, with the bound reached, the samples that the failures found would need, and the
-margin every sample would have to gain (`shortfall`).
+P(violation) at confidence 1 - beta/C (a union bound, so that choosing among them keeps 1 - beta)
+is at most eps (`tuning.mc.stats.certificate`). N is `[tune] n_certify` or, by default, the
+planner's size for zero failures, `tuning.mc.stats.samples_to_certify(eps, beta / C)` (757 for
+eps = 1e-2, beta = 1e-3), and `omnijax tune` runs at least `[tune] n_test`. The first certified
+candidate is kept; where none is, the run says so, with the bound reached, the samples that the
+failures found would need, and the margin every sample would have to gain (`shortfall`).
 """
 
 from __future__ import annotations
@@ -45,20 +47,25 @@ import numpy as np
 from tuning.mc import stats
 
 __all__ = [
+    "CANDIDATES",
     "GROWTH",
     "augmented_lagrangian",
     "certificate_size",
     "certify",
+    "counted_margin",
     "distribution",
     "lagrangian_term",
     "shortfall",
     "statement",
     "surrogate",
     "tail_cvar",
+    "update",
 ]
 
 GROWTH = 10.0  # rho's factor when the constraint did not fall enough
-PROGRESS = 0.25  # ... by this fraction of its previous value
+PROGRESS = 0.25  # ... below this fraction of its previous value
+CANDIDATES = 2  # the tuned gains and the start
+VIOLATED = 1e-6  # a violated sample's margin in the surrogate is at most -VIOLATED
 
 
 def tail_cvar(x: jnp.ndarray, eps: float) -> jnp.ndarray:
@@ -70,6 +77,13 @@ def tail_cvar(x: jnp.ndarray, eps: float) -> jnp.ndarray:
     ranks = jnp.arange(n, dtype=x.dtype)
     weights = jnp.clip(t - ranks, 0.0, 1.0) / t  # 1, ..., 1, the fraction, 0, ...: sum 1
     return jnp.sum(weights * jnp.sort(x)[::-1])
+
+
+def counted_margin(margin: jnp.ndarray, violated: jnp.ndarray) -> jnp.ndarray:
+    """The worst margins (n,) as the surrogate counts them: a violated sample's at most -VIOLATED
+    (a failed rollout, frozen with a margin >= 0 or a non-finite one, is a violation too)."""
+    finite = jnp.where(jnp.isfinite(margin), margin, -VIOLATED)
+    return jnp.where(violated, jnp.minimum(finite, -VIOLATED), margin)
 
 
 def surrogate(margin: jnp.ndarray, eps: float, target: float) -> jnp.ndarray:
@@ -86,7 +100,10 @@ def lagrangian_term(g: jnp.ndarray, multipliers: jnp.ndarray) -> jnp.ndarray:
 
 
 def update(lam: float, rho: float, g: float, g_before: float | None) -> tuple[float, float]:
-    """The multiplier and the penalty after an inner solve ended with constraint value g."""
+    """The multiplier and the penalty after an inner solve ended with constraint value g (a
+    non-finite g: the multiplier kept, the penalty grown)."""
+    if not math.isfinite(g):
+        return lam, rho * GROWTH
     lam_next = max(0.0, lam + rho * g)
     slow = g > 0.0 and (g_before is None or g > PROGRESS * g_before)
     return lam_next, (rho * GROWTH if slow else rho)
@@ -126,9 +143,11 @@ def certify(eps: float, confidence: float, outcomes: list[tuple], distribution: 
     beta_each = beta(confidence) / c
     rows = []
     for label, violated, margins in outcomes:
-        failures = int(np.sum(np.asarray(violated, bool)))
+        violated = np.asarray(violated, bool)
+        failures = int(np.sum(violated))
         cert = stats.certificate(failures, len(margins), eps, beta_each)
-        rows.append({"label": label, **cert, "margin_shortfall": shortfall(margins, eps, beta_each)})
+        counted = np.asarray(counted_margin(jnp.asarray(margins), jnp.asarray(violated)))
+        rows.append({"label": label, **cert, "margin_shortfall": shortfall(counted, eps, beta_each)})
     kept = next((r["label"] for r in rows if r["certified"]), None)
     return {
         "eps": eps,

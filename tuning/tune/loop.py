@@ -60,6 +60,7 @@ class _Run:
         self.validation.append((self.oracle.spent, val))
         self.constraint.append(g)
         key = (0.0, val) if g is None or g <= 0.0 else (1.0, g)  # feasible first, then the least infeasible
+        key = (key[0], math.inf if math.isnan(key[1]) else key[1])  # a NaN is never the best
         if key < self.best_key:
             self.best_theta, self.best_val, self.best_key, self.bad = np.asarray(theta), val, key, 0
         elif self.best_key[0] == 0.0:  # patience counts from the first feasible iterate: before it, the
@@ -201,7 +202,7 @@ def _test_size(tuner) -> int:
     s = tuner.settings
     if s.max_violation is None:
         return s.n_test
-    return max(s.n_test, chance.certificate_size(s.max_violation, s.confidence, 2, s.n_certify))
+    return max(s.n_test, chance.certificate_size(s.max_violation, s.confidence, chance.CANDIDATES, s.n_certify))
 
 
 def _kept(tuner, result: dict, best):

@@ -149,7 +149,7 @@ class Objective:
             value = mean(terms.total)
         chance = {}
         if self.max_violation is not None:
-            g = _chance.surrogate(margin, self.max_violation, self.margin_target)
+            g = _chance.surrogate(_chance.counted_margin(margin, violated), self.max_violation, self.margin_target)
             chance = {"objective": value, "constraint": g}
             if multipliers is not None:
                 value = value + _chance.lagrangian_term(chance["constraint"], multipliers)
