@@ -38,6 +38,7 @@ from omnijax import schema as S
 from omnijax.schema import ConfigError, field
 from omnijax.settings import SimSettings
 from omnijax.system import System
+from tuning.tune import chance
 
 __all__ = ["UserRun", "load", "wanted"]
 
@@ -63,22 +64,12 @@ class Tune:
     barrier_delta: float = field(0.05, S.Real(lo=0.0, hi=1.0, hi_strict=False))
     max_iter: int = field(50, S.Integer(lo=1, hi=100_000))
     # A chance constraint (tuning.systems.Chance): P(any constraint violated) <= max_violation, certified
-    # at `confidence` on fresh samples; None: none.
+    # at `confidence` on fresh samples; None: none. Its fields come last (`chance.resolved_table`).
     max_violation: float | None = field(None, S.UnitInterval())
     confidence: float = field(0.999, S.UnitInterval())
     margin_target: float = field(0.0, S.NONNEGATIVE)
     outer_iterations: int = field(5, S.Integer(lo=1, hi=1000))
     n_certify: int = field(0, S.Integer(lo=0, hi=S.MAX_SAMPLES))
-
-
-CHANCE_KEYS = ("max_violation", "confidence", "margin_target", "outer_iterations", "n_certify")
-
-
-def _tune_table(tune: Tune) -> dict:
-    """[tune] as resolved: without the chance constraint's keys where there is none, so that a run
-    folder written before they existed still resumes."""
-    d = dataclasses.asdict(tune)
-    return d if tune.max_violation is not None else {k: v for k, v in d.items() if k not in CHANCE_KEYS}
 
 
 def _name(path: str, value: Any) -> str:
@@ -284,7 +275,7 @@ def load(config: str | None, system: str | None = None, overrides: dict | None =
         "theta": {k: v.tolist() for k, v in params.items()},
         "sim": {f.name: getattr(settings, f.name) for f in dataclasses.fields(SimSettings) if f.name in _SIM},
         "sampling": dataclasses.asdict(sampling),
-        "tune": _tune_table(tune),
+        "tune": chance.resolved_table(tune),  # the chance keys only where there is a constraint
         "falsify": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(falsify).items()},
     }
     run = UserRun(sys_, params, settings, sampling, tune, falsify, module, resolved)

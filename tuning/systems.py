@@ -293,21 +293,23 @@ def _augmented_lagrangian(per_sample, train, dtype, chance: Chance, minimise, x0
         grad = jnp.einsum("ik,ikp->p", weights, jnp.where(ok[:, None, None], jac, 0.0))
         return value, grad, g, f
 
-    lam, rho, g_before, nit, nfev = 0.0, chance.penalty, None, 0, 0
-    x = x0
-    for _ in range(chance.outer_iterations):
-        m = jnp.asarray([lam, rho], dtype)
+    last: dict = {"nit": 0, "nfev": 0}  # summed over the inner solves; the last one's result and objective
 
-        def fun(x, m=m):
+    def solve(k, x, multipliers):
+        m = jnp.asarray(multipliers, dtype)
+
+        def fun(x):
             v, grad, _, _ = value_and_grad(jnp.asarray(x, dtype), train, m)
             return float(v), np.asarray(grad, np.float64)
 
         res = minimise(fun, x)
-        x, nit, nfev = res.x, nit + int(res.nit), nfev + int(res.nfev)
-        _, _, g, f = (float(a) if np.ndim(a) == 0 else a for a in value_and_grad(jnp.asarray(x, dtype), train, m))
-        lam, rho = _chance.update(lam, rho, g, g_before)
-        g_before = g
-    return f, nit, nfev, str(res.message), res
+        _, _, g, f = value_and_grad(jnp.asarray(res.x, dtype), train, m)
+        last.update(res=res, f=float(f), nit=last["nit"] + int(res.nit), nfev=last["nfev"] + int(res.nfev))
+        return res.x, float(g)
+
+    _chance.outer_loop(solve, x0, chance.penalty, chance.outer_iterations)
+    res = last["res"]
+    return last["f"], last["nit"], last["nfev"], str(res.message), res
 
 
 def _certify(system, sample, settings, seed, first: int, chance: Chance, unravel, candidates) -> dict:

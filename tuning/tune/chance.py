@@ -39,6 +39,7 @@ failures found would need, and the margin every sample would have to gain (`shor
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
@@ -55,6 +56,8 @@ __all__ = [
     "counted_margin",
     "distribution",
     "lagrangian_term",
+    "outer_loop",
+    "resolved_table",
     "shortfall",
     "statement",
     "surrogate",
@@ -107,6 +110,17 @@ def update(lam: float, rho: float, g: float, g_before: float | None) -> tuple[fl
     lam_next = max(0.0, lam + rho * g)
     slow = g > 0.0 and (g_before is None or g > PROGRESS * g_before)
     return lam_next, (rho * GROWTH if slow else rho)
+
+
+def resolved_table(settings) -> dict:
+    """A `[tune]` dataclass as a run folder's guard records it: every field, but where there is no
+    chance constraint (max_violation None) without the chance constraint's own fields (those declared
+    from max_violation on), so that a folder written before they existed still resumes."""
+    d = dataclasses.asdict(settings)
+    if settings.max_violation is not None:
+        return d
+    names = [f.name for f in dataclasses.fields(settings)]
+    return {k: d[k] for k in names[: names.index("max_violation")]}
 
 
 def beta(confidence: float) -> float:
@@ -200,18 +214,30 @@ def distribution(space) -> dict:
     return {"sampled": sampled, "noise_terms": space.noise_terms, "summary": summary}
 
 
+def outer_loop(solve, x0, penalty: float, iterations: int):
+    """The augmented Lagrangian's outer iterations, for every caller: solve(k, x, (lam, rho)) ->
+    (the end point of outer iteration k's inner solve from x, the constraint g there), the
+    multipliers updated after each (`update`), from lam = 0 and rho = penalty. Returns the last
+    end point."""
+    x, lam, rho, g_before = x0, 0.0, penalty, None
+    for k in range(iterations):
+        x, g = solve(k, x, (lam, rho))
+        lam, rho = update(lam, rho, g, g_before)
+        g_before = g
+    return x
+
+
 def augmented_lagrangian(oracle, tuner, theta0) -> None:
     """The chance-constrained method (see the module): outer iterations of L-BFGS-B on the augmented
     Lagrangian, on the training stages, until `outer_iterations` or the budget."""
     from scipy import optimize
 
     s = tuner.settings
-    theta = np.asarray(theta0, np.float64)
-    lam, rho, g_before = 0.0, s.penalty, None
     sizes = tuner.train_sizes()
-    for k in range(s.outer_iterations):
+
+    def solve(k, theta, multipliers):
         idx = tuner.train_set(sizes[min(k, len(sizes) - 1)])
-        fun, callback, seen = _inner(oracle, idx, (lam, rho), k)
+        fun, callback, seen = _inner(oracle, idx, multipliers, k)
         theta = optimize.minimize(
             fun, theta, jac=True, method="L-BFGS-B", callback=callback,
             options={"maxcor": 10, "maxfun": 10 * s.inner_iterations, "maxiter": s.inner_iterations, "gtol": 1e-10,
@@ -219,10 +245,10 @@ def augmented_lagrangian(oracle, tuner, theta0) -> None:
         ).x  # fmt: skip
         aux = seen.get(theta.tobytes())
         if aux is None:  # L-BFGS-B ended on a point it did not evaluate: its constraint, once
-            _, _, aux = oracle.value_and_grad(theta, idx, (lam, rho))
-        g = float(aux["constraint"])
-        lam, rho = update(lam, rho, g, g_before)
-        g_before = g
+            _, _, aux = oracle.value_and_grad(theta, idx, multipliers)
+        return theta, float(aux["constraint"])
+
+    outer_loop(solve, np.asarray(theta0, np.float64), s.penalty, s.outer_iterations)
 
 
 def _inner(oracle, idx, multipliers: tuple[float, float], outer: int):

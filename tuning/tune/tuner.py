@@ -37,6 +37,7 @@ from tuning.mc import start as _start
 from tuning.mc.runner import chunk_config
 from tuning.mc.sample import Problem
 from tuning.timing import best_seconds
+from tuning.tune import chance as _chance
 from tuning.tune import cost as _cost
 from tuning.tune import methods as _methods
 from tuning.tune import objective as _objective
@@ -50,9 +51,6 @@ SEED_BLOCK = 1 << 24  # training indices of seed s: [s * SEED_BLOCK, (s + 1) * S
 MAX_SEED = VAL_OFFSET // SEED_BLOCK - 1
 MAX_TEST = schema.MAX_SAMPLES + 1 - TEST_OFFSET  # test indices [TEST_OFFSET, TEST_OFFSET + n_test) fit int32
 SIGMA = 0.3  # `[tune] sigma`'s default, and that of a gain a sigma table leaves out
-# The chance constraint's keys of [tune] (tuning.tune.chance).
-CHANCE_KEYS = ("max_violation", "confidence", "n_certify", "margin_target", "penalty", "outer_iterations",
-               "inner_iterations")  # fmt: skip
 STAGES = "stages"  # fresh_batches = "stages": CMA-ES and random search on L-BFGS's nested training sets
 
 
@@ -96,7 +94,8 @@ class TuneSettings:
     gradient: str = field("forward", schema.Choice(("forward", "reverse", "auto")))
     n_test: int = field(1000, schema.Integer(lo=1, hi=MAX_TEST))
     # The chance constraint (tuning.tune.chance): P(any constraint violated) <= max_violation, certified
-    # at `confidence` on n_certify fresh samples (0: the planner's size for zero failures).
+    # at `confidence` on n_certify fresh samples (0: the planner's size for zero failures). Its fields
+    # come last (`tuning.tune.chance.resolved_table`).
     max_violation: float | None = field(None, schema.UnitInterval())
     confidence: float = field(0.999, schema.UnitInterval())
     n_certify: int = field(0, schema.Integer(lo=0, hi=MAX_TEST))
@@ -377,9 +376,7 @@ class Tuner:
         of an unconstrained run written before they existed still resumes), `[cost]`, the start
         gains and the counterexamples."""
         r = chunk_config(self.mc)
-        r["tune"] = dataclasses.asdict(self.settings)
-        if self.settings.max_violation is None:
-            r["tune"] = {k: v for k, v in r["tune"].items() if k not in CHANCE_KEYS}
+        r["tune"] = _chance.resolved_table(self.settings)
         r["cost"] = dataclasses.asdict(self.weights)
         if self.fixed is not None:
             r["counterexamples"] = io.jsonable(self.fixed)
