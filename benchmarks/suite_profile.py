@@ -1,7 +1,8 @@
 """Where the test suite's time goes: a pytest plugin that records, per test, its wall time, the
 process's CPU time and its child processes', and JAX's own compile-time events
-(`jax.monitoring`: tracing, lowering to StableHLO, XLA's backend compilation), one JSON file per
-pytest-xdist worker; and a summary of those files.
+(`jax.monitoring`: tracing, lowering to StableHLO, XLA's backend compilation), and the seconds
+Python's garbage collector ran (`gc.callbacks`), one JSON file per pytest-xdist worker; and a
+summary of those files.
 
     OMNIJAX_SUITE_PROFILE=DIR python -m pytest -p benchmarks.suite_profile [pytest options]
     python -m benchmarks.suite_profile DIR [--top 25]
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import json
 import os
 import resource
@@ -24,14 +26,23 @@ from pathlib import Path
 import pytest
 
 EVENTS = ("jaxpr_trace_duration", "jaxpr_to_mlir_module_duration", "backend_compile_duration")
+GC = "gc"
 _totals: collections.defaultdict[str, float] = collections.defaultdict(float)
 _rows: list[dict] = []
+_gc_start: list[float] = []
 
 
 def _listener(event: str, duration_secs: float, **kwargs: str | int) -> None:
     name = event.rsplit("/", 1)[-1]
     if name in EVENTS:
         _totals[name] += duration_secs
+
+
+def _gc_callback(phase: str, info: dict) -> None:
+    if phase == "start":
+        _gc_start[:] = [time.perf_counter()]
+    elif _gc_start:
+        _totals[GC] += time.perf_counter() - _gc_start.pop()
 
 
 def _cpu(who) -> float:
@@ -43,6 +54,7 @@ def pytest_configure(config) -> None:
     import jax.monitoring
 
     jax.monitoring.register_event_duration_secs_listener(_listener)
+    gc.callbacks.append(_gc_callback)
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -57,7 +69,7 @@ def pytest_runtest_protocol(item, nextitem):
         "cpu": _cpu(resource.RUSAGE_SELF) - cpu,
         "child_cpu": _cpu(resource.RUSAGE_CHILDREN) - child,
     }
-    row.update({k: _totals[k] - before.get(k, 0.0) for k in EVENTS})
+    row.update({k: _totals[k] - before.get(k, 0.0) for k in (*EVENTS, GC)})
     _rows.append(row)
 
 
@@ -72,8 +84,10 @@ def pytest_unconfigure(config) -> None:
 def summary(folder, top: int = 25) -> str:
     """The totals over every worker's rows, and the `top` tests by wall time."""
     rows = [r for f in sorted(Path(folder).glob("rows_*.json")) for r in json.loads(f.read_text())]
-    keys = ("wall", "cpu", "child_cpu", *EVENTS)
-    head = f"{'wall':>7} {'cpu':>7} {'child':>7} {'trace':>7} {'lower':>7} {'compile':>7}  test"
+    keys = ("wall", "cpu", "child_cpu", *EVENTS, GC)
+    for r in rows:
+        r.setdefault(GC, 0.0)  # rows written before the collector was timed
+    head = f"{'wall':>7} {'cpu':>7} {'child':>7} {'trace':>7} {'lower':>7} {'compile':>7} {'gc':>7}  test"
     lines = [f"{len(rows)} tests", head]
     lines.append(" ".join(f"{sum(r[k] for r in rows):7.0f}" for k in keys) + "  (all)")
     for r in sorted(rows, key=lambda r: -r["wall"])[:top]:

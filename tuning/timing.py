@@ -5,8 +5,9 @@ One module for every measurement: the benchmarks (`benchmarks/`), the tuner's me
 cost (`tuning.tune.tuner.Tuner.measure_grad_cost`, `best_seconds`), the falsifier's
 (`tuning.falsify.search`, `mean_seconds`) and the experiments' scripts (`timed`, `rounds`). The
 repeated timings (`best_of`, `rounds`, `best_seconds`, `mean_seconds`) run with Python's garbage
-collector off; wall time is `time.perf_counter`, CPU time the process's (user + system, every
-thread).
+collector off, as `timeit` runs them, with no collection before (in a process holding many traced
+programs, as a test worker does, one full collection takes seconds); wall time is
+`time.perf_counter`, CPU time the process's (user + system, every thread).
 """
 
 from __future__ import annotations
@@ -42,7 +43,6 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     (how many cores the process kept busy)."""
     times: list[float] = []
     load, out = 0.0, None
-    gc.collect()
     gc.disable()
     try:
         while len(times) < repeats and (not times or max(times) < long_s):
@@ -62,7 +62,6 @@ def rounds(fns: dict, repeats: int) -> dict:
     machine's load hits every variant alike. Returns {key: dict(best_s, cpu_s)}: the best wall
     time of each, and the process CPU time (user + system, every thread) of that best run."""
     best = {k: dict(best_s=math.inf, cpu_s=math.nan) for k in fns}
-    gc.collect()
     gc.disable()
     try:
         for _ in range(repeats):
@@ -132,7 +131,6 @@ def mean_seconds(fn, repeats: int) -> float:
     """The mean wall time of `repeats` back-to-back calls of fn (a jax computation, waited for),
     after one call that compiles it."""
     jax.block_until_ready(fn())
-    gc.collect()
     gc.disable()
     try:
         t0 = time.perf_counter()
