@@ -12,6 +12,7 @@ programs, as a test worker does, one full collection takes seconds); wall time i
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import os
@@ -36,6 +37,19 @@ def cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+@contextlib.contextmanager
+def _collector_off():
+    """Python's garbage collector off inside, as `timeit` times (no collection first), and back
+    to what it was after."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     """Time fn() up to `repeats` times (once more only while the runs so far took < long_s each),
     with the garbage collector off. Returns dict(result, best_s, times_s, cpu_per_wall): the last
@@ -43,8 +57,7 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
     (how many cores the process kept busy)."""
     times: list[float] = []
     load, out = 0.0, None
-    gc.disable()
-    try:
+    with _collector_off():
         while len(times) < repeats and (not times or max(times) < long_s):
             c0, t0 = cpu_s(), time.perf_counter()
             out = fn()
@@ -52,8 +65,6 @@ def best_of(fn, repeats: int, long_s: float = LONG_RUN_S) -> dict:
             if not times or wall < min(times):
                 load = cpu / wall
             times.append(wall)
-    finally:
-        gc.enable()
     return dict(result=out, best_s=min(times), times_s=times, cpu_per_wall=load)
 
 
@@ -62,8 +73,7 @@ def rounds(fns: dict, repeats: int) -> dict:
     machine's load hits every variant alike. Returns {key: dict(best_s, cpu_s)}: the best wall
     time of each, and the process CPU time (user + system, every thread) of that best run."""
     best = {k: dict(best_s=math.inf, cpu_s=math.nan) for k in fns}
-    gc.disable()
-    try:
+    with _collector_off():
         for _ in range(repeats):
             for k, fn in fns.items():
                 c0, t0 = cpu_s(), time.perf_counter()
@@ -71,8 +81,6 @@ def rounds(fns: dict, repeats: int) -> dict:
                 wall, cpu = time.perf_counter() - t0, cpu_s() - c0
                 if wall < best[k]["best_s"]:
                     best[k] = dict(best_s=wall, cpu_s=cpu)
-    finally:
-        gc.enable()
     return best
 
 
@@ -131,14 +139,11 @@ def mean_seconds(fn, repeats: int) -> float:
     """The mean wall time of `repeats` back-to-back calls of fn (a jax computation, waited for),
     after one call that compiles it."""
     jax.block_until_ready(fn())
-    gc.disable()
-    try:
+    with _collector_off():
         t0 = time.perf_counter()
         for _ in range(repeats):
             jax.block_until_ready(fn())
         return (time.perf_counter() - t0) / repeats
-    finally:
-        gc.enable()
 
 
 class CompileCounter:
