@@ -5,7 +5,7 @@ Python's garbage collector ran (`gc.callbacks`), one JSON file per pytest-xdist 
 summary of those files.
 
     OMNIJAX_SUITE_PROFILE=DIR python -m pytest -p benchmarks.suite_profile [pytest options]
-    python -m benchmarks.suite_profile DIR [--top 25]
+    python -m benchmarks.suite_profile DIR [--top 25] [--programs 0]
 
 The seconds of the compile-time events are wall time inside the worker, so a test measured while
 another worker ran beside it shows its share, not its cost on a quiet machine.
@@ -30,12 +30,15 @@ GC = "gc"
 _totals: collections.defaultdict[str, float] = collections.defaultdict(float)
 _rows: list[dict] = []
 _gc_start: list[float] = []
+_programs: list[list] = []  # [fun_name, seconds] of each backend compilation (or cache read) in the current test
 
 
 def _listener(event: str, duration_secs: float, **kwargs: str | int) -> None:
     name = event.rsplit("/", 1)[-1]
     if name in EVENTS:
         _totals[name] += duration_secs
+    if name == "backend_compile_duration":
+        _programs.append([str(kwargs.get("fun_name", "?")), duration_secs])
 
 
 def _gc_callback(phase: str, info: dict) -> None:
@@ -60,6 +63,7 @@ def pytest_configure(config) -> None:
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     before = dict(_totals)
+    _programs.clear()
     cpu, child, wall = _cpu(resource.RUSAGE_SELF), _cpu(resource.RUSAGE_CHILDREN), time.perf_counter()
     yield
     row = {
@@ -70,6 +74,7 @@ def pytest_runtest_protocol(item, nextitem):
         "child_cpu": _cpu(resource.RUSAGE_CHILDREN) - child,
     }
     row.update({k: _totals[k] - before.get(k, 0.0) for k in (*EVENTS, GC)})
+    row["programs"] = list(_programs)
     _rows.append(row)
 
 
@@ -81,8 +86,9 @@ def pytest_unconfigure(config) -> None:
         (Path(folder) / f"rows_{worker}.json").write_text(json.dumps(_rows))
 
 
-def summary(folder, top: int = 25) -> str:
-    """The totals over every worker's rows, and the `top` tests by wall time."""
+def summary(folder, top: int = 25, programs: int = 0) -> str:
+    """The totals over every worker's rows, the `top` tests by wall time, and the `programs` jitted
+    functions that took the most backend-compile seconds (compilations, seconds, test files)."""
     rows = [r for f in sorted(Path(folder).glob("rows_*.json")) for r in json.loads(f.read_text())]
     keys = ("wall", "cpu", "child_cpu", *EVENTS, GC)
     for r in rows:
@@ -92,6 +98,16 @@ def summary(folder, top: int = 25) -> str:
     lines.append(" ".join(f"{sum(r[k] for r in rows):7.0f}" for k in keys) + "  (all)")
     for r in sorted(rows, key=lambda r: -r["wall"])[:top]:
         lines.append(" ".join(f"{r[k]:7.1f}" for k in keys) + f"  {r['id']}")
+    by: dict[str, list] = collections.defaultdict(lambda: [0, 0.0, set()])
+    for r in rows:
+        for name, seconds in r.get("programs", []):
+            by[name][0] += 1
+            by[name][1] += seconds
+            by[name][2].add(r["id"].split("::")[0])
+    if programs:
+        lines.append(f"{'compiles':>8} {'seconds':>7} {'files':>5}  jitted function")
+    for name, (count, seconds, files) in sorted(by.items(), key=lambda kv: -kv[1][1])[:programs]:
+        lines.append(f"{count:8d} {seconds:7.1f} {len(files):5d}  {name}")
     return "\n".join(lines)
 
 
@@ -99,8 +115,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.suite_profile", description=__doc__.splitlines()[0])
     p.add_argument("folder")
     p.add_argument("--top", type=int, default=25)
+    p.add_argument("--programs", type=int, default=0, help="also the N jitted functions that compiled longest")
     args = p.parse_args(argv)
-    print(summary(args.folder, args.top))
+    print(summary(args.folder, args.top, args.programs))
     return 0
 
 

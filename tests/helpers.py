@@ -134,7 +134,7 @@ def numpy_closed_loop(
 CROSSING_TUNE = {
     "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0]},
     "initial": {"pose": [{"uniform": [-0.55, -0.45]}, 0.2, 0.1]},
-    "sim": {"T": 2.0},
+    "sim": {"T": 2.0, "integrator": "euler"},  # Euler: a third of RK4's compile; the tuner is under test
     "sampling": {"n": 10},
     "cost": {"tracking": 1.0, "barrier": 0.05, "effort": 1e-3},
 }

@@ -138,7 +138,7 @@ def test_a_sampled_delay_draws_every_integer_of_its_range_equally_often():
 ONE_GAIN = {
     "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
     "disturbance": {"bias": [{"uniform": [0.0, 4.0]}, 0.0, 0.0]},
-    "sim": {"T": 3.0},
+    "sim": {"T": 3.0, "integrator": "euler"},
     "sampling": {"n": 10},
     "cost": {"tracking": 0.0, "barrier": 0.0, "effort": 1.0},
     "tune": {"params": ["kb"], "tie_axes": True, "n_train": 16, "n_train_max": 16, "n_val": 16, "budget": 100_000,
@@ -185,7 +185,7 @@ def test_the_constrained_tuner_lands_on_the_boundary_a_dense_grid_finds():
 
 SAMPLED = {
     "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
-    "sim": {"T": 1.0, "mode": "sampled", "control_period": 0.02},
+    "sim": {"T": 1.0, "mode": "sampled", "control_period": 0.02, "integrator": "euler"},
     "sensing": {"pose_noise_std": [{"uniform": [0.0, 0.02]}, 0.01, 0.01], "delay_periods": {"integers": [0, 3]}},
     "sampling": {"n": 10},
     "cost": {"tracking": 1.0, "barrier": 0.01, "effort": 1e-3},

@@ -33,6 +33,7 @@ pose = [{uniform = [-0.5, 0.5]}, -0.2, 0.1]
 bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
 [sim]
 T = 1.0
+integrator = "euler"
 [sampling]
 n = 20
 chunk_size = 8
@@ -46,6 +47,7 @@ bias = [{uniform = [0.0, 8.0]}, 0.0, 0.0]
 pose = [{uniform = [-0.55, -0.45]}, 0.2, 0.1]
 [sim]
 T = 1.0
+integrator = "euler"
 [sampling]
 n = 10
 [cost]

@@ -22,7 +22,7 @@ from tuning.mc import memory
 SMALL = {
     "initial": {"pose": [{"uniform": [-0.5, 0.5]}, -0.2, 0.1]},
     "disturbance": {"bias": [{"uniform": [-0.2, 0.2]}, 0.0, 0.0]},
-    "sim": {"T": 1.0},
+    "sim": {"T": 1.0, "integrator": "euler"},
     "sampling": {"n": 20, "chunk_size": 8, "trajectories": 2},
 }
 

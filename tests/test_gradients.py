@@ -82,13 +82,13 @@ def test_two_level_checkpointing_keeps_the_gradient_and_stores_square_root_many_
     def grad_fn(settings):
         return jax.jit(jax.grad(lambda v: gain_cost(_unflat(v), settings=settings)))
 
-    sampled = dict(mode="sampled", control_period=0.02)
+    sampled = dict(mode="sampled", control_period=0.02, integrator="euler")  # the checkpointing is under test
     plain = grad_fn(oj.SimSettings(T=3.0, **sampled))(v)
     ckpt = grad_fn(oj.SimSettings(T=3.0, checkpoint=True, **sampled))(v)
     np.testing.assert_allclose(ckpt, plain, rtol=1e-12)
 
     def temp_bytes(T):
-        settings = oj.SimSettings(T=T, checkpoint=True)
+        settings = oj.SimSettings(T=T, checkpoint=True, integrator="euler")
 
         def cost(v):
             _, summary = oj.simulate(oj.Controller(gains=_unflat(v)), settings=settings, save_trajectory=False)
@@ -120,7 +120,7 @@ def test_gradient_wrt_scenario_and_initial_state_matches_differences():
 @pytest.mark.slow
 def test_grad_of_vmap_equals_vmap_of_grad():
     amps = jnp.array([[0.05, 0.05, 0.05], [0.2, 0.0, 0.1], [0.0, 0.15, 0.3]])
-    settings = oj.SimSettings(T=2.0)
+    settings = oj.SimSettings(T=2.0, integrator="euler")  # the transformations are under test
 
     def one(gains, amp):
         base = oj.as_arrays(oj.Scenario(), jnp.float64)

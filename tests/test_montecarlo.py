@@ -17,7 +17,7 @@ CROSSING = {
     "disturbance": {"bias": [{"uniform": [0.0, 8.0]}, 0.0, 0.0], "amp": [0.05, {"normal": [0.05, 0.02]}, 0.05]},
     "initial": {"pose": [{"uniform": [-0.55, -0.45]}, 0.2, 0.1]},
     "plant": {"m": {"normal": [9.4, 0.5]}},
-    "sim": {"T": 2.0},
+    "sim": {"T": 2.0, "integrator": "euler"},  # Euler: a third of RK4's compile; the runner is under test
     "sampling": {"n": 200, "chunk_size": 64, "trajectories": 8},
 }
 

@@ -46,7 +46,7 @@ FIGURES = {
 def _tiny() -> dict:
     """The built-in study with a 1.5 s horizon and small grids; scale 1 keeps its own small counts."""
     d = copy.deepcopy(study.DEFAULT)
-    d["sim"]["T"] = 1.5
+    d["sim"].update(T=1.5, integrator="euler")
     d["sampling"].update(chunk_size=64, trajectories=4)
     d["tune"].update(budget=200, batch=4, n_train=4, n_train_max=4, n_val=16, validations=2, population=4)
     d["study"].update(

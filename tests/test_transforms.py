@@ -109,18 +109,20 @@ def test_torque_limit_is_respected(mode):
 @pytest.mark.slow
 def test_fusion_boundaries_change_no_result_or_gradient():
     """`SimSettings.fusion_boundaries` only changes how XLA fuses the step: the same trajectory and
-    summary (to rounding) with and without, under vmap and in both modes, and the same gradient."""
+    summary (to rounding) with and without, under vmap and in both modes, and the same gradient. On
+    the Euler step: the law and the plant are fused the same way in RK4's stages, at a third of the
+    compile (docs/testing.md, "Which step a test compiles")."""
     sc = _scenarios(3)
     for mode, period in (("continuous", None), ("sampled", 0.02)):
         out = {}
         for fb in (True, False):
-            s = oj.SimSettings(T=0.5, mode=mode, control_period=period, fusion_boundaries=fb)
+            s = oj.SimSettings(T=0.5, mode=mode, control_period=period, fusion_boundaries=fb, integrator="euler")
             out[fb] = jax.vmap(lambda x, s=s: oj.simulate(scenario=x, settings=s), in_axes=(_axes(sc),))(sc)
         for a, b in zip(jtu.tree_leaves(out[True]), jtu.tree_leaves(out[False])):
             np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-10, atol=1e-12)
 
     def cost(ka, fb):
-        s = oj.SimSettings(T=0.5, fusion_boundaries=fb)
+        s = oj.SimSettings(T=0.5, fusion_boundaries=fb, integrator="euler")
         _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), settings=s, save_trajectory=False)
         return jnp.sum(summ.rms_error)
 
@@ -147,13 +149,13 @@ assert xla.multi_output_fusion() == (sys.argv[2] == "on")
 boundaries = sys.argv[2] == "off"
 out = {}
 for mode, period in (("continuous", None), ("sampled", 0.02)):
-    s = oj.SimSettings(T=2.0, mode=mode, control_period=period, fusion_boundaries=boundaries)
+    s = oj.SimSettings(T=2.0, mode=mode, control_period=period, fusion_boundaries=boundaries, integrator="euler")
     traj, summ = oj.simulate(settings=s)
     out[mode + "_pose"], out[mode + "_tau"] = np.asarray(traj.pose), np.asarray(traj.tau)
     out[mode + "_margin"] = np.asarray(summ.worst_margin)
 
 def cost(ka):
-    s = oj.SimSettings(T=2.0, checkpoint=True, fusion_boundaries=boundaries)
+    s = oj.SimSettings(T=2.0, checkpoint=True, fusion_boundaries=boundaries, integrator="euler")
     _, summ = oj.simulate(oj.Controller(gains=oj.Gains(ka=ka)), settings=s, save_trajectory=False)
     return jnp.sum(summ.rms_error)
 
@@ -167,7 +169,8 @@ def test_multi_output_fusion_changes_no_result_or_gradient(tmp_path):
     """XLA's multi-output fusion (on for the command line and this suite) changes how the step is
     fused, not what it computes: float64 trajectories, summaries and a checkpointed gradient are
     those of a process without it (which runs with the fusion boundaries instead), to 1e-10. Each
-    run is its own process, the option being read when JAX starts its backend."""
+    run is its own process, the option being read when JAX starts its backend. On the Euler step, as
+    the fusion boundaries' test."""
     import os
     import subprocess
     import sys

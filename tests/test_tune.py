@@ -63,7 +63,7 @@ def test_tuning_cost_gradient_matches_differences_and_forward_mode_with_crossing
 # evaluation: its minimiser is found by a dense grid of the same cost.
 ONE_GAIN = {
     "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
-    "sim": {"T": 3.0},
+    "sim": {"T": 3.0, "integrator": "euler"},
     "sampling": {"n": 10},
     "cost": {"tracking": 1.0, "barrier": 0.0, "effort": 0.02},
     "tune": {"params": ["kb"], "tie_axes": True, "fresh_batches": False, "n_train": 4, "n_train_max": 4, "batch": 4,
@@ -281,7 +281,7 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
 
     with open(Path(__file__).parents[1] / "experiments" / "configs" / "tune_paper.toml", "rb") as f:
         d = tomllib.load(f)
-    d["sim"]["T"] = 5.0
+    d["sim"].update(T=5.0, integrator="euler")
     # One training set of 8 (the stages have tests of their own): one gradient program to compile.
     d["tune"].update(budget=600, n_train=8, n_train_max=8, n_val=32, validations=3, n_test=64)
     tuner = T.Tuner.from_dict(d)

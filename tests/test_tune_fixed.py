@@ -20,7 +20,7 @@ from tuning.tune.oracle import Budget, Oracle
 
 PROBLEM = {
     "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
-    "sim": {"T": 1.0},
+    "sim": {"T": 1.0, "integrator": "euler"},
     "sampling": {"n": 10},
     "tune": {"params": ["ka", "kb", "eps"], "n_train": 4, "n_train_max": 16, "n_val": 4, "population": 4},
 }

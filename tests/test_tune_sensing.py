@@ -9,7 +9,7 @@ from tuning.tune import tuner as T
 
 SENSED = {
     "initial": {"pose": [{"uniform": [-0.5, -0.3]}, 0.1, 0.3]},
-    "sim": {"T": 2.0, "mode": "sampled", "control_period": 0.02},
+    "sim": {"T": 2.0, "mode": "sampled", "control_period": 0.02, "integrator": "euler"},
     "sensing": {"pose_noise_std": [0.01, 0.01, 0.02], "twist_noise_std": [0.02, 0.02, 0.02], "delay_periods": 1},
     "sampling": {"n": 10},
     "cost": {"tracking": 1.0, "barrier": 0.01, "effort": 1e-3},
