@@ -5,10 +5,17 @@ Python's garbage collector ran (`gc.callbacks`), one JSON file per pytest-xdist 
 summary of those files.
 
     OMNIJAX_SUITE_PROFILE=DIR python -m pytest -p benchmarks.suite_profile [pytest options]
-    python -m benchmarks.suite_profile DIR [--top 25] [--programs 0]
+    python -m benchmarks.suite_profile DIR [--top 25] [--programs 0] [--census]
 
 The seconds of the compile-time events are wall time inside the worker, so a test measured while
 another worker ran beside it shows its share, not its cost on a quiet machine.
+
+With OMNIJAX_SUITE_PROFILE_CENSUS=1 each compilation also records two hashes of the StableHLO module
+it compiled: of its text, and of its text with the shapes and the constants taken out. `--census`
+then says how many seconds went into compiling a program that had been compiled before (the same
+text), and how many into programs that are one program but for their shapes and constants (what
+tests sharing their problem sizes could save). It wraps `jax._src.compiler.compile_or_get_cached`,
+a JAX internal, so it is a diagnosis, off by default.
 """
 
 from __future__ import annotations
@@ -16,8 +23,10 @@ from __future__ import annotations
 import argparse
 import collections
 import gc
+import hashlib
 import json
 import os
+import re
 import resource
 import sys
 import time
@@ -30,7 +39,8 @@ GC = "gc"
 _totals: collections.defaultdict[str, float] = collections.defaultdict(float)
 _rows: list[dict] = []
 _gc_start: list[float] = []
-_programs: list[list] = []  # [fun_name, seconds] of each backend compilation (or cache read) in the current test
+_programs: list[list] = []  # [fun_name, seconds(, text hash, shapeless hash)] of each compilation (or cache read)
+_module_hashes: list[str] = []  # the census's hashes of the module being compiled
 
 
 def _listener(event: str, duration_secs: float, **kwargs: str | int) -> None:
@@ -38,7 +48,28 @@ def _listener(event: str, duration_secs: float, **kwargs: str | int) -> None:
     if name in EVENTS:
         _totals[name] += duration_secs
     if name == "backend_compile_duration":
-        _programs.append([str(kwargs.get("fun_name", "?")), duration_secs])
+        _programs.append([str(kwargs.get("fun_name", "?")), duration_secs, *_module_hashes])
+        _module_hashes.clear()
+
+
+def _hashes(module) -> list[str]:
+    """The census's two hashes of a StableHLO module: of its text, and of its text without shapes and
+    constants."""
+    text = str(module)
+    shapeless = re.sub(r"dense<[^>]*>", "dense<>", re.sub(r"tensor<[0-9x]*", "tensor<", text))
+    return [hashlib.sha1(t.encode()).hexdigest()[:16] for t in (text, shapeless)]
+
+
+def _census() -> None:
+    from jax._src import compiler
+
+    compile_or_get_cached = compiler.compile_or_get_cached
+
+    def hashed(backend, computation, *args, **kwargs):
+        _module_hashes[:] = _hashes(computation)
+        return compile_or_get_cached(backend, computation, *args, **kwargs)
+
+    compiler.compile_or_get_cached = hashed
 
 
 def _gc_callback(phase: str, info: dict) -> None:
@@ -58,6 +89,8 @@ def pytest_configure(config) -> None:
 
     jax.monitoring.register_event_duration_secs_listener(_listener)
     gc.callbacks.append(_gc_callback)
+    if os.environ.get("OMNIJAX_SUITE_PROFILE_CENSUS") == "1":
+        _census()
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -86,7 +119,7 @@ def pytest_unconfigure(config) -> None:
         (Path(folder) / f"rows_{worker}.json").write_text(json.dumps(_rows))
 
 
-def summary(folder, top: int = 25, programs: int = 0) -> str:
+def summary(folder, top: int = 25, programs: int = 0, census: bool = False) -> str:
     """The totals over every worker's rows, the `top` tests by wall time, and the `programs` jitted
     functions that took the most backend-compile seconds (compilations, seconds, test files)."""
     rows = [r for f in sorted(Path(folder).glob("rows_*.json")) for r in json.loads(f.read_text())]
@@ -100,7 +133,7 @@ def summary(folder, top: int = 25, programs: int = 0) -> str:
         lines.append(" ".join(f"{r[k]:7.1f}" for k in keys) + f"  {r['id']}")
     by: dict[str, list] = collections.defaultdict(lambda: [0, 0.0, set()])
     for r in rows:
-        for name, seconds in r.get("programs", []):
+        for name, seconds, *_ in r.get("programs", []):
             by[name][0] += 1
             by[name][1] += seconds
             by[name][2].add(r["id"].split("::")[0])
@@ -108,7 +141,32 @@ def summary(folder, top: int = 25, programs: int = 0) -> str:
         lines.append(f"{'compiles':>8} {'seconds':>7} {'files':>5}  jitted function")
     for name, (count, seconds, files) in sorted(by.items(), key=lambda kv: -kv[1][1])[:programs]:
         lines.append(f"{count:8d} {seconds:7.1f} {len(files):5d}  {name}")
+    if census:
+        lines.extend(_census_lines(rows))
     return "\n".join(lines)
+
+
+def _census_lines(rows) -> list[str]:
+    """The census: seconds spent compiling a text compiled before, and in programs that differ from
+    one another only in their shapes and constants (beyond the first of each)."""
+    hashed = [p for r in rows for p in r.get("programs", []) if len(p) == 4]
+    if not hashed:
+        return ["no census: run the suite with OMNIJAX_SUITE_PROFILE_CENSUS=1"]
+    seen: set[str] = set()
+    again = 0.0
+    groups: dict[str, dict[str, float]] = collections.defaultdict(dict)
+    for _, seconds, text, shapeless in hashed:
+        again += seconds if text in seen else 0.0
+        seen.add(text)
+        groups[shapeless][text] = groups[shapeless].get(text, 0.0) + seconds
+    variants = [g for g in groups.values() if len(g) > 1]
+    beyond = sum(sum(g.values()) - max(g.values()) for g in variants)
+    total = sum(p[1] for p in hashed)
+    return [
+        f"census: {len(hashed)} compilations, {total:.0f} s, {len(seen)} distinct programs",
+        f"  compiling a program compiled before: {again:.0f} s",
+        f"  {len(variants)} programs compiled at several shapes or constants: {beyond:.0f} s beyond the costliest",
+    ]
 
 
 def main(argv=None) -> int:
@@ -116,8 +174,9 @@ def main(argv=None) -> int:
     p.add_argument("folder")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--programs", type=int, default=0, help="also the N jitted functions that compiled longest")
+    p.add_argument("--census", action="store_true", help="also the census (OMNIJAX_SUITE_PROFILE_CENSUS=1)")
     args = p.parse_args(argv)
-    print(summary(args.folder, args.top, args.programs))
+    print(summary(args.folder, args.top, args.programs, args.census))
     return 0
 
 
