@@ -131,24 +131,31 @@ def summary(folder, top: int = 25, programs: int = 0, census: bool = False) -> s
     lines.append(" ".join(f"{sum(r[k] for r in rows):7.0f}" for k in keys) + "  (all)")
     for r in sorted(rows, key=lambda r: -r["wall"])[:top]:
         lines.append(" ".join(f"{r[k]:7.1f}" for k in keys) + f"  {r['id']}")
+    if programs:
+        lines.extend(_program_lines(rows, programs))
+    if census:
+        lines.extend(_census_lines(rows))
+    return "\n".join(lines)
+
+
+def _program_lines(rows, n: int) -> list[str]:
+    """The n jitted functions that took the most backend-compile seconds: compilations, seconds,
+    test files."""
     by: dict[str, list] = collections.defaultdict(lambda: [0, 0.0, set()])
     for r in rows:
         for name, seconds, *_ in r.get("programs", []):
             by[name][0] += 1
             by[name][1] += seconds
             by[name][2].add(r["id"].split("::")[0])
-    if programs:
-        lines.append(f"{'compiles':>8} {'seconds':>7} {'files':>5}  jitted function")
-    for name, (count, seconds, files) in sorted(by.items(), key=lambda kv: -kv[1][1])[:programs]:
+    lines = [f"{'compiles':>8} {'seconds':>7} {'files':>5}  jitted function"]
+    for name, (count, seconds, files) in sorted(by.items(), key=lambda kv: -kv[1][1])[:n]:
         lines.append(f"{count:8d} {seconds:7.1f} {len(files):5d}  {name}")
-    if census:
-        lines.extend(_census_lines(rows))
-    return "\n".join(lines)
+    return lines
 
 
 def _census_lines(rows) -> list[str]:
     """The census: seconds spent compiling a text compiled before, and in programs that differ from
-    one another only in their shapes and constants (beyond the first of each)."""
+    one another only in their shapes and constants (beyond the costliest text of each)."""
     hashed = [p for r in rows for p in r.get("programs", []) if len(p) == 4]
     if not hashed:
         return ["no census: run the suite with OMNIJAX_SUITE_PROFILE_CENSUS=1"]

@@ -23,9 +23,8 @@ import pytest
 
 # The young generation collected every 20,000 net allocations instead of 700: tracing allocates
 # millions of short-lived objects, and in a worker that holds hundreds of traced programs each
-# automatic collection that reaches the old generation walks all of them (125 s of the whole
-# suite's workers at 700; over tests/test_tune_fixed.py and tests/test_chance.py, 9 s at 700 and
-# 3 s at 20,000).
+# automatic collection that reaches the old generation walks all of them (the whole suite's
+# workers: 129 s at 700, 54 s at 20,000; docs/testing.md).
 gc.set_threshold(20_000, 10, 10)
 
 # The pytest process that starts the session makes the folder; its pytest-xdist workers inherit it
