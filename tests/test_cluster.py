@@ -1,6 +1,6 @@
 """Several processes, one run (`tuning.cluster`, `omnijax launch`): two processes on 127.0.0.1 give
-the single-process answers and write one set of outputs; a run whose process is killed resumes to
-the uninterrupted result; a coordinator that cannot be reached is named within the timeout.
+the single-process answers and write one set of outputs, also after one of them was killed and the
+run resumed; a coordinator that cannot be reached is named within the timeout.
 
 Each test starts real processes (`python -m tuning launch --local 2 -- ...`), each holding one CPU
 device, with a bounded time; every process started is ended by the test."""
@@ -84,26 +84,6 @@ def _without_timing(summary: dict) -> dict:
 
 
 @pytest.mark.slow
-def test_two_processes_give_the_single_process_monte_carlo_and_write_it_once(tmp_path):
-    config = _config(tmp_path, MC)
-    r = _launch("mc", "--config", str(config), "--out", str(tmp_path / "two"))
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.count("P(violation) <=") == 1  # process 0 prints the table, process 1 nothing
-    mc = M.load(config)
-    alone = M.run(mc, tmp_path / "one", progress=False, devices=jax.devices()[:1])  # 1 process x 1 device
-    both = M.run(mc, tmp_path / "local", progress=False)  # 1 process x 2 devices
-    two = io.read_json(tmp_path / "two" / "summary.json")
-    assert _without_timing(two) == _without_timing(alone) == _without_timing(both)
-    assert 0 < two["satisfaction"]["all"]["successes"] < 20  # a test of something: some samples violate
-    a, b = io.read_npz(tmp_path / "two" / "samples.npz"), io.read_npz(tmp_path / "one" / "samples.npz")
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    assert _files(tmp_path / "two") == _files(tmp_path / "one")  # one set of outputs, no temporaries
-    manifest = io.read_json(tmp_path / "two" / "manifest.json")
-    assert manifest["machine"]["processes"] == 2 and len(manifest["devices"]) == 2
-
-
-@pytest.mark.slow
 def test_two_processes_tune_to_the_single_process_gains(tmp_path):
     config = _config(tmp_path, TUNE)
     r = _launch("tune", "--config", str(config), "--out", str(tmp_path / "two"))
@@ -132,8 +112,10 @@ def _process(launcher: int, process_id: int) -> int:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads the launcher's children from /proc")
-def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_path):
-    """Relaunched as two processes, or resumed by one process with one device: the same result."""
+def test_two_processes_give_the_single_process_monte_carlo_write_it_once_and_resume_a_killed_run(tmp_path):
+    """A two-process run whose process 1 is killed mid-run, relaunched as two processes, or resumed
+    by one process with one device: the result of one uninterrupted process with two devices, and
+    one set of outputs, written by process 0 alone."""
     config = _config(tmp_path, MC.replace("n = 20", "n = 512"))  # 64 chunks: the kill lands mid-run
     out = tmp_path / "cut"
     argv = [sys.executable, "-m", "tuning", "launch", "--local", "2", "--", "mc", "--config", str(config)]
@@ -155,16 +137,21 @@ def test_a_run_whose_process_is_killed_resumes_to_the_uninterrupted_result(tmp_p
     done = len(list((out / "chunks").glob("chunk_*.npz")))
     assert 1 <= done < 64
     shutil.copytree(out, tmp_path / "cut_alone")  # to be resumed by one process instead
-    r = _launch("mc", "--config", str(config), "--out", str(out), "--no-plots")
+    r = _launch("mc", "--config", str(config), "--out", str(out))
     assert r.returncode == 0, r.stderr
+    assert r.stdout.count("P(violation) <=") == 1  # process 0 prints the table, process 1 nothing
     mc = M.load(config)
-    reference = M.run(mc, tmp_path / "full", progress=False, plots=False)
-    alone = M.run(mc, tmp_path / "cut_alone", progress=False, plots=False, devices=jax.devices()[:1])
+    reference = M.run(mc, tmp_path / "full", progress=False)  # 1 process x 2 devices
+    alone = M.run(mc, tmp_path / "cut_alone", progress=False, devices=jax.devices()[:1])  # 1 process x 1 device
+    assert 0 < reference["satisfaction"]["all"]["successes"] < 512  # a test of something: some samples violate
     for folder, result in ((out, io.read_json(out / "summary.json")), (tmp_path / "cut_alone", alone)):
         assert _without_timing(result) == _without_timing(reference), folder
         a, b = io.read_npz(folder / "samples.npz"), io.read_npz(tmp_path / "full" / "samples.npz")
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{folder}: {k}")
+        assert _files(folder) == _files(tmp_path / "full"), folder  # one set of outputs, no temporaries
+    manifest = io.read_json(out / "manifest.json")
+    assert manifest["machine"]["processes"] == 2 and len(manifest["devices"]) == 2
 
 
 @pytest.mark.slow

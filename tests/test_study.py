@@ -68,8 +68,9 @@ def _tiny() -> dict:
         pose_noise_std=[0.0, 0.1],
         delay_periods=[0, 3],
         encoder_counts=[math.inf, 16],
-        # The laws part: 8 test samples per variant and factor, 4 per sensing point, 4 training samples.
-        n_laws=16,
+        # The laws part: 16 test samples per variant and factor (as many as the tuning validates on, so
+        # that each law's forward program serves both), 4 per sensing point, 4 training samples.
+        n_laws=32,
         n_laws_train=4,
         n_laws_sensing=8,
         laws_falsify_starts=2,
@@ -224,7 +225,7 @@ def test_the_laws_part_compares_every_law_on_the_same_samples_and_tunes_each_the
     r = io.read_json(out / "laws" / "result.json")
     tiny = study.from_dict(_tiny(), 0.5)
     n = r["n_per_point"]
-    assert n == 8 and r["test_index_range"] == [TEST_OFFSET, TEST_OFFSET + n]
+    assert n == 16 and r["test_index_range"] == [TEST_OFFSET, TEST_OFFSET + n]
     scales = list(tiny.settings.disturbance_scale)
     assert [(x["variant"], x["disturbance_scale"]) for x in r["rows"]] == [
         (v, f) for f in scales for v in laws.VARIANTS
