@@ -47,7 +47,9 @@ def _tiny() -> dict:
     """The built-in study with a 1.5 s horizon and small grids; scale 1 keeps its own small counts."""
     d = copy.deepcopy(study.DEFAULT)
     d["sim"].update(T=1.5, integrator="euler")
-    d["sampling"].update(chunk_size=64, trajectories=4)
+    # 12-row chunks: every batch of the sweeps, baselines, saturation and sensing parts is one shape,
+    # so that parts with the same distribution and law share their compiled program.
+    d["sampling"].update(chunk_size=12, trajectories=4)
     d["tune"].update(budget=200, batch=4, n_train=4, n_train_max=4, n_val=16, validations=2, population=4)
     d["study"].update(
         n_mc=120,
@@ -62,8 +64,7 @@ def _tiny() -> dict:
         gain_scale=[0.5, 4.0],
         torque_max=[math.inf, 0.3],
         disturbance_scale=[6.0],
-        # 16 samples per point at scale 0.5: every batch of the sensing part, with or without the tuned
-        # gains, fills whole 64-row chunks, so each law compiles once for the module.
+        # 16 samples per point at scale 0.5: each law of the sensing part compiles once for the module.
         n_sensing=32,
         pose_noise_std=[0.0, 0.1],
         delay_periods=[0, 3],
