@@ -184,7 +184,8 @@ def test_counterexample_tuner_averages_the_minibatch_and_the_counterexamples():
     from tuning.tune import cost as _cost
     from tuning.tune.tuner import Tuner
 
-    d = {**_PLANE, "sim": {**_PLANE["sim"], "T": 1.0}, "tune": {"params": ["kb"], "batch": 4, "n_val": 4}}
+    # The problem of the counterexample-rounds test below, so that the two share their compiled loss.
+    d = {**_PLANE, "tune": {"params": ["kb"], "batch": 4, "n_val": 4}}
     base = Tuner.from_dict(d)
     x, seed = np.array([0.25, -2.0]), 0
     cx = counterexample.with_counterexamples(base, [(x, np.zeros((3, 0)), seed)], 1.0)

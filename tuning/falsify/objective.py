@@ -228,11 +228,8 @@ class SearchState(NamedTuple):
     noise_seed: Any  # shape=(n,), int32: each point's noise realisation (not searched)
 
 
-@functools.partial(jax.jit, static_argnames="objective")
 def init_search(objective: Objective, s, noise_seed) -> SearchState:
-    """The state of a round starting at the unit points s (n, P). Jitted, so that its leaves lie
-    on the devices of s as `pgd_step`'s outputs do (Adam's step count included): every step of a
-    search is then one compiled program, the first as well."""
+    """The state of a round starting at the unit points s (n, P)."""
     return SearchState(s, objective.optimizer.init(s), noise_seed)
 
 

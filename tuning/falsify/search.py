@@ -30,6 +30,7 @@ import math
 import time
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
@@ -136,6 +137,15 @@ class Falsifier:
     def _put(self, a):
         return self.ev.put(a)
 
+    def _start(self, s, seeds) -> _objective.SearchState:
+        """The search state at the (sharded) unit points s, laid out as `pgd_step` returns it: Adam's
+        moments sharded like s (as they come), its step count replicated over the same devices
+        (it comes on one). So every step of a search is one compiled program, the first as well."""
+        state = _objective.init_search(self.objective, s, seeds)
+        rep = self.ev.replicated
+        opt = jax.tree_util.tree_map(lambda a: cluster.put(np.asarray(a), rep) if a.ndim == 0 else a, state.opt_state)
+        return state._replace(opt_state=opt)
+
     def value_and_grad(self, s, d_max=None, noise_seed=None, problem=None):
         """(soft-min (n,), exact margin (n,), violated (n,), gradient (n, P)) at unit points s (n, P),
         n a multiple of the device count; problem: another `Problem` (default the config's). The same
@@ -144,7 +154,7 @@ class Falsifier:
         seeds = self._put(np.zeros(len(s), np.int32) if noise_seed is None else np.asarray(noise_seed, np.int32))
         d_max = jnp.asarray(self.settings.d_max if d_max is None else d_max, self.dtype)
         problem = self.problem if problem is None else cluster.put(problem, self.ev.replicated)
-        state = _objective.init_search(self.objective, s, seeds)
+        state = self._start(s, seeds)
         _, soft, (exact, violated, _, _), _, g = _objective.pgd_step(self.objective, problem, state, d_max)
         return cluster.fetch((soft, exact, violated, g))
 
@@ -182,7 +192,7 @@ class Falsifier:
         t0 = time.perf_counter()
         for r in range(s.restarts):
             u, seeds = self.uniform(self.starts, 2 * r)
-            state = _objective.init_search(self.objective, self._put(u), self._put(seeds))
+            state = self._start(self._put(u), self._put(seeds))
             ever_violated = np.zeros(self.starts, bool)
             for _ in range(s.steps):
                 at = state
@@ -239,7 +249,7 @@ class Falsifier:
         u, seeds = self.uniform(self.starts, 1 << 20)
         u, seeds, d = self._put(u), self._put(seeds), jnp.asarray(self.settings.d_max, self.dtype)
         o, p = self.objective, self.problem
-        state = _objective.init_search(o, u, seeds)
+        state = self._start(u, seeds)
         step = timing.mean_seconds(lambda: _objective.pgd_step(o, p, state, d), repeats)  # compiled after a search
         return step / timing.mean_seconds(lambda: _objective.margins(o, p, u, d, seeds), repeats)
 
