@@ -7,12 +7,34 @@ so that an agreement with the JAX rollout checks both against the paper rather t
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import subprocess
 import sys
 
 import numpy as np
+
+
+@contextlib.contextmanager
+def compiled():
+    """The names of the functions XLA compiles inside the block (JAX's compile events,
+    `tuning.compile_cache.COMPILE_EVENT`): a list, filled as the block runs."""
+    import jax.monitoring
+
+    from tuning import compile_cache
+
+    names: list[str] = []
+
+    def listener(event, duration, **kwargs):
+        if event == compile_cache.COMPILE_EVENT:
+            names.append(str(kwargs.get("fun_name")))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield names
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 def central_differences(f, v, rel=1e-6):

@@ -1,13 +1,10 @@
 """Falsification (`tuning.falsify`): a known worst case, finite gradients across the barrier, gradient
 search against random search on the default scenario set, and the exported worst case re-simulated."""
 
-import contextlib
 import json
 import math
 from pathlib import Path
 
-import jax
-import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -43,7 +40,7 @@ def test_search_finds_the_worst_scenario_of_a_dense_grid(plane):
     # The grid's worst is a corner, and not an obvious one: the largest initial error on one side,
     # the largest bias pushing the other way.
     np.testing.assert_allclose(x[i], [-0.3, 3.0])
-    with _compiled() as names:
+    with H.compiled() as names:
         r = plane.gradient_search()
     assert names.count("jit(pgd_step)") <= 1  # every step one program, the first as well (0: from the cache)
     assert r["best"]["margin"] <= exact[i] + 1e-9
@@ -60,22 +57,6 @@ def test_search_finds_the_worst_scenario_of_a_dense_grid(plane):
     margin, _, xs, _ = plane.evaluate(np.stack([b["s"] for b in best]), noise_seed=[b["noise_seed"] for b in best])
     np.testing.assert_allclose(margin, [b["margin"] for b in best], rtol=0, atol=1e-12)
     np.testing.assert_allclose(xs, np.stack([b["x"] for b in best]), rtol=0, atol=1e-12)
-
-
-@contextlib.contextmanager
-def _compiled():
-    """The names of the functions XLA compiles inside the block (JAX's monitoring events)."""
-    names: list[str] = []
-
-    def listener(event, duration, **kwargs):
-        if event == "/jax/core/compile/backend_compile_duration":
-            names.append(str(kwargs.get("fun_name")))
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        yield names
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 def _check_curve(r, per_step, points):

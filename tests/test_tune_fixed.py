@@ -6,7 +6,6 @@ import csv
 import json
 
 import jax
-import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -165,24 +164,6 @@ def test_bad_sampling_and_step_size_options_are_refused_naming_the_field(tune, m
 CROSSING = {**H.CROSSING_TUNE, "tune": {"n_train": 3, "n_train_max": 7}}
 
 
-class _Compilations:
-    """Counts XLA compilations (JAX's monitoring events) while active."""
-
-    def __init__(self):
-        self.count, self.active = 0, False
-
-    def __call__(self, event, duration, **kwargs):
-        if self.active and event == "/jax/core/compile/backend_compile_duration":
-            self.count += 1
-
-    def __enter__(self):
-        self.count, self.active = 0, True
-        return self
-
-    def __exit__(self, *exc):
-        self.active = False
-
-
 @pytest.mark.slow
 def test_padded_stages_give_the_unpadded_values_and_gradients_from_one_program():
     d = json.loads(json.dumps(CROSSING))
@@ -197,27 +178,22 @@ def test_padded_stages_give_the_unpadded_values_and_gradients_from_one_program()
     crossing, safe = np.flatnonzero(np.asarray(violated)), np.flatnonzero(~np.asarray(violated))
     assert crossing.size and safe.size >= 2
     idx = np.asarray([crossing[0], *safe[:2]], np.int32)
-    compilations = _Compilations()
-    jax.monitoring.register_event_duration_secs_listener(compilations)
-    try:
-        for mode in ("forward", "reverse"):
-            v0, aux0, g0 = plain.value_and_grad(theta, idx, mode)
-            v1, aux1, g1 = padded.value_and_grad(theta, idx, mode)
-            assert int(aux0["violating"]) == int(aux1["violating"]) == 1
-            assert np.isfinite(float(v1)) and np.all(np.isfinite(np.asarray(g1)))
-            np.testing.assert_allclose(float(v1), float(v0), rtol=1e-12, atol=0)
-            np.testing.assert_allclose(np.asarray(g1), np.asarray(g0), rtol=1e-12, atol=1e-14)
-            for k in aux0:
-                np.testing.assert_allclose(float(aux1[k]), float(aux0[k]), rtol=1e-12, atol=0)
-        # Every stage through the one padded program: no compilation for the largest stage.
-        with compilations:
-            v7, _, g7 = padded.value_and_grad(theta, padded.train_set(7), "forward")
-        assert compilations.count == 0
-        with compilations:  # while the unpadded tuner compiles one program per stage size
-            w7, _, h7 = plain.value_and_grad(theta, plain.train_set(7), "forward")
-        assert compilations.count >= 1
-    finally:
-        jax.monitoring.unregister_event_duration_listener(compilations)
+    for mode in ("forward", "reverse"):
+        v0, aux0, g0 = plain.value_and_grad(theta, idx, mode)
+        v1, aux1, g1 = padded.value_and_grad(theta, idx, mode)
+        assert int(aux0["violating"]) == int(aux1["violating"]) == 1
+        assert np.isfinite(float(v1)) and np.all(np.isfinite(np.asarray(g1)))
+        np.testing.assert_allclose(float(v1), float(v0), rtol=1e-12, atol=0)
+        np.testing.assert_allclose(np.asarray(g1), np.asarray(g0), rtol=1e-12, atol=1e-14)
+        for k in aux0:
+            np.testing.assert_allclose(float(aux1[k]), float(aux0[k]), rtol=1e-12, atol=0)
+    # Every stage through the one padded program: no compilation for the largest stage.
+    with H.compiled() as names:
+        v7, _, g7 = padded.value_and_grad(theta, padded.train_set(7), "forward")
+    assert len(names) == 0
+    with H.compiled() as names:  # while the unpadded tuner compiles one program per stage size
+        w7, _, h7 = plain.value_and_grad(theta, plain.train_set(7), "forward")
+    assert len(names) >= 1
     np.testing.assert_allclose(float(v7), float(w7), rtol=1e-12, atol=0)
     np.testing.assert_allclose(np.asarray(g7), np.asarray(h7), rtol=1e-12, atol=1e-14)
 
