@@ -282,8 +282,9 @@ def test_tuning_from_paper_gains_lowers_held_out_cost_and_certifies_on_fresh_sam
     with open(Path(__file__).parents[1] / "experiments" / "configs" / "tune_paper.toml", "rb") as f:
         d = tomllib.load(f)
     d["sim"].update(T=5.0, integrator="euler")
-    # One training set of 8 (the stages have tests of their own): one gradient program to compile.
-    d["tune"].update(budget=600, n_train=8, n_train_max=8, n_val=32, validations=3, n_test=64)
+    # One training set of 8 (the stages have tests of their own): one gradient program to compile, and
+    # a validation set of 8, so that the validation's loss is the line search's program.
+    d["tune"].update(budget=600, n_train=8, n_train_max=8, n_val=8, validations=3, n_test=64)
     tuner = T.Tuner.from_dict(d)
     result = tuner.run(tmp_path, progress=False)
     assert result["method"] == "lbfgs" and result["finished"]

@@ -164,9 +164,19 @@ def test_bad_sampling_and_step_size_options_are_refused_naming_the_field(tune, m
 CROSSING = {**H.CROSSING_TUNE, "tune": {"n_train": 3, "n_train_max": 7}}
 
 
+def _log(folder):
+    with open(folder / "log.csv") as f:
+        return list(csv.DictReader(f))
+
+
 @pytest.mark.slow
-def test_padded_stages_give_the_unpadded_values_and_gradients_from_one_program():
+def test_padded_stages_give_the_unpadded_values_gradients_and_lbfgs_run_from_one_program(tmp_path):
+    """Value, aux and gradient in both modes on a set with a crossing sample, then a whole L-BFGS run
+    over both stages: the padded tuner's, from its one gradient program, are the unpadded tuner's,
+    which compiles a program per stage size. One problem for all of it, so that the runs reuse the
+    programs the direct checks compiled."""
     d = json.loads(json.dumps(CROSSING))
+    d["tune"].update(method="lbfgs", tie_axes=True, budget=600, n_val=7, validations=2, patience=100)
     plain = T.Tuner.from_dict(d)
     d["tune"]["pad_stages"] = True
     padded = T.Tuner.from_dict(d)
@@ -187,13 +197,22 @@ def test_padded_stages_give_the_unpadded_values_and_gradients_from_one_program()
         np.testing.assert_allclose(np.asarray(g1), np.asarray(g0), rtol=1e-12, atol=1e-14)
         for k in aux0:
             np.testing.assert_allclose(float(aux1[k]), float(aux0[k]), rtol=1e-12, atol=0)
-    # Every stage through the one padded program: no compilation for the largest stage.
+    # Every stage of the run through the one padded program: no gradient compiled for either stage,
+    # while the unpadded run compiles one for its stage of 7.
     with H.compiled() as names:
-        v7, _, g7 = padded.value_and_grad(theta, padded.train_set(7), "forward")
-    assert len(names) == 0
-    with H.compiled() as names:  # while the unpadded tuner compiles one program per stage size
-        w7, _, h7 = plain.value_and_grad(theta, plain.train_set(7), "forward")
-    assert len(names) >= 1
+        padded_result = padded.run(tmp_path / "padded", progress=False, evaluate_test=False)
+    assert not [n for n in names if "value_and_grad" in n], names
+    with H.compiled() as names:
+        plain_result = plain.run(tmp_path / "plain", progress=False, evaluate_test=False)
+    assert [n for n in names if "value_and_grad" in n], names
+    log, padded_log = _log(tmp_path / "plain"), _log(tmp_path / "padded")
+    assert [r["n_train"] for r in log] == [r["n_train"] for r in padded_log] and {r["n_train"] for r in log} == {"3", "7"}
+    np.testing.assert_allclose([float(r["loss"]) for r in padded_log], [float(r["loss"]) for r in log], rtol=1e-10)
+    for name, value in plain_result["last_gains"].items():
+        np.testing.assert_allclose(padded_result["last_gains"][name], value, rtol=1e-8)
+    assert padded_result["gradient_rows_by_batch"] == plain_result["gradient_rows_by_batch"]  # real rows counted
+    v7, _, g7 = padded.value_and_grad(theta, padded.train_set(7), "forward")
+    w7, _, h7 = plain.value_and_grad(theta, plain.train_set(7), "forward")
     np.testing.assert_allclose(float(v7), float(w7), rtol=1e-12, atol=0)
     np.testing.assert_allclose(np.asarray(g7), np.asarray(h7), rtol=1e-12, atol=1e-14)
 
@@ -204,27 +223,6 @@ def test_the_padded_mean_is_the_mean_of_the_counted_samples_only():
     assert float(mean(x)) == 7.0 / 3 and float(total(x)) == 7.0 and float(lowest(x)) == 1.0 and float(b) == 3.0
     grad = jax.grad(lambda y: mean(y * y))(jnp.asarray([1.0, 2.0, 4.0, 1e308, 1.0]))
     np.testing.assert_allclose(grad, [2 / 3, 4 / 3, 8 / 3, 0.0, 0.0], rtol=1e-15, atol=0)
-
-
-def _log(folder):
-    with open(folder / "log.csv") as f:
-        return list(csv.DictReader(f))
-
-
-@pytest.mark.slow
-def test_a_padded_lbfgs_run_retraces_the_unpadded_one(tmp_path):
-    tune = {"method": "lbfgs", "tie_axes": True, "budget": 1500, "validations": 2, "patience": 100}
-    plain = _tuner(**tune).run(tmp_path / "plain", progress=False, evaluate_test=False)
-    padded = _tuner(pad_stages=True, **tune).run(tmp_path / "padded", progress=False, evaluate_test=False)
-    rows, padded_rows = _log(tmp_path / "plain"), _log(tmp_path / "padded")
-    assert [r["n_train"] for r in rows] == [r["n_train"] for r in padded_rows] and {r["n_train"] for r in rows} == {
-        "4",
-        "16",
-    }
-    np.testing.assert_allclose([float(r["loss"]) for r in padded_rows], [float(r["loss"]) for r in rows], rtol=1e-10)
-    for name, value in plain["last_gains"].items():
-        np.testing.assert_allclose(padded["last_gains"][name], value, rtol=1e-8)
-    assert padded["gradient_rows_by_batch"] == plain["gradient_rows_by_batch"]  # the budget counts real rows
 
 
 @pytest.mark.slow
