@@ -206,7 +206,8 @@ def test_padded_stages_give_the_unpadded_values_gradients_and_lbfgs_run_from_one
         plain_result = plain.run(tmp_path / "plain", progress=False, evaluate_test=False)
     assert [n for n in names if "value_and_grad" in n], names
     log, padded_log = _log(tmp_path / "plain"), _log(tmp_path / "padded")
-    assert [r["n_train"] for r in log] == [r["n_train"] for r in padded_log] and {r["n_train"] for r in log} == {"3", "7"}
+    assert [r["n_train"] for r in log] == [r["n_train"] for r in padded_log]
+    assert {r["n_train"] for r in log} == {"3", "7"}
     np.testing.assert_allclose([float(r["loss"]) for r in padded_log], [float(r["loss"]) for r in log], rtol=1e-10)
     for name, value in plain_result["last_gains"].items():
         np.testing.assert_allclose(padded_result["last_gains"][name], value, rtol=1e-8)
