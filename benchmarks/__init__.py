@@ -95,4 +95,6 @@ Modules:
                (`experiments/tune_benchmark.py` runs it)
   tune_robot   the tables, the front and the figure of chance-constrained tuning over delay ranges
                (`experiments/tune_robot.py` runs it)
+  predictor    the tables and the figure of the BLF law's predictor over the input delay
+               (`experiments/predictor.py` runs it)
 """

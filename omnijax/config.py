@@ -115,6 +115,7 @@ SECTIONS: dict[str, dict[str, schema.Parser] | None] = {
         "encoder_counts": schema.OrInfinity(schema.Integer(lo=1)),
         "delay_periods": schema.Integer(lo=0, hi=_settings.MAX_DELAY_PERIODS),
         "delay_start": schema.Choice(_settings.DELAY_STARTS),  # a static setting: SimSettings.delay_start
+        "predict_periods": schema.Integer(lo=0, hi=_settings.MAX_DELAY_PERIODS),  # static: SimSettings.predict_periods
         "seed": schema.SEED,
     },
 }
@@ -209,8 +210,9 @@ def _build(r: dict) -> SimConfig:
         )
     sensing = None if sensing is None else dict(sensing)
     delay_start = "zero" if sensing is None else sensing.pop("delay_start", "zero")
+    predict = 0 if sensing is None else sensing.pop("predict_periods", 0)
     settings = _make_settings(
-        sim, r["robot"]["input_matrix"], 0 if sensing is None else sensing["delay_periods"], delay_start
+        sim, r["robot"]["input_matrix"], 0 if sensing is None else sensing["delay_periods"], delay_start, predict
     )
     dist = r["disturbance"]
     noise = (((), (), ()),) * 3
@@ -271,12 +273,16 @@ def _with_derived_bounds(cons: dict, barrier, reference, settings) -> dict:
 
 
 def _make_settings(
-    sim: dict, input_matrix: str, max_delay: int = 0, delay_start: str = "zero"
+    sim: dict, input_matrix: str, max_delay: int = 0, delay_start: str = "zero", predict_periods: int = 0
 ) -> _settings.SimSettings:
     kw = {k: sim[k] for k in (*_SIM_KEYS, "control_period") if k in sim}
     try:
         return _settings.SimSettings(
-            **kw, input_matrix=input_matrix, max_delay_periods=max_delay, delay_start=delay_start
+            **kw,
+            input_matrix=input_matrix,
+            max_delay_periods=max_delay,
+            delay_start=delay_start,
+            predict_periods=predict_periods,
         )
     except ValueError as e:
         raise ConfigError(str(e)) from None

@@ -201,6 +201,11 @@ def simulate(
             f"a Scenario with sensing needs sim.mode = 'sampled', not {settings.mode!r}: the controller measures "
             "once a control period"
         )
+    if settings.predict_periods and getattr(scenario, "sensing", None) is None:
+        raise ValueError(
+            f"sensing.predict_periods = {settings.predict_periods}: the predictor needs a Scenario with sensing "
+            "(the loop that queues the delayed commands it integrates over)"
+        )
     dtype = jnp.dtype(settings.dtype)
     reference = _reference.as_reference(reference)
     controller, scenario, reference, bounds = (as_arrays(x, dtype) for x in (controller, scenario, reference, bounds))

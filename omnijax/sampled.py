@@ -3,7 +3,10 @@
 Every `control_period` the law (10) runs once on what the controller measures (the true state, or
 with a `Sensing` the measured signals of `omnijax.sensing`), its saturated torque is queued and the
 torque of `delay_periods` periods ago is held while the plant is integrated in `substeps` steps of
-dt. d_hat is updated by the controller's own explicit Euler step d_hat += control_period * d_hat',
+dt. With `SimSettings.predict_periods = h`, the law runs instead on the state it predicts h periods
+ahead (its nominal model, no disturbance, under the commands already queued for those periods) and
+on the reference there: for a delay of h periods, its command is computed for the instant it acts.
+d_hat is updated by the controller's own explicit Euler step d_hat += control_period * d_hat',
 from the same measurement. Every grid point is recorded on the true state (`omnijax.records`).
 """
 
@@ -40,6 +43,25 @@ def _plant(coef_p, disturbance, boundary):
     return field
 
 
+def _predict(coef_c, settings, period, x1, x2, queue, h: int):
+    """The state h control periods ahead: the nominal model (the controller's coefficients, no
+    disturbance) integrated from (x1, x2) by `settings.integrator`, one step of `period` per period,
+    under the commands that a delay of h periods applies in them: the queued commands of h, h - 1,
+    ..., 1 periods ago (`queue` newest first)."""
+
+    def field(t, y, tau):
+        p, v = y
+        sin_t, cos_t = _trig.sincos(p[2])
+        return (_robot.body_to_world(v, cos_t, sin_t), _robot.acceleration(coef_c, v, tau, 0.0))
+
+    y = (x1, x2)
+    for j in range(h):
+        tau = queue[h - 1 - j]
+        step = _integrators.make(settings.integrator, lambda t, yy, tau=tau: field(t, yy, tau))
+        y = step(0.0, y, period, field(0.0, y, tau))
+    return vec3.of(y[0]), vec3.of(y[1])
+
+
 def _law(controller, scenario, reference, coef_c, settings, period, boundary, save):
     """(t, k, y, d_hat, queue) -> ((torque applied, d_hat', tau_h, `Measured` or None), queue).
 
@@ -56,13 +78,17 @@ def _law(controller, scenario, reference, coef_c, settings, period, boundary, sa
         # What the law sees, held apart: XLA compiles the law alike whether it reads the state or a
         # measurement of it (x + 0 n included), so zero noise is bitwise the true state's loop.
         x1, x2 = lax.optimization_barrier((vec3.of(x1), vec3.of(x2)))
-        ref = _fusion.reference_at(reference, t, boundary)
+        seen = x1, x2
+        h = settings.predict_periods
+        if h:  # the law runs on the state and the reference of the instant its command will act
+            x1, x2 = _predict(coef_c, settings, period, x1, x2, queue, h)
+        ref = _fusion.reference_at(reference, t + h * period, boundary)
         sin_t, cos_t = _trig.sincos(x1[2])
         tau, d_hat_dot, _, tau_h = _controller.blf_law(
             coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law
         )
         command = _controller.saturate(tau, tmax)
-        measured = Measured(x1, x2, command) if sensing is not None and save else None
+        measured = Measured(*seen, command) if sensing is not None and save else None
         out = boundary(t, (command, d_hat_dot, tau_h, measured))
         if not queue:
             return out, queue

@@ -45,7 +45,11 @@ class SimSettings:
     torque queue; sampled mode only; the delay itself, 0 .. this, is traced);
     delay_start: what a delayed loop applies before its first command arrives (at t = d T_c): "zero" torque (the
     queue starts empty) or "first_command" (the queue starts full of the first command, as if it had been known in
-    advance).
+    advance);
+    predict_periods: the BLF controller's predictor over an input delay, in control periods (0, the default: none;
+    at most max_delay_periods): the law runs on the state it predicts for the instant its command will act,
+    integrating its nominal model (no disturbance) over that many periods from the measurement, under the commands
+    already queued for them (`omnijax.sampled`); sampled mode with a `Sensing` only.
     """
 
     T: float = 45.0
@@ -61,6 +65,7 @@ class SimSettings:
     fusion_boundaries: bool = False
     max_delay_periods: int = 0
     delay_start: str = "zero"
+    predict_periods: int = 0
 
     def __post_init__(self):
         check_settings(self)
@@ -126,5 +131,11 @@ def check_settings(s: SimSettings) -> None:
         )
     if s.delay_start not in DELAY_STARTS:
         raise ValueError(f"sensing.delay_start = {s.delay_start!r} must be one of {DELAY_STARTS}")
+    h = s.predict_periods
+    if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= d:
+        raise ValueError(
+            f"sensing.predict_periods = {h!r} must be an integer in [0, sim.max_delay_periods = {d}] (the predictor "
+            "integrates over commands already queued)"
+        )
     if not isinstance(s.unroll, int) or s.unroll < 1:
         raise ValueError(f"sim.unroll = {s.unroll!r} must be an integer >= 1")

@@ -145,6 +145,69 @@ def test_a_delayed_loop_can_start_from_its_first_command_instead_of_zero(undelay
         dataclasses.replace(SETTINGS, delay_start="late")
 
 
+def _law_at(traj, controller, settings, reference=None):
+    """The BLF law's saturated torque at every recorded row of `traj` (state, reference and d_hat
+    of that row), computed apart from the rollout."""
+    from omnijax import controller as CT
+    from omnijax import reference as RF
+    from omnijax import robot as RB
+
+    c = oj.as_arrays(controller, jnp.float64)
+    coef = RB.as_components(RB.coefficients(c.model, settings.input_matrix))
+    ref = RF.as_reference(oj.FigureEight() if reference is None else reference)
+
+    def one(t, pose, twist, dhat):
+        r = RF.evaluate(ref, t)
+        tau = CT.blf_law(
+            coef, c.gains, c.barrier, r, pose, twist, dhat, jnp.cos(pose[2]), jnp.sin(pose[2]), settings.law
+        )[0]
+        return jnp.asarray(CT.saturate(tau, c.torque_max))
+
+    return np.asarray(jax.jit(jax.vmap(one))(traj.t, traj.pose, traj.twist, traj.dhat))
+
+
+def test_a_predictor_over_the_delay_commands_the_state_at_the_instant_the_command_acts():
+    """`SimSettings.predict_periods = d` with a delay of d periods, an exact model, no disturbance and
+    no noise, on the controller's own step (Euler, one plant step per period): the prediction is the
+    state the command meets, so from period d on the torque applied is the law at the true state of
+    that instant, to rounding -- where the loop without a predictor applies the law at the state of d
+    periods before. What the controller measured is still recorded, not what it predicted."""
+    d = 3
+    settings = oj.SimSettings(T=0.5, dt=0.01, mode="sampled", control_period=0.01, integrator="euler",
+                              law="no_adaptation", max_delay_periods=d, predict_periods=d)  # fmt: skip
+    scenario = oj.Scenario(disturbance=oj.Disturbance(amp=(0.0, 0.0, 0.0)), sensing=oj.Sensing(delay_periods=d))
+    controller = oj.Controller()
+    traj, summary = oj.simulate(controller, scenario, settings=settings)
+    law = _law_at(traj, controller, settings)
+    tau = np.asarray(traj.tau)
+    np.testing.assert_allclose(tau[d:-1], law[d:-1], rtol=1e-12, atol=1e-12)  # the last row is never applied
+    assert np.abs(law[d:-1] - law[: -1 - d]).max() > 0.05  # the unpredicted loop's torque: far from it
+    np.testing.assert_array_equal(np.asarray(traj.measured.pose), np.asarray(traj.pose))  # the measurement
+    assert not bool(summary.violated)
+    with pytest.raises(
+        ValueError, match=r"sensing\.predict_periods = 4 must be an integer in \[0, sim\.max_delay_periods = 3\]"
+    ):
+        dataclasses.replace(settings, predict_periods=4)
+    with pytest.raises(ValueError, match=r"sensing\.predict_periods = 3: the predictor needs a Scenario with sensing"):
+        oj.simulate(controller, oj.Scenario(), settings=settings)
+
+
+@pytest.mark.slow  # a gradient program of its own
+def test_the_gradient_through_a_predicted_delayed_noisy_loop_is_what_central_differences_give():
+    settings = dataclasses.replace(SETTINGS, integrator="euler", predict_periods=2)
+    scenario = oj.Scenario(sensing=oj.Sensing(POSE_STD, TWIST_STD, delay_periods=2, seed=11))
+
+    def cost(v):
+        gains = oj.Gains(ka=v[0:3], kb=v[3:6], eps=v[6], gamma_d=v[7])
+        _, s = oj.simulate(oj.Controller(gains=gains), scenario, settings=settings, save_trajectory=False)
+        return jnp.sum(s.rms_error) + 1e-3 * jnp.sum(s.peak_torque)
+
+    v = jnp.asarray([1.5, 1.5, 1.5, 2.0, 2.0, 2.0, 3.0, 4.0])
+    grad = np.asarray(jax.jit(jax.grad(cost))(v))
+    assert np.all(np.isfinite(grad)) and np.abs(grad).max() > 1e-4
+    np.testing.assert_allclose(grad, H.central_differences(jax.jit(cost), v), rtol=1e-5, atol=1e-8)
+
+
 # ----------------------------------------------------------------------------------------------------
 # 3. Encoders and the wheel kinematics.
 

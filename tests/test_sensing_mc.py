@@ -164,6 +164,10 @@ BAD_SENSING = {
     "negative delay": ({"sensing": {"delay_periods": -1}}, "sensing.delay_periods = -1 must be >= 0"),
     "a string seed": ({"sensing": {"seed": "x"}}, "sensing.seed = 'x' must be an integer"),
     "unknown key": ({"sensing": {"delay": 1}}, "sensing: unknown key 'delay'"),
+    "a predictor past the queue": (
+        {"sensing": {"delay_periods": 1, "predict_periods": 2}},
+        "sensing.predict_periods = 2 must be an integer in [0, sim.max_delay_periods = 1]",
+    ),
 }
 
 
@@ -186,6 +190,9 @@ def test_a_good_sensing_table_sets_the_queue_length_and_the_sensors():
     assert cfg.scenario.sensing == oj.Sensing(None, None, 512, 2, 7)  # the noises not given: none drawn
     assert cfg.resolved["sensing"] == {"delay_periods": 2, "encoder_counts": 512, "seed": 7}
     assert C.from_dict({"sim": dict(SIM)}).scenario.sensing is None  # no table: the true state
+    predicted = C.from_dict(_with_sim({"sensing": {"delay_periods": 2, "predict_periods": 2}}))
+    assert predicted.settings.predict_periods == 2 and predicted.resolved["sensing"]["predict_periods"] == 2
+    assert cfg.settings.predict_periods == 0  # none unless asked for
 
 
 def test_the_python_api_refuses_sensing_outside_sampled_mode_and_a_delay_past_the_queue():

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks import predictor as pr
 from benchmarks import tune_robot as tr
 from omnijax import config as OC
 from tuning import io, readme
@@ -65,3 +66,21 @@ def test_the_readme_block_and_the_tables_are_the_rendering_of_the_committed_resu
     assert block is not None and block.group(1) == table
     assert (ROOT / "docs" / "tune_robot" / "tune_robot.md").read_text(encoding="utf-8") == table + "\n"
     assert result["front"] == tr.front(result["grid"], result["eps"])
+
+
+@pytest.mark.artifacts
+def test_the_predictor_block_and_tables_are_the_rendering_of_the_committed_result():
+    """`experiments/predictor.py`'s committed result: the README block and predictor.md are its
+    rendering, and its horizon 0 is the study's own loop (the sensing part's P(hold) at every delay,
+    on the same samples, as docs/tune_robot records for the paper's gains)."""
+    result = io.read_json(ROOT / "docs" / "predictor" / "predictor.json")
+    table = pr.report(result)
+    begin, end = readme.markers("predictor")
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(re.escape(begin) + r"\n\n(.*?)\n\n" + re.escape(end), text, re.S)
+    assert block is not None and block.group(1) == table
+    assert (ROOT / "docs" / "predictor" / "predictor.md").read_text(encoding="utf-8") == table + "\n"
+    paper = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in io.read_json(
+        ROOT / "docs" / "tune_robot" / "tune_robot.json")["grid"]["paper"] if r["pose_noise_std"] == 0.0}  # fmt: skip
+    unpredicted = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in result["horizons"]["0"]}
+    assert unpredicted == {d: paper[d] for d in unpredicted}

@@ -1,0 +1,88 @@
+"""What a predictor over the input delay buys the BLF law: P(hold) on the study's sensing samples
+against the delay, for each horizon of the controller's predictor (`[sensing] predict_periods`).
+
+    python experiments/predictor.py --out docs/predictor [--delays 0 1 2 3 4 6 8] [--horizons 0 2 4 6 8]
+        [--readme README.md]
+
+The samples, the noise and the gains are those of the study's sensing part (`tuning.study.sensing`,
+the built-in study at scale 1: 400 samples of its scenario distribution, the paper's gains, exact
+sensors but for the delay). For each horizon h of `--horizons`, one batch evaluates every delay of
+`--delays` (the law predicts h periods ahead whatever the true delay is: h = 0 is the study's loop,
+h = d is a predictor that knows the delay, h != d one that does not). Written: `predictor.json`
+(P(hold) with Clopper-Pearson intervals, tracking and barrier-term torque at every (h, d)),
+`predictor.md` (the tables) and `predictor.png` (P(hold) against the delay, one line per horizon),
+and a manifest; the tables and the figure are `benchmarks.predictor`'s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+if __name__ == "__main__":  # as the command line runs: XLA's options before JAX starts its backend
+    from tuning import xla
+
+    xla.enable_multi_output_fusion()
+    jax.config.update("jax_num_cpu_devices", 2)
+
+from tqdm import tqdm
+
+from omnijax.sensing import Sensing
+from tuning import io, readme
+from tuning import mc as _mc
+from tuning.study import config as study_config
+from tuning.study.batches import sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the clone's root: `benchmarks` is not installed
+
+from benchmarks.predictor import figure, report  # noqa: E402
+
+
+def evaluate(study, horizon: int, delays: list[int]) -> list[dict]:
+    """`tuning.mc.outcome` at every delay of the BLF law with the paper's gains, predicting `horizon`
+    periods ahead, on the sensing part's samples."""
+    d = study.sensing_tables("blf")
+    d["sensing"] = {"delay_periods": max(max(delays), horizon), "predict_periods": horizon}
+    mc = _mc.from_dict(d)
+    sensors = [Sensing(pose_noise_std=(0.0, 0.0, 0.0), delay_periods=k) for k in delays]
+    c0 = mc.cfg.controller
+    out = sweep(_mc.Evaluator(mc), _mc.stack_controllers([c0] * len(sensors)), mc.sampling.n,
+                sensing=_mc.stack_controllers(sensors))  # fmt: skip
+    rows = []
+    for i, k in enumerate(delays):
+        o = _mc.outcome({key: v[i] for key, v in out.items()}, mc.sampling.confidence)
+        o.pop("violating_samples")
+        rows.append({"delay_periods": k, **o})
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("runs/predictor"))
+    p.add_argument("--delays", type=int, nargs="+", default=[0, 1, 2, 3, 4, 6, 8])
+    p.add_argument("--horizons", type=int, nargs="+", default=[0, 2, 4, 6, 8])
+    p.add_argument("--readme", type=Path, help="also rewrite this README's predictor block")
+    args = p.parse_args(argv)
+    study = study_config.from_dict(study_config.DEFAULT, 1.0)
+    t0 = time.perf_counter()
+    horizons = {str(h): evaluate(study, h, args.delays) for h in tqdm(args.horizons, desc="horizons")}
+    n = horizons[str(args.horizons[0])][0]["satisfaction"]["n"]
+    result = {"delays": args.delays, "n": n, "horizons": horizons, "wall_s": time.perf_counter() - t0}
+    args.out.mkdir(parents=True, exist_ok=True)
+    io.write_json(args.out / "predictor.json", result)
+    io.write_manifest(args.out, "predictor", {"delays": args.delays, "horizons": args.horizons}, seed=0)
+    io.write_text(args.out / "predictor.md", report(result) + "\n")
+    io.save_figure(figure(result), args.out / "predictor.png")
+    if args.readme:
+        readme.replace_block(args.readme, "predictor", report(result))
+    print(report(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
