@@ -2,13 +2,14 @@
 against the delay, for each horizon of the controller's predictor (`[sensing] predict_periods`).
 
     python experiments/predictor.py --out docs/predictor [--delays 0 1 2 3 4 6 8] [--horizons 0 2 4 6 8]
-        [--readme README.md]
+        [--gains LABEL=gains.toml ...] [--readme README.md]
 
 The samples, the noise and the gains are those of the study's sensing part (`tuning.study.sensing`,
 the built-in study at scale 1: 400 samples of its scenario distribution, the paper's gains, exact
 sensors but for the delay). For each horizon h of `--horizons`, one batch evaluates every delay of
 `--delays` (the law predicts h periods ahead whatever the true delay is: h = 0 is the study's loop,
-h = d is a predictor that knows the delay, h != d one that does not). Written: `predictor.json`
+h = d is a predictor that knows the delay, h != d one that does not); each `--gains` set beside the
+paper's, at every horizon. Written: `predictor.json`
 (P(hold) with Clopper-Pearson intervals, tracking and barrier-term torque at every (h, d)),
 `predictor.md` (the tables) and `predictor.png` (P(hold) against the delay, one line per horizon),
 and a manifest; the tables and the figure are `benchmarks.predictor`'s.
@@ -31,6 +32,8 @@ if __name__ == "__main__":  # as the command line runs: XLA's options before JAX
 
 from tqdm import tqdm
 
+from omnijax.config import read_toml
+from omnijax.controller import Gains
 from omnijax.sensing import Sensing
 from tuning import io, readme
 from tuning import mc as _mc
@@ -43,22 +46,34 @@ sys.path.insert(0, str(ROOT))  # the clone's root: `benchmarks` is not installed
 from benchmarks.predictor import figure, report  # noqa: E402
 
 
-def evaluate(study, horizon: int, delays: list[int]) -> list[dict]:
-    """`tuning.mc.outcome` at every delay of the BLF law with the paper's gains, predicting `horizon`
-    periods ahead, on the sensing part's samples."""
+def evaluate(study, horizon: int, delays: list[int], gain_sets: list) -> list[list[dict]]:
+    """`tuning.mc.outcome` at every delay, per gain set (None: the paper's), of the BLF law
+    predicting `horizon` periods ahead, on the sensing part's samples: one batch."""
     d = study.sensing_tables("blf")
     d["sensing"] = {"delay_periods": max(max(delays), horizon), "predict_periods": horizon}
     mc = _mc.from_dict(d)
     sensors = [Sensing(pose_noise_std=(0.0, 0.0, 0.0), delay_periods=k) for k in delays]
     c0 = mc.cfg.controller
-    out = sweep(_mc.Evaluator(mc), _mc.stack_controllers([c0] * len(sensors)), mc.sampling.n,
-                sensing=_mc.stack_controllers(sensors))  # fmt: skip
-    rows = []
-    for i, k in enumerate(delays):
-        o = _mc.outcome({key: v[i] for key, v in out.items()}, mc.sampling.confidence)
-        o.pop("violating_samples")
-        rows.append({"delay_periods": k, **o})
-    return rows
+    controllers = [c0 if g is None else c0._replace(gains=g) for g in gain_sets for _ in sensors]
+    out = sweep(_mc.Evaluator(mc), _mc.stack_controllers(controllers), mc.sampling.n,
+                sensing=_mc.stack_controllers(sensors * len(gain_sets)))  # fmt: skip
+    sets = []
+    for j in range(len(gain_sets)):
+        rows = []
+        for i, k in enumerate(delays):
+            o = _mc.outcome({key: v[j * len(sensors) + i] for key, v in out.items()}, mc.sampling.confidence)
+            o.pop("violating_samples")
+            rows.append({"delay_periods": k, **o})
+        sets.append(rows)
+    return sets
+
+
+def _gains(spec: str):
+    """LABEL=FILE of --gains: the [gains] table of a gains.toml (as `omnijax tune` writes it)."""
+    label, _, path = spec.partition("=")
+    if not label or not path:
+        raise SystemExit(f"--gains {spec!r} must be LABEL=FILE")
+    return label, Gains(**{k: tuple(v) if isinstance(v, list) else v for k, v in read_toml(path)["gains"].items()})
 
 
 def main(argv=None) -> int:
@@ -66,16 +81,24 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/predictor"))
     p.add_argument("--delays", type=int, nargs="+", default=[0, 1, 2, 3, 4, 6, 8])
     p.add_argument("--horizons", type=int, nargs="+", default=[0, 2, 4, 6, 8])
+    p.add_argument("--gains", action="append", default=[], metavar="LABEL=FILE",
+                   help="also these gains (a gains.toml), at every horizon")  # fmt: skip
     p.add_argument("--readme", type=Path, help="also rewrite this README's predictor block")
     args = p.parse_args(argv)
+    others = dict(_gains(g) for g in args.gains)
     study = study_config.from_dict(study_config.DEFAULT, 1.0)
     t0 = time.perf_counter()
-    horizons = {str(h): evaluate(study, h, args.delays) for h in tqdm(args.horizons, desc="horizons")}
-    n = horizons[str(args.horizons[0])][0]["satisfaction"]["n"]
-    result = {"delays": args.delays, "n": n, "horizons": horizons, "wall_s": time.perf_counter() - t0}
+    sets: dict[str, dict] = {"paper": {}, **{label: {} for label in others}}
+    for h in tqdm(args.horizons, desc="horizons"):
+        labels = ["paper", *others]
+        for label, rows in zip(labels, evaluate(study, h, args.delays, [others.get(k) for k in labels])):
+            sets[label][str(h)] = rows
+    n = sets["paper"][str(args.horizons[0])][0]["n"]
+    result = {"delays": args.delays, "n": n, "sets": sets, "wall_s": time.perf_counter() - t0}
     args.out.mkdir(parents=True, exist_ok=True)
     io.write_json(args.out / "predictor.json", result)
-    io.write_manifest(args.out, "predictor", {"delays": args.delays, "horizons": args.horizons}, seed=0)
+    config = {"delays": args.delays, "horizons": args.horizons, "gains": args.gains}
+    io.write_manifest(args.out, "predictor", config, seed=0)
     io.write_text(args.out / "predictor.md", report(result) + "\n")
     io.save_figure(figure(result), args.out / "predictor.png")
     if args.readme:

@@ -35,11 +35,16 @@ def test_the_config_is_the_studys_tuning_problem_with_sensing_and_a_chance_const
     assert "sensing.delay_periods" in tuner.mc.space.names
 
 
-def test_the_first_command_config_differs_only_by_its_start_of_the_delayed_loop():
+@pytest.mark.parametrize(
+    "name, key, value", [("first_command", "delay_start", "first_command"), ("predictor", "predict_periods", 6)]
+)
+def test_the_variant_configs_differ_only_by_their_delayed_loop(name, key, value):
+    """The start of the delayed loop, or the controller's predictor over the delay."""
     base = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot.toml")
-    first = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot_first_command.toml")
-    assert first["sensing"].pop("delay_start") == "first_command" and first == base
-    assert Tuner.from_dict(OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot_first_command.toml"))
+    variant = OC.read_toml(ROOT / "experiments" / "configs" / f"tune_robot_{name}.toml")
+    assert variant["sensing"].pop(key) == value and variant == base
+    tuner = Tuner.from_dict(OC.read_toml(ROOT / "experiments" / "configs" / f"tune_robot_{name}.toml"))
+    assert getattr(tuner.mc.cfg.settings, key) == value
 
 
 def _row(d, p, p_hat):
@@ -82,5 +87,5 @@ def test_the_predictor_block_and_tables_are_the_rendering_of_the_committed_resul
     assert (ROOT / "docs" / "predictor" / "predictor.md").read_text(encoding="utf-8") == table + "\n"
     paper = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in io.read_json(
         ROOT / "docs" / "tune_robot" / "tune_robot.json")["grid"]["paper"] if r["pose_noise_std"] == 0.0}  # fmt: skip
-    unpredicted = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in result["horizons"]["0"]}
+    unpredicted = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in result["sets"]["paper"]["0"]}
     assert unpredicted == {d: paper[d] for d in unpredicted}
