@@ -79,10 +79,11 @@ def _law(controller, scenario, reference, coef_c, settings, period, boundary, sa
         # measurement of it (x + 0 n included), so zero noise is bitwise the true state's loop.
         x1, x2 = lax.optimization_barrier((vec3.of(x1), vec3.of(x2)))
         seen = x1, x2
-        h = settings.predict_periods
+        h, t_law = settings.predict_periods, t
         if h:  # the law runs on the state and the reference of the instant its command will act
             x1, x2 = _predict(coef_c, settings, period, x1, x2, queue, h)
-        ref = _fusion.reference_at(reference, t + h * period, boundary)
+            t_law = t + h * period
+        ref = _fusion.reference_at(reference, t_law, boundary)
         sin_t, cos_t = _trig.sincos(x1[2])
         tau, d_hat_dot, _, tau_h = _controller.blf_law(
             coef_c, gains, barrier, ref, x1, x2, d_hat, cos_t, sin_t, settings.law
