@@ -61,15 +61,19 @@ def test_the_front_is_the_largest_level_before_the_first_drop_below_one_minus_ep
     assert f == {"tracking_m": 0.1, "largest_delay_holding": 2, "largest_noise_holding": 0.01}
 
 
+def _assert_rendered(table: str, block: str, md) -> None:
+    """The README's block `block` and the Markdown file `md` are `table`, as the experiment writes them."""
+    begin, end = readme.markers(block)
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    found = re.search(re.escape(begin) + r"\n\n(.*?)\n\n" + re.escape(end), text, re.S)
+    assert found is not None and found.group(1) == table
+    assert md.read_text(encoding="utf-8") == table + "\n"
+
+
 @pytest.mark.artifacts
 def test_the_readme_block_and_the_tables_are_the_rendering_of_the_committed_result():
     result = io.read_json(ROOT / "docs" / "tune_robot" / "tune_robot.json")
-    table = tr.report(result)
-    begin, end = readme.markers("tune-robot")
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    block = re.search(re.escape(begin) + r"\n\n(.*?)\n\n" + re.escape(end), text, re.S)
-    assert block is not None and block.group(1) == table
-    assert (ROOT / "docs" / "tune_robot" / "tune_robot.md").read_text(encoding="utf-8") == table + "\n"
+    _assert_rendered(tr.report(result), "tune-robot", ROOT / "docs" / "tune_robot" / "tune_robot.md")
     assert result["front"] == tr.front(result["grid"], result["eps"])
 
 
@@ -79,12 +83,7 @@ def test_the_predictor_block_and_tables_are_the_rendering_of_the_committed_resul
     rendering, and its horizon 0 is the study's own loop (the sensing part's P(hold) at every delay,
     on the same samples, as docs/tune_robot records for the paper's gains)."""
     result = io.read_json(ROOT / "docs" / "predictor" / "predictor.json")
-    table = pr.report(result)
-    begin, end = readme.markers("predictor")
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    block = re.search(re.escape(begin) + r"\n\n(.*?)\n\n" + re.escape(end), text, re.S)
-    assert block is not None and block.group(1) == table
-    assert (ROOT / "docs" / "predictor" / "predictor.md").read_text(encoding="utf-8") == table + "\n"
+    _assert_rendered(pr.report(result), "predictor", ROOT / "docs" / "predictor" / "predictor.md")
     paper = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in io.read_json(
         ROOT / "docs" / "tune_robot" / "tune_robot.json")["grid"]["paper"] if r["pose_noise_std"] == 0.0}  # fmt: skip
     unpredicted = {r["delay_periods"]: r["satisfaction"]["p_hat"] for r in result["sets"]["paper"]["0"]}
