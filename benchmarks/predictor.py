@@ -40,20 +40,25 @@ def report(result: dict) -> str:
 
 
 def figure(result: dict):
+    """P(hold) against the delay: a panel per gain set, a line per horizon (one colour per horizon)."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.8, 4.2))
-    for i, (label, h, rows) in enumerate(_rows(result)):
-        d = np.array([r["delay_periods"] for r in rows]) + 0.06 * (i - 2)  # apart, so the bars show
-        p = np.array([r["satisfaction"]["p_hat"] for r in rows])
-        lo = np.array([r["satisfaction"]["clopper_pearson"][0] for r in rows])
-        hi = np.array([r["satisfaction"]["clopper_pearson"][1] for r in rows])
-        style = "-" if label == "paper" else "--"
-        ax.errorbar(d, p, yerr=[p - lo, hi - p], marker="o", ls=style, capsize=3, label=f"{label}, horizon {h}")
-    ax.set_xlabel("input delay [control periods of 20 ms]")
-    ax.set_ylabel("P(every constraint holds)")
-    ax.set_title("BLF law with a predictor over the delay")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    sets = result["sets"]
+    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 3.8), sharey=True, squeeze=False)
+    for ax, (label, by_horizon) in zip(axes[0], sets.items()):
+        colours = plt.cm.viridis(np.linspace(0.0, 0.85, len(by_horizon)))
+        for k, ((h, rows), colour) in enumerate(zip(by_horizon.items(), colours)):
+            d = np.array([r["delay_periods"] for r in rows]) + 0.08 * (k - (len(by_horizon) - 1) / 2)
+            p = np.array([r["satisfaction"]["p_hat"] for r in rows])
+            lo = np.array([r["satisfaction"]["clopper_pearson"][0] for r in rows])
+            hi = np.array([r["satisfaction"]["clopper_pearson"][1] for r in rows])
+            ax.errorbar(d, p, yerr=[p - lo, hi - p], marker="o", ms=4, capsize=2, color=colour,
+                        label="none" if h == "0" else f"{h} periods")  # fmt: skip
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("input delay [control periods of 20 ms]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("P(every constraint holds), 95 % CI")
+    axes[0][0].legend(title="predictor horizon", fontsize=8)
+    fig.suptitle("BLF law: a predictor over the input delay (the study's sensing samples)")
     fig.tight_layout()
     return fig

@@ -3,6 +3,7 @@ against the delay, for each horizon of the controller's predictor (`[sensing] pr
 
     python experiments/predictor.py --out docs/predictor [--delays 0 1 2 3 4 6 8] [--horizons 0 2 4 6 8]
         [--gains LABEL=gains.toml ...] [--readme README.md]
+    python experiments/predictor.py --render docs/predictor/predictor.json [--readme README.md]
 
 The samples, the noise and the gains are those of the study's sensing part (`tuning.study.sensing`,
 the built-in study at scale 1: 400 samples of its scenario distribution, the paper's gains, exact
@@ -84,7 +85,10 @@ def main(argv=None) -> int:
     p.add_argument("--gains", action="append", default=[], metavar="LABEL=FILE",
                    help="also these gains (a gains.toml), at every horizon")  # fmt: skip
     p.add_argument("--readme", type=Path, help="also rewrite this README's predictor block")
+    p.add_argument("--render", type=Path, help="only redraw the tables and the figure of this saved predictor.json")
     args = p.parse_args(argv)
+    if args.render:
+        return write(io.read_json(args.render), args.render.parent, args.readme)
     others = dict(_gains(g) for g in args.gains)
     study = study_config.from_dict(study_config.DEFAULT, 1.0)
     t0 = time.perf_counter()
@@ -99,10 +103,15 @@ def main(argv=None) -> int:
     io.write_json(args.out / "predictor.json", result)
     config = {"delays": args.delays, "horizons": args.horizons, "gains": args.gains}
     io.write_manifest(args.out, "predictor", config, seed=0)
-    io.write_text(args.out / "predictor.md", report(result) + "\n")
-    io.save_figure(figure(result), args.out / "predictor.png")
-    if args.readme:
-        readme.replace_block(args.readme, "predictor", report(result))
+    return write(result, args.out, args.readme)
+
+
+def write(result: dict, out: Path, readme_path: Path | None) -> int:
+    """predictor.md, predictor.png and (readme_path) the README's block, from the result."""
+    io.write_text(out / "predictor.md", report(result) + "\n")
+    io.save_figure(figure(result), out / "predictor.png")
+    if readme_path:
+        readme.replace_block(readme_path, "predictor", report(result))
     print(report(result))
     return 0
 
