@@ -33,13 +33,12 @@ if __name__ == "__main__":  # as the command line runs: XLA's options before JAX
 
 from tqdm import tqdm
 
-from omnijax.config import read_toml
-from omnijax.controller import Gains
 from omnijax.sensing import Sensing
 from tuning import io, readme
 from tuning import mc as _mc
 from tuning.study import config as study_config
 from tuning.study.batches import sweep
+from tuning.tune.params import read_gains_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the clone's root: `benchmarks` is not installed
@@ -74,7 +73,7 @@ def _gains(spec: str):
     label, _, path = spec.partition("=")
     if not label or not path:
         raise SystemExit(f"--gains {spec!r} must be LABEL=FILE")
-    return label, Gains(**{k: tuple(v) if isinstance(v, list) else v for k, v in read_toml(path)["gains"].items()})
+    return label, read_gains_toml(path)
 
 
 def main(argv=None) -> int:

@@ -15,7 +15,7 @@ from tests import helpers as H
 from tuning import io
 from tuning.tune import cost as C
 from tuning.tune import tuner as T
-from tuning.tune.params import gain_columns, gains_from_columns
+from tuning.tune.params import gain_columns, gains_from_columns, read_gains_toml
 from tuning.tune.report import comparison_table
 
 CROSSING = H.CROSSING_TUNE
@@ -271,6 +271,7 @@ def _check_run_folder(folder, result):
     toml = OC.read_toml(folder / "gains.toml")["gains"]
     assert gain_columns(gains_from_columns(best)) == best
     assert toml == {k: (list(v) if isinstance(v, tuple) else v) for k, v in gains_from_columns(best)._asdict().items()}
+    assert read_gains_toml(folder / "gains.toml") == gains_from_columns(best)  # what the file gives back
 
 
 @pytest.mark.slow

@@ -13,14 +13,13 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from omnijax import config as _config
 from omnijax.schema import Integer
 from tuning import io, lock
 from tuning.falsify.objective import FalsifySettings
 from tuning.falsify.outputs import jsonable_best
 from tuning.falsify.search import Falsifier
 from tuning.tune.objective import Fixed
-from tuning.tune.params import gain_columns
+from tuning.tune.params import gain_columns, read_gains_toml
 from tuning.tune.tuner import Tuner
 
 __all__ = ["command_rounds", "counterexample_tuning", "with_counterexamples"]
@@ -65,7 +64,7 @@ def counterexample_tuning(tuner: Tuner, settings: FalsifySettings, rounds: int, 
             dataclasses.replace(tuner, mc=tuner.mc.with_controller(controller)), found, f.pwc_interval
         )
         t.run(out / f"round_{k}", progress=progress, evaluate_test=False)
-        gains = type(gains)(**_config.read_toml(out / f"round_{k}" / "gains.toml")["gains"])
+        gains = read_gains_toml(out / f"round_{k}" / "gains.toml")
     return {
         "rounds": history,
         "worst_margin_before": history[0]["worst_margin"],

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from omnijax.controller import Gains
-from omnijax.schema import ConfigError, Real, Vector, fail
+from omnijax.schema import ConfigError, Real, Vector, fail, read_toml
 from tuning import io
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "parse_bounds",
     "parse_params",
     "parse_sigma",
+    "read_gains_toml",
     "write_gains_toml",
 ]
 
@@ -213,3 +214,9 @@ def write_gains_toml(gains: Gains, path) -> None:
     """`[gains]` as TOML, usable in any config."""
     g = {name: (np.asarray(getattr(gains, name), float).tolist()) for name in GAIN_NAMES}
     io.write_toml(path, {"gains": g})
+
+
+def read_gains_toml(path) -> Gains:
+    """The `Gains` of a file `write_gains_toml` wrote (3-vectors as tuples: values, not pytree nodes)."""
+    g = read_toml(path)["gains"]
+    return Gains(ka=tuple(g["ka"]), kb=tuple(g["kb"]), eps=g["eps"], gamma_d=g["gamma_d"])
