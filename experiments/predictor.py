@@ -107,12 +107,7 @@ def main(argv=None) -> int:
 
 def write(result: dict, out: Path, readme_path: Path | None) -> int:
     """predictor.md, predictor.png and (readme_path) the README's block, from the result."""
-    io.write_text(out / "predictor.md", report(result) + "\n")
-    io.save_figure(figure(result), out / "predictor.png")
-    if readme_path:
-        readme.replace_block(readme_path, "predictor", report(result))
-    print(report(result))
-    return 0
+    return readme.publish(out, "predictor", report(result), figure(result), readme_path, "predictor")
 
 
 if __name__ == "__main__":

@@ -129,12 +129,7 @@ def main(argv=None) -> int:
 
 def write(result: dict, out: Path, readme_path: Path | None) -> int:
     """tune_robot.md, tune_robot.png and (readme_path) the README's block, from the result."""
-    io.write_text(out / "tune_robot.md", report(result) + "\n")
-    io.save_figure(figure(result), out / "tune_robot.png")
-    if readme_path:
-        readme.replace_block(readme_path, "tune-robot", report(result))
-    print(report(result))
-    return 0
+    return readme.publish(out, "tune_robot", report(result), figure(result), readme_path, "tune-robot")
 
 
 if __name__ == "__main__":
