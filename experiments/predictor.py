@@ -19,6 +19,7 @@ and a manifest; the tables and the figure are `benchmarks.predictor`'s.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -33,11 +34,10 @@ if __name__ == "__main__":  # as the command line runs: XLA's options before JAX
 
 from tqdm import tqdm
 
-from omnijax.sensing import Sensing
 from tuning import io, readme
 from tuning import mc as _mc
 from tuning.study import config as study_config
-from tuning.study.batches import sweep
+from tuning.study import sensing as study_sensing
 from tuning.tune.params import read_gains_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,23 +49,17 @@ from benchmarks.predictor import figure, report  # noqa: E402
 def evaluate(study, horizon: int, delays: list[int], gain_sets: list) -> list[list[dict]]:
     """`tuning.mc.outcome` at every delay, per gain set (None: the paper's), of the BLF law
     predicting `horizon` periods ahead, on the sensing part's samples: one batch."""
-    d = study.sensing_tables("blf")
-    d["sensing"] = {"delay_periods": max(max(delays), horizon), "predict_periods": horizon}
-    mc = _mc.from_dict(d)
-    sensors = [Sensing(pose_noise_std=(0.0, 0.0, 0.0), delay_periods=k) for k in delays]
-    c0 = mc.cfg.controller
-    controllers = [c0 if g is None else c0._replace(gains=g) for g in gain_sets for _ in sensors]
-    out = sweep(_mc.Evaluator(mc), _mc.stack_controllers(controllers), mc.sampling.n,
-                sensing=_mc.stack_controllers(sensors * len(gain_sets)))  # fmt: skip
-    sets = []
-    for j in range(len(gain_sets)):
+    points = [(0.0, k, math.inf) for k in delays]
+    sets, confidence = study_sensing.evaluate(study, "blf", gain_sets, points, predict=horizon)
+    out = []
+    for arrays in sets:
         rows = []
         for i, k in enumerate(delays):
-            o = _mc.outcome({key: v[j * len(sensors) + i] for key, v in out.items()}, mc.sampling.confidence)
+            o = _mc.outcome({key: v[i] for key, v in arrays.items()}, confidence)
             o.pop("violating_samples")
             rows.append({"delay_periods": k, **o})
-        sets.append(rows)
-    return sets
+        out.append(rows)
+    return out
 
 
 def _gains(spec: str):

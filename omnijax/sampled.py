@@ -31,13 +31,14 @@ from omnijax.sensing import Measured
 __all__ = ["rollout"]
 
 
-def _plant(coef_p, disturbance, boundary):
-    """The plant field for a held torque: (t, (x1, x2), tau) -> (x1', x2')."""
+def _plant(coef, disturbance, boundary):
+    """The plant field for a held torque: (t, (x1, x2), tau) -> (x1', x2'), with `coef` the plant's
+    coefficients and `disturbance(t)` its disturbance (the predictor: the model's, and none)."""
 
     def field(t, y, tau):
         x1, x2 = y
         sin_t, cos_t = _trig.sincos(x1[2])
-        dx2 = _robot.acceleration(coef_p, x2, tau, disturbance.components(t))
+        dx2 = _robot.acceleration(coef, x2, tau, disturbance(t))
         return boundary(t, (_robot.body_to_world(x2, cos_t, sin_t), dx2))
 
     return field
@@ -48,17 +49,12 @@ def _predict(coef_c, settings, period, x1, x2, queue, h: int):
     disturbance) integrated from (x1, x2) by `settings.integrator`, one step of `period` per period,
     under the commands that a delay of h periods applies in them: the queued commands of h, h - 1,
     ..., 1 periods ago (`queue` newest first)."""
-
-    def field(t, y, tau):
-        p, v = y
-        sin_t, cos_t = _trig.sincos(p[2])
-        return (_robot.body_to_world(v, cos_t, sin_t), _robot.acceleration(coef_c, v, tau, 0.0))
-
+    model = _plant(coef_c, lambda t: 0.0, lambda t, dy: dy)
     y = (x1, x2)
     for j in range(h):
         tau = queue[h - 1 - j]
-        step = _integrators.make(settings.integrator, lambda t, yy, tau=tau: field(t, yy, tau))
-        y = step(0.0, y, period, field(0.0, y, tau))
+        step = _integrators.make(settings.integrator, lambda t, yy, tau=tau: model(t, yy, tau))
+        y = step(0.0, y, period, model(0.0, y, tau))
     return vec3.of(y[0]), vec3.of(y[1])
 
 
@@ -104,7 +100,7 @@ def _law(controller, scenario, reference, coef_c, settings, period, boundary, sa
 def rollout(controller, scenario, reference, loop, coef_c, coef_p, grid, settings, save):
     """The sampled-mode rollout: (the final `Accumulator`, the recorded (Record, margins) or None)."""
     boundary = _fusion.boundaries(settings)
-    plant = _plant(coef_p, scenario.disturbance, boundary)
+    plant = _plant(coef_p, scenario.disturbance.components, boundary)
     period = loop.dt * settings.substeps
     law = _law(controller, scenario, reference, coef_c, settings, period, boundary, save)
     gains = controller.gains

@@ -96,10 +96,14 @@ def tuned_gains(study_folder: Path) -> dict | None:
     return io.read_json(path)["best_gains"] if path.exists() else None
 
 
-def evaluate(study: Study, law: str, gain_sets: list, settings: list) -> tuple[list[dict], float]:
+def evaluate(study: Study, law: str, gain_sets: list, settings: list, predict: int = 0) -> tuple[list[dict], float]:
     """Per gain set (None: the paper's), `flatten_summary` arrays (U, n, ...) at the U sensor
-    settings, all in one batch of this law."""
-    mc = _mc.from_dict(study.sensing_tables(law))
+    settings (pose noise std, delay, encoder counts), all in one batch of this law; predict: the
+    controller's predictor over the delay, in periods (`[sensing] predict_periods`; 0: none)."""
+    d = study.sensing_tables(law)
+    queue = max(d["sensing"]["delay_periods"], predict, *(k for _, k, _ in settings))
+    d["sensing"] = {"delay_periods": queue, **({"predict_periods": predict} if predict else {})}
+    mc = _mc.from_dict(d)
     c0 = mc.cfg.controller
     controllers = [c0 if g is None else c0._replace(gains=g) for g in gain_sets]
     sensors = [Sensing(pose_noise_std=(p, p, p), delay_periods=d, encoder_counts=c) for p, d, c in settings]
