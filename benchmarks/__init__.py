@@ -93,8 +93,6 @@ Modules:
   __main__     `python -m benchmarks`
   tune_benchmark  the tuning benchmark's bookkeeping, goals, tables and figure
                (`experiments/tune_benchmark.py` runs it)
-  tune_robot   the tables, the front and the figure of chance-constrained tuning over delay ranges
-               (`experiments/tune_robot.py` runs it)
   predictor    the tables and the figure of the BLF law's predictor over the input delay
                (`experiments/predictor.py` runs it)
 """

@@ -15,7 +15,9 @@ quadratic-Lyapunov law at the paper's gains. Written: `tune_robot.json` (every r
 wall time and gains; P(hold) with Clopper-Pearson intervals, tracking and the barrier-term torque at
 every grid point), `tune_robot.md` (the tables) and `tune_robot.png` (P(hold) against the delay and
 the noise; the front: tracking on the true state against the largest delay at which P(hold) stays at
-least 1 - eps). The tables and the figure are `benchmarks.tune_robot`'s.
+least 1 - eps). The grid, the front, the tables and the figure are the study's robot part's
+(`tuning.study.robot`, `tuning.study.robot_report`, `tuning.study.plots.robot`); that part runs the
+same tuning with the predictor, in `omnijax study`.
 """
 
 from __future__ import annotations
@@ -34,21 +36,17 @@ if __name__ == "__main__":  # as the command line runs: XLA's options before JAX
     xla.enable_multi_output_fusion()
     jax.config.update("jax_num_cpu_devices", 2)
 
-import numpy as np
-
 from omnijax import config as _config
 from tuning import io, readme
-from tuning import mc as _mc
 from tuning.study import config as study_config
-from tuning.study import sensing as study_sensing
+from tuning.study.plots import robot as figure
+from tuning.study.robot import grid
+from tuning.study.robot_report import front
+from tuning.study.robot_report import tables as report
 from tuning.tune.params import gains_from_columns
 from tuning.tune.tuner import Tuner
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # the clone's root: `benchmarks` is not installed
-
-from benchmarks.tune_robot import figure, front, report  # noqa: E402
-
 CONFIG = ROOT / "experiments" / "configs" / "tune_robot.toml"
 
 
@@ -79,26 +77,6 @@ def tune_all(ranges, noise_max: float, out: Path) -> dict:
             "test_violations": result["test"]["tuned"]["satisfaction"],
         }
     return runs
-
-
-def grid(study, gain_sets: dict) -> dict:
-    """P(hold), tracking and barrier torque of every gain set at every point of the delay and noise grids."""
-    s = study.settings
-    points = [(0.0, int(d), np.inf) for d in s.delay_periods] + [(float(p), 0, np.inf) for p in s.pose_noise_std]
-    points = list(dict.fromkeys(points))  # the exact sensors are on both grids: once
-    names = list(gain_sets)
-    blf, confidence = study_sensing.evaluate(study, "blf", [gain_sets[n] for n in names], points)
-    (quadratic,), _ = study_sensing.evaluate(study, "quadratic", [None], points)
-    out = {}
-    for name, arrays in [*zip(names, blf), ("quadratic (paper's gains)", quadratic)]:
-        rows = []
-        for i, (p, d, _) in enumerate(points):
-            one = {k: v[i] for k, v in arrays.items()}
-            o = _mc.outcome(one, confidence)
-            o.pop("violating_samples")
-            rows.append({"pose_noise_std": p, "delay_periods": d, **o})
-        out[name] = rows
-    return out
 
 
 def main(argv=None) -> int:

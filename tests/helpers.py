@@ -191,6 +191,7 @@ def rk4_numpy(f, y0, dt, n):
 # `tuning.io.save_figure`: a PNG written by a command must have figsize x dpi pixels.
 DPI = 110
 FIGSIZE = {
+    "robot": (15, 4.2),
     "fig2_errors": (12, 5.5),
     "fig3_tracking": (11, 8),
     "margins_plot": (9, 4),

@@ -14,9 +14,10 @@ from omnijax import config as C
 from tests import helpers as H
 from tuning import cli, io
 from tuning.study import config as study
-from tuning.study import laws, plots, sensing, sensing_report
+from tuning.study import laws, plots, robot_report, sensing, sensing_report
 from tuning.study import report as study_report
 from tuning.study import runner as study_run
+from tuning.tune import chance
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -40,6 +41,7 @@ FIGURES = {
     "laws/sensing_pose_noise_std.png": "laws_sensing",
     "laws/sensing_delay_periods.png": "laws_sensing",
     "laws/sensing_encoder_counts.png": "laws_sensing",
+    "robot/robot.png": "robot",
 }
 
 
@@ -76,6 +78,11 @@ def _tiny() -> dict:
         n_laws_sensing=8,
         laws_falsify_starts=2,
         laws_falsify_steps=2,
+        # The robot part: one delay range (its predictor over 3 periods, the sensing grid's largest
+        # delay, so that the grid's queue is the tuner's), 16 fresh samples at scale 0.5.
+        robot_ranges=[3],
+        robot_budget=200,
+        n_robot_test=32,
     )
     return d
 
@@ -126,6 +133,7 @@ def test_report_and_every_figure_it_shows_exist(tiny_run):
         "Sensing",
         "Does tuning for accuracy cost robustness to noise?",
         "Is the barrier worth it?",
+        "Tuned for the robot as it runs",
     ):
         assert section in report, section
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
@@ -151,7 +159,7 @@ def test_the_study_figures_show_the_saved_results(tiny_run, tmp_path):
     _, out = tiny_run
     results = {
         name: io.read_json(out / name / "result.json")
-        for name in ("sweeps", "baselines", "saturation", "sensing", "laws")
+        for name in ("sweeps", "baselines", "saturation", "sensing", "laws", "robot")
     }
     figures = {
         "sweeps/sweep_eps_gamma.png": plots.heatmaps(results["sweeps"]["eps_gamma"]),
@@ -165,6 +173,7 @@ def test_the_study_figures_show_the_saved_results(tiny_run, tmp_path):
             f"laws/sensing_{g}.png": plots.laws_sensing(g, results["laws"]["sensing"][g], laws.LAWS)
             for g in sensing.GRIDS
         },
+        "robot/robot.png": plots.robot(results["robot"]),
     }
     for name, fig in figures.items():
         again = io.save_figure(fig, tmp_path / "again.png")
@@ -306,6 +315,49 @@ def test_the_sensing_part_compares_every_variant_on_the_same_samples(tiny_run):
     report = (out / "report.md").read_text()
     question = report.split("### Does tuning for accuracy cost robustness to noise?")[1]
     assert re.search(r"\*\*Pose noise\.\*\* (Yes|Not measurably|No)", question)
+
+
+@pytest.mark.slow
+def test_the_robot_part_tunes_under_the_sensing_distribution_and_compares_on_the_sensing_grids(tiny_run):
+    """One chance-constrained tuning per delay range, run as `omnijax tune` runs its config and
+    certified on fresh samples of that distribution; then every gain set on part 7's samples: the
+    paper's and the tuned gains without a predictor are, point for point, what part 7 found."""
+    _, out = tiny_run
+    tiny = study.from_dict(_tiny(), 0.5)
+    r = io.read_json(out / "robot" / "result.json")
+    [(d, run)] = r["runs"].items()
+    tables = tiny.robot_tables(3)
+    assert d == "3" and run["predict_periods"] == 3 and run["delay_range"] == [0, 3]
+    summary = io.read_json(out / "robot" / "D3" / "summary.json")
+    manifest = io.read_json(out / "robot" / "D3" / "manifest.json")
+    seen = manifest["config"]["sensing"]  # the run saw the distribution it was given (and the default seed)
+    assert {k: seen[k] for k in tables["sensing"]} == tables["sensing"] and set(seen) - set(tables["sensing"]) == {
+        "seed"
+    }
+    assert summary["finished"] and summary["rollouts"] <= tables["tune"]["budget"] == 200
+    assert (out / "robot" / "D3" / "gains.toml").exists()
+    assert (run["certified"], run["kept"], run["certificate"]) == (
+        summary["certified"], summary["kept"], summary["test"]["certificate"])  # fmt: skip
+    assert run["gains"] == (summary["kept_gains"] or summary["best_gains"])
+    names = {s["name"] for s in run["certificate"]["distribution"]["sampled"]}
+    assert {"sensing.delay_periods", "sensing.pose_noise_std[0]"} <= names
+    mark = "" if run["certified"] else " (not certified)"
+    labels = [f"chance-tuned, delay 0..3{mark}", "paper", "paper, predictor 3", "accuracy-tuned (study part 3)",
+              "accuracy-tuned (study part 3), predictor 3", "quadratic (paper's gains)"]  # fmt: skip
+    assert list(r["grid"]) == labels and r["predict"] == dict(zip(labels, [3, 0, 3, 0, 3, 0])) and r["notes"] == []
+    assert r["front"] == robot_report.front(r["grid"], run["certificate"]["eps"])
+    sensing_rows = io.read_json(out / "sensing" / "result.json")
+    for label, variant in (("paper", "blf_paper"), ("accuracy-tuned (study part 3)", "blf_tuned")):
+        mine = {(g, row[g]): row for row in r["grid"][label] for g in ("delay_periods", "pose_noise_std")
+                if row["delay_periods" if g == "pose_noise_std" else "pose_noise_std"] == 0}  # fmt: skip
+        for (grid, level), row in _level_rows(sensing_rows, variant).items():
+            if grid in ("delay_periods", "pose_noise_std"):
+                same = mine[(grid, level)]
+                assert same["satisfaction"] == row["satisfaction"] and same["n"] == 16, (label, grid, level)
+                assert same["rms_position_error_mean"] == pytest.approx(row["rms_position_error_mean"], rel=1e-6)
+    report = (out / "report.md").read_text()
+    for line in [*chance.statement(run["certificate"]), *robot_report.cost_of_robustness(r)]:
+        assert line in report
 
 
 @pytest.mark.slow
@@ -451,6 +503,10 @@ def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
     assert "--scale" in capsys.readouterr().err
     with pytest.raises(C.ConfigError, match=r"study\.eps"):
         study.from_dict({**_tiny(), "study": {"eps": []}})
+    with pytest.raises(C.ConfigError, match=r"study\.robot_ranges\[1\] = 1001 must be <= 1000"):
+        study.from_dict({**_tiny(), "study": {"robot_ranges": [2, 1001]}})
+    with pytest.raises(C.ConfigError, match=r"study\.robot_predict = 1 must be true or false"):
+        study.from_dict({**_tiny(), "study": {"robot_predict": 1}})
     assert not (tmp_path / "o").exists()
 
 

@@ -1,6 +1,6 @@
-"""Tuned for the robot as it runs (`experiments/tune_robot.py`, `benchmarks.tune_robot`): its config is
-the study's tuning problem plus the sensing distribution and the chance constraint, the front reads
-its grid as stated, and the committed result is what the README and docs/tune_robot show."""
+"""Tuned for the robot as it runs (`experiments/tune_robot.py`, the study's robot part `tuning.study.robot`):
+its configs are the study's robot tuning, the front reads its grid as stated, and the committed
+results are what the README and docs/tune_robot show."""
 
 import re
 from pathlib import Path
@@ -8,27 +8,22 @@ from pathlib import Path
 import pytest
 
 from benchmarks import predictor as pr
-from benchmarks import tune_robot as tr
 from omnijax import config as OC
 from tuning import io, readme
 from tuning.study import config as study_config
+from tuning.study import robot_report as tr
 from tuning.tune.tuner import Tuner
 
 ROOT = Path(__file__).resolve().parents[1]
-CHANCE_KEYS = {"max_violation", "confidence", "margin_target", "budget", "n_test"}
 
 
-def test_the_config_is_the_studys_tuning_problem_with_sensing_and_a_chance_constraint():
-    d = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot.toml")
-    study = study_config.from_dict(study_config.DEFAULT, 1.0).tune_tables
-    assert set(d) == set(study) | {"sensing"}
-    for section in study:
-        if section == "tune":
-            assert {k: v for k, v in d[section].items() if k not in CHANCE_KEYS} == {
-                k: v for k, v in study[section].items() if k not in CHANCE_KEYS
-            }
-        else:
-            assert d[section] == study[section], section
+def test_the_predictor_config_is_the_studys_robot_tuning_of_the_largest_range():
+    """experiments/configs/tune_robot_predictor.toml is, table for table, the tuning the study's robot
+    part runs for delays 0 .. 6 (`Study.robot_tables`): the tune part's problem, the sensing
+    distribution, the predictor and the chance constraint."""
+    d = OC.read_toml(ROOT / "experiments" / "configs" / "tune_robot_predictor.toml")
+    built = study_config.from_dict(study_config.DEFAULT, 1.0)
+    assert max(built.settings.robot_ranges) == 6 and d == built.robot_tables(6)
     tuner = Tuner.from_dict(d)  # valid as written
     assert (tuner.settings.max_violation, tuner.settings.confidence) == (0.01, 0.999)
     assert tuner.mc.cfg.settings.max_delay_periods == 6
@@ -73,7 +68,7 @@ def _assert_rendered(table: str, block: str, md) -> None:
 @pytest.mark.artifacts
 def test_the_readme_block_and_the_tables_are_the_rendering_of_the_committed_result():
     result = io.read_json(ROOT / "docs" / "tune_robot" / "tune_robot.json")
-    _assert_rendered(tr.report(result), "tune-robot", ROOT / "docs" / "tune_robot" / "tune_robot.md")
+    _assert_rendered(tr.tables(result), "tune-robot", ROOT / "docs" / "tune_robot" / "tune_robot.md")
     assert result["front"] == tr.front(result["grid"], result["eps"])
 
 

@@ -1,10 +1,10 @@
-"""Tuning under sensing: `omnijax tune` takes a config with `[sensing]` and tunes the gains of the robot
-as it will run (the gradients through noise and delay are checked in tests/test_sensing.py)."""
+"""Tuning under sensing: the tuner takes a config with `[sensing]` and tunes the gains of the robot as it
+will run (the gradients through noise and delay are checked in tests/test_sensing.py and
+tests/test_chance.py; a whole run under a sensing distribution, as `omnijax tune` runs it, is the
+study's robot part, tests/test_study.py)."""
 
 import numpy as np
-import pytest
 
-from tuning import cli, io
 from tuning.tune import tuner as T
 
 SENSED = {
@@ -27,19 +27,3 @@ def test_the_tuners_rollouts_carry_the_sensors():
     np.testing.assert_array_equal(np.asarray(sensing.pose_noise_std), SENSED["sensing"]["pose_noise_std"])
     assert sensing.encoder_counts is None  # not given: no encoder
     assert tuner.objective.settings.max_delay_periods == 1 and tuner.objective.settings.mode == "sampled"
-
-
-@pytest.mark.slow  # a tuning run, about 20 s
-def test_omnijax_tune_runs_a_config_with_sensing(tmp_path):
-    cfg = tmp_path / "sensed.toml"
-    io.write_toml(cfg, SENSED)
-    out = tmp_path / "out"
-    assert cli.main(["tune", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
-    result = io.read_json(out / "summary.json")
-    manifest = io.read_json(out / "manifest.json")
-    assert manifest["config"]["sensing"]["delay_periods"] == 1  # the run saw the sensors it was given
-    gains = result["best_gains"]
-    assert result["finished"] and result["rollouts"] <= SENSED["tune"]["budget"]
-    assert np.isfinite(gains["kb1"]) and gains["kb1"] == gains["kb3"]  # tie_axes
-    assert result["best_validation_cost"] <= result["initial_validation_cost"]
-    assert (out / "gains.toml").exists() and result["test"]["tuned"]["n"] == SENSED["tune"]["n_test"]

@@ -37,7 +37,7 @@ __all__ = [
     "part_configs",
 ]
 
-PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation", "sensing", "laws")
+PARTS = ("paper", "mc", "tune", "sweeps", "baselines", "saturation", "sensing", "laws", "robot")
 LAW_LABELS = {
     "blf": "BLF backstepping (paper, eqs. 10, 12)",
     "quadratic": "quadratic-Lyapunov backstepping (no barrier terms)",
@@ -109,6 +109,11 @@ DEFAULT = {
         "n_laws_sensing": 100,
         "laws_falsify_starts": 4,
         "laws_falsify_steps": 10,
+        "robot_ranges": [2, 4, 6],
+        "robot_noise": 0.05,
+        "robot_predict": True,
+        "n_robot_test": 1000,
+        "robot_budget": 12000,
     },
 }
 SENSING_LAWS = ("blf", "quadratic")  # the sensing part's laws: the paper's and the quadratic baseline
@@ -134,7 +139,12 @@ class StudySettings:
     encoder_counts [counts per wheel revolution] (inf: no quantisation); n_laws: test samples per
     variant and scenario set of the laws part, n_laws_train its training samples (not scaled: the
     tune part's first), n_laws_sensing per point of its sensing grids, laws_falsify_starts and
-    laws_falsify_steps the falsifier's budget per tuned law (0 starts: no falsification)."""
+    laws_falsify_steps the falsifier's budget per tuned law (0 starts: no falsification);
+    robot_ranges: the largest input delay [control periods] of each chance-constrained tuning of the
+    robot part (delay uniform on 0 .. D), robot_noise the largest pose-noise std (uniform on
+    [0, robot_noise] per component, every range), robot_predict whether the controller predicts
+    over the range's largest delay (`[sensing] predict_periods = D`), n_robot_test the fresh samples
+    of each certificate, robot_budget each tuning's training rollouts (not scaled)."""
 
     n_mc: int = field(10000, schema.Integer(lo=1))
     n_test: int = field(4000, schema.Integer(lo=1))
@@ -159,6 +169,11 @@ class StudySettings:
     n_laws_sensing: int = field(100, schema.Integer(lo=1))
     laws_falsify_starts: int = field(4, schema.Integer(lo=0))
     laws_falsify_steps: int = field(10, schema.Integer(lo=1))
+    robot_ranges: tuple = field((2, 4, 6), schema.ListOf(schema.Integer(lo=0, hi=MAX_DELAY_PERIODS)))
+    robot_noise: float = field(0.05, schema.NONNEGATIVE)
+    robot_predict: bool = field(True, schema.Boolean())
+    n_robot_test: int = field(1000, schema.Integer(lo=1))
+    robot_budget: int = field(12000, schema.Integer(lo=1))
 
     def scaled(self, name: str, scale: float) -> int:
         return max(1, round(getattr(self, name) * scale))
@@ -210,6 +225,30 @@ class Study:
         d["sampling"]["n"] = self.settings.scaled("n_sensing", self.scale)
         return d
 
+    def robot_tables(self, d_max: int) -> dict:
+        """The tuning config of the robot part for one delay range (`omnijax tune`): the tune part's
+        problem with the delay uniform on 0 .. d_max and the pose noise's std on [0, robot_noise]
+        per component, the predictor over d_max periods (robot_predict), and the chance constraint
+        P(any constraint violated) <= sampling.certify_eps at confidence 1 - sampling.certify_beta,
+        certified on n_robot_test fresh samples (at this scale)."""
+        s = self.settings
+        d = self.tune_tables
+        sensing: dict = {"delay_periods": {"integers": [0, d_max]} if d_max > 0 else 0}
+        if s.robot_predict and d_max > 0:
+            sensing["predict_periods"] = d_max
+        if s.robot_noise > 0:
+            sensing["pose_noise_std"] = [{"uniform": [0.0, s.robot_noise]}] * 3
+        d["sensing"] = sensing
+        sampling = schema.parse_into(_mc.Sampling, "sampling", d.get("sampling", {}))
+        d["tune"].update(
+            max_violation=sampling.certify_eps,
+            confidence=1 - sampling.certify_beta,
+            margin_target=0.0,
+            budget=s.robot_budget,
+            n_test=s.scaled("n_robot_test", self.scale),
+        )
+        return d
+
     def fingerprint_config(self) -> dict:
         """What a study folder's results depend on (`tuning.runs.claim`)."""
         return {"raw": self.raw, "scale": self.scale}
@@ -234,8 +273,8 @@ def from_dict(d: dict, scale: float = 1.0) -> Study:
         raise ConfigError(f"a config must be a table of tables, got {type(d).__name__}")
     d = copy.deepcopy(dict(d))
     settings = schema.parse_into(StudySettings, "study", d.get("study", {}))
-    for name in ("n_mc", "n_test", "n_sweep", "n_baseline", "n_saturation", "n_sensing"):
-        limit = MAX_TEST if name == "n_test" else schema.MAX_SAMPLES
+    for name in ("n_mc", "n_test", "n_sweep", "n_baseline", "n_saturation", "n_sensing", "n_robot_test"):
+        limit = MAX_TEST if name in ("n_test", "n_robot_test") else schema.MAX_SAMPLES
         if settings.scaled(name, scale) > limit:  # named here, not as the part's derived sampling.n
             raise ConfigError(
                 f"--scale = {scale!r} gives study.{name} x scale = {settings.scaled(name, scale)} samples, more "
@@ -249,6 +288,8 @@ def from_dict(d: dict, scale: float = 1.0) -> Study:
             _mc.from_dict(study.law_tables(law, f))
     for law in SENSING_LAWS:
         _mc.from_dict(study.sensing_tables(law))
+    for d_max in settings.robot_ranges:
+        Tuner.from_dict(study.robot_tables(d_max))
     return study
 
 
@@ -269,6 +310,9 @@ PART_HEADERS = {
     "This is the grid point of the largest input delay, which sizes the torque queue; another point:\n"
     "change [sensing] pose_noise_std, encoder_counts or delay_periods (at most this one).\n"
     "Run: omnijax mc --config FILE [--n N]",
+    "robot": "Part 9 of the study: tuned for the robot as it runs, input delay 0 .. {d} control periods,\n"
+    "chance-constrained and certified on fresh samples of the same distribution.\n"
+    "Run: omnijax tune --config FILE",
 }
 
 
@@ -290,6 +334,8 @@ def _part_configs(study: Study) -> dict[str, tuple[dict, str]]:
     for law in SENSING_LAWS:
         header = PART_HEADERS["sensing"].format(label=LAW_LABELS[law])
         out[f"study_sensing_{law}.toml"] = (study.sensing_tables(law), header)
+    for d_max in study.settings.robot_ranges:
+        out[f"study_robot_D{d_max}.toml"] = (study.robot_tables(d_max), PART_HEADERS["robot"].format(d=d_max))
     return out
 
 

@@ -1,4 +1,4 @@
-"""The eight parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
+"""The nine parts of `omnijax study`. Each takes the study and its folder and returns a JSON-ready dict.
 
 paper        Figs. 2 and 3 on the paper's Sect. 4 scenario, and its claims in numbers
 mc           Monte Carlo of the paper's gains over the scenario distribution (`tuning.mc`)
@@ -12,6 +12,9 @@ sensing      pose-measurement noise, input delay and encoder quantisation, each 
              (`tuning.study.sensing`)
 laws         the BLF law against a PID and a sliding-mode law, each tuned the same way, through the
              system contract (`tuning.study.laws`)
+robot        gains tuned under a chance constraint over sensing distributions (delay, noise), certified
+             on fresh samples, against the paper's, the tuned and the quadratic law on the sensing
+             grids (`tuning.study.robot`)
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from tuning import mc as _mc
 from tuning.study.batches import sweep as _sweep
 from tuning.study.config import LAW_LABELS, Study
 from tuning.study.laws import part_laws
+from tuning.study.robot import part_robot
 from tuning.study.sensing import part_sensing
 from tuning.tune.tuner import Tuner
 
@@ -218,4 +222,5 @@ PART_FUNCTIONS = {
     "saturation": part_saturation,
     "sensing": part_sensing,
     "laws": part_laws,
+    "robot": part_robot,
 }

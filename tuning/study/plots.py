@@ -1,4 +1,5 @@
-"""Figures of `omnijax study`: sweep heatmaps, baselines against disturbance size, saturation, sensing."""
+"""Figures of `omnijax study`: sweep heatmaps, baselines against disturbance size, saturation, sensing,
+the laws part, the robot part."""
 
 from __future__ import annotations
 
@@ -229,3 +230,35 @@ def laws_sensing(grid: str, table: dict, labels: dict) -> Figure:
     lines = [(f"{labels[law]}, tuned", rows, "rms_term_torque_mean") for law, rows in table["rows"].items()]
     title = f"The tuned laws under sensing: {_SENSING_X[grid]}, the same samples at every point"
     return _sensing_panels(grid, table["levels"], lines, "mean RMS torque of the law's own term [N m]", title)
+
+
+def robot(result: dict) -> Figure:
+    """Tuned for the robot (the robot part, `experiments/tune_robot.py`): P(all constraints hold) with
+    Clopper-Pearson bars against the delay and the pose noise for every gain set, and the front:
+    tracking with exact sensors against the largest delay at which P(hold) stays at least 1 - eps."""
+    from tuning.study.robot_report import along
+
+    fig = Figure(figsize=(15, 4.2))
+    axes = fig.subplots(1, 3)
+    for name, rows in result["grid"].items():
+        for ax, key in zip(axes[:2], ("delay_periods", "pose_noise_std")):
+            r = along(rows, key)
+            p, bars = _p_and_errorbars(r)
+            ax.errorbar([row[key] for row in r], p, yerr=bars, marker="o", capsize=3, label=name)
+        f = result["front"][name]
+        axes[2].plot(f["largest_delay_holding"], f["tracking_m"], "o", label=name)
+    tuned = sorted(
+        (f["largest_delay_holding"], f["tracking_m"]) for n, f in result["front"].items() if n.startswith("chance")
+    )
+    if len(tuned) > 1:  # the chance-tuned sets, joined: tracking bought back by holding a shorter delay
+        axes[2].plot(*zip(*tuned), color="0.6", lw=1, zorder=0)
+    for ax, label in zip(axes[:2], ("input delay [control periods]", "pose noise std [m, m, rad]")):
+        ax.axhline(1 - result["eps"], color="k", lw=0.8, ls="--")
+        ax.set(xlabel=label, ylabel="P(all constraints hold)", ylim=(-0.02, 1.02))
+    axes[1].set_xscale("symlog", linthresh=0.01)
+    axes[1].set_xlim(left=0.0)
+    axes[2].set(xlabel=f"largest delay with P(hold) >= {1 - result['eps']:g} [periods]",
+                ylabel="mean RMS position error, exact sensors [m]", title="tracking against robustness")  # fmt: skip
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig

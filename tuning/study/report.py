@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from tuning.mc import fmt
-from tuning.study import laws_report, sensing_report
+from tuning.study import laws_report, robot_report, sensing_report
 from tuning.study.config import LAW_LABELS
 from tuning.tune import methods as _methods
 from tuning.tune.report import comparison_table
@@ -333,6 +333,7 @@ _SECTIONS = {
     "saturation": _saturation,
     "sensing": sensing_report.section,
     "laws": laws_report.section,
+    "robot": robot_report.section,
 }
 
 

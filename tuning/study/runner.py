@@ -3,7 +3,7 @@ writes a self-contained report.
 
     result = run(from_dict(DEFAULT), "runs/study")   # or: omnijax study --out runs/study
 
-The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the eight parts are
+The config is `tuning.study.config` (`DEFAULT`, `StudySettings`); the nine parts are
 `tuning.study.parts` (its docstring lists them); the report is `tuning.study.report`. Each part runs
 in its own sub-folder of the output and is resumable: a finished part is not recomputed, and the
 Monte Carlo chunks and the tuner's checkpoint resume within a part.
@@ -103,6 +103,7 @@ README_FIGURES = (
     ("input delay", "sensing/delay_periods.png"),
     ("the BLF law against a tuned PID and a tuned sliding-mode law", "laws/laws_hold.png"),
     ("the tuned laws under input delay", "laws/sensing_delay_periods.png"),
+    ("tuned for the robot as it runs", "robot/robot.png"),
 )
 
 

@@ -1,0 +1,126 @@
+"""Part 9 of `omnijax study`: tuned for the robot as it runs.
+
+For each delay range 0 .. D of `[study] robot_ranges`, the tuner (`tuning.tune`) runs the tune
+part's problem with the sensing conditions as distributions (`Study.robot_tables`: the delay
+uniform on 0 .. D, the pose noise's std uniform on [0, robot_noise], the controller's predictor
+over D periods where robot_predict) under the chance constraint P(any constraint violated) <= eps,
+and certifies the gains on fresh samples of that distribution, into `robot/D<D>/` (each resumes
+from its own checkpoint). Then every gain set runs on the sensing part's delay and pose-noise
+grids (`tuning.study.sensing.evaluate`: the same samples and noise as part 7, the other sensors
+exact), each with the predictor it was tuned with:
+
+  chance-tuned, delay 0..D   the gains each range kept (its certified set; the tuned set where none
+                             certified, marked so)
+  paper                      the paper's gains, no predictor (part 7's loop)
+  paper, predictor H         the paper's gains with the predictor of the largest range
+  accuracy-tuned (part 3)    the tune part's gains, without and with the predictor of the largest
+                             range; left out, with a note, where that part has not run in this study
+                             folder
+  quadratic                  the quadratic-Lyapunov law at the paper's gains, no predictor
+
+The front (`tuning.study.robot_report.front`): per gain set, its tracking with exact sensors against
+the largest delay (and pose noise) up to which P(hold) stays at least 1 - eps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tuning import io
+from tuning import mc as _mc
+from tuning.study.config import Study
+from tuning.study.robot_report import ACCURACY, PAPER, QUADRATIC, front
+from tuning.study.sensing import evaluate, tuned_gains
+from tuning.tune.params import gains_from_columns
+from tuning.tune.tuner import Tuner
+
+__all__ = ["NO_TUNE_NOTE", "grid", "part_robot", "tune_range"]
+
+NO_TUNE_NOTE = (
+    "The tune part had not run in this study folder when this part ran, so the accuracy-tuned gains are "
+    "left out: run the tune part, delete robot/result.json and run `omnijax study --only robot` again."
+)
+
+
+def grid(study: Study, gain_sets: dict, predict: dict | None = None) -> dict:
+    """P(hold), tracking and barrier torque of every gain set at every point of the study's delay and
+    pose-noise grids. gain_sets: label -> gains (None: the paper's); predict: label -> the
+    controller's predictor horizon in periods (absent: none); the quadratic law at the paper's
+    gains, without a predictor, is added last."""
+    s = study.settings
+    points = [(0.0, int(d), np.inf) for d in s.delay_periods] + [(float(p), 0, np.inf) for p in s.pose_noise_std]
+    points = list(dict.fromkeys(points))  # the exact sensors are on both grids: once
+    horizon = {name: (predict or {}).get(name, 0) for name in gain_sets}
+    arrays: dict = {}
+    for h in dict.fromkeys(horizon.values()):  # one batch per predictor horizon
+        names = [n for n in gain_sets if horizon[n] == h]
+        found, confidence = evaluate(study, "blf", [gain_sets[n] for n in names], points, predict=h)
+        arrays.update(zip(names, found))
+    (arrays[QUADRATIC],), confidence = evaluate(study, "quadratic", [None], points)
+    out = {}
+    for name in [*gain_sets, QUADRATIC]:
+        rows = []
+        for i, (p, d, _) in enumerate(points):
+            o = _mc.outcome({k: v[i] for k, v in arrays[name].items()}, confidence)
+            o.pop("violating_samples")
+            rows.append({"pose_noise_std": p, "delay_periods": d, **o})
+        out[name] = rows
+    return out
+
+
+def tune_range(tables: dict, out: Path, progress: bool) -> dict:
+    """One chance-constrained tuning (`omnijax tune` of `tables`) into `out`, summarised: its
+    distribution's ranges, wall time, certificate and the gains it kept (the tuned ones where none
+    certified)."""
+    result = Tuner.from_dict(tables).run(out, progress=progress)
+    sensing = tables["sensing"]
+    noise = sensing.get("pose_noise_std", [{"uniform": [0.0, 0.0]}])[0]["uniform"][1]
+    delay = sensing["delay_periods"]
+    return {
+        "delay_range": delay["integers"] if isinstance(delay, dict) else [0, delay],
+        "noise_std_max": noise,
+        "predict_periods": sensing.get("predict_periods", 0),
+        "wall_s": result["wall_s"],
+        "certified": result["certified"],
+        "kept": result["kept"],
+        "gains": result["kept_gains"] if result["kept_gains"] is not None else result["best_gains"],
+        "certificate": result["test"]["certificate"],
+        "test_violations": result["test"]["tuned"]["satisfaction"],
+    }
+
+
+def part_robot(study: Study, out: Path, progress: bool) -> dict:
+    from tuning.study import plots
+
+    s = study.settings
+    runs = {str(d): tune_range(study.robot_tables(d), out / f"D{d}", progress) for d in s.robot_ranges}
+    gain_sets: dict = {}
+    predict: dict = {}
+    for d, r in runs.items():
+        name = f"chance-tuned, delay 0..{d}" + ("" if r["certified"] else " (not certified)")
+        gain_sets[name], predict[name] = gains_from_columns(r["gains"]), r["predict_periods"]
+    gain_sets[PAPER] = None
+    horizon = max(r["predict_periods"] for r in runs.values())
+    if horizon:
+        gain_sets[f"paper, predictor {horizon}"], predict[f"paper, predictor {horizon}"] = None, horizon
+    accuracy = tuned_gains(out.parent)
+    if accuracy is not None:
+        gain_sets[ACCURACY] = gains_from_columns(accuracy)
+        if horizon:
+            name = f"{ACCURACY}, predictor {horizon}"
+            gain_sets[name], predict[name] = gain_sets[ACCURACY], horizon
+    eps = next(iter(runs.values()))["certificate"]["eps"]
+    results = grid(study, gain_sets, predict)
+    result = {
+        "eps": eps,
+        "n_per_point": int(results[PAPER][0]["n"]),
+        "runs": runs,
+        "grid": results,
+        "front": front(results, eps),
+        "predict": {name: predict.get(name, 0) for name in results},
+        "notes": [] if accuracy is not None else [NO_TUNE_NOTE],
+    }
+    io.save_figure(plots.robot(result), out / "robot.png")
+    return result

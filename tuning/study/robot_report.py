@@ -1,0 +1,140 @@
+"""The robot part's front, its tables and its section of the study report (`tuning.study.robot`), from
+its result only. `tables` also renders `experiments/tune_robot.py`'s result, which has the same form."""
+
+from __future__ import annotations
+
+from tuning.mc import fmt
+from tuning.tune import chance
+
+__all__ = [
+    "ACCURACY",
+    "PAPER",
+    "QUADRATIC",
+    "along",
+    "cost_of_robustness",
+    "front",
+    "largest_holding",
+    "section",
+    "tables",
+]
+
+PAPER, QUADRATIC = "paper", "quadratic (paper's gains)"  # the labels of the gain sets every result has
+ACCURACY = "accuracy-tuned (study part 3)"
+
+
+def along(rows: list, key: str) -> list:
+    """The rows of the grid `key` ("delay_periods" or "pose_noise_std"), the other sensor exact, ascending."""
+    other = "pose_noise_std" if key == "delay_periods" else "delay_periods"
+    return sorted((r for r in rows if r[other] == 0), key=lambda r: r[key])
+
+
+def largest_holding(rows: list, eps: float, key: str) -> float:
+    """The largest level of the grid `key` up to which P(hold) >= 1 - eps (-1: not even the first)."""
+    best = -1.0
+    for r in along(rows, key):
+        if r["satisfaction"]["p_hat"] < 1 - eps:
+            break
+        best = r[key]
+    return best
+
+
+def front(grid: dict, eps: float) -> dict:
+    """Per gain set: its tracking with exact sensors and the largest delay and pose noise at which
+    P(hold) stays at least 1 - eps."""
+    out = {}
+    for name, rows in grid.items():
+        exact = next(r for r in rows if r["delay_periods"] == 0 and r["pose_noise_std"] == 0)
+        out[name] = {
+            "tracking_m": exact["rms_position_error_mean"],
+            "largest_delay_holding": largest_holding(rows, eps, "delay_periods"),
+            "largest_noise_holding": largest_holding(rows, eps, "pose_noise_std"),
+        }
+    return out
+
+
+_KEYS = (("delay_periods", "delay [periods]"), ("pose_noise_std", "pose noise std"))
+
+
+def tables(result: dict) -> str:
+    """The tunings (certified or not, violations, bound, wall time), the front, and per grid P(hold)
+    with its interval and the tracking and barrier-term torque of every gain set."""
+    lines = ["| delay range | pose noise std up to | certified | violations / n (test) | bound | tune wall [s] |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for d, r in result["runs"].items():
+        rows = r["certificate"]["rows"]
+        row = next((x for x in rows if x["label"] == r["kept"]), rows[0])  # the kept candidate's, else the tuned
+        lines.append(
+            f"| 0 .. {d} | {r['noise_std_max']:g} | {'yes' if r['certified'] else 'no'} | "
+            f"{row['failures']} / {row['n']} | {row['violation_upper_bound']:.3g} | {r['wall_s']:.0f} |"
+        )
+    lines += ["", "| gains | RMS position error, exact sensors [m] | largest delay with P(hold) >= 1 - eps "
+              "| largest pose noise std with P(hold) >= 1 - eps |", "|---|---|---|---|"]  # fmt: skip
+    for name, f in result["front"].items():
+        lines.append(
+            f"| {name} | {f['tracking_m']:.4g} | {f['largest_delay_holding']:g} | {f['largest_noise_holding']:g} |"
+        )
+    names = list(result["grid"])
+    for key, label in _KEYS:
+        levels = [r[key] for r in along(result["grid"][names[0]], key)]
+        head = ["| gains | " + " | ".join(f"{v:g}" for v in levels) + " |", "|---|" + "---|" * len(levels)]
+        lines += ["", f"P(hold) [Clopper-Pearson 95 %] against the {label}, the other sensors exact:", "", *head]
+        for name in names:
+            cells = [fmt.p_hold(r["satisfaction"]) for r in along(result["grid"][name], key)]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines += ["", f"Mean RMS position error [m] / mean peak barrier-term torque [N m] against the {label}:", ""]
+        lines += head
+        for name in names:
+            cells = [
+                f"{r['rms_position_error_mean']:.4g} / {r['peak_barrier_torque_mean']:.3g}"
+                for r in along(result["grid"][name], key)
+            ]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def cost_of_robustness(result: dict) -> list[str]:
+    """What robustness costs in accuracy, in words computed from the front: each chance-tuned set's
+    tracking with exact sensors against the accuracy-tuned set's (else the paper's), and the largest
+    delay and noise each holds P(hold) >= 1 - eps at."""
+    f = result["front"]
+    ref = ACCURACY if ACCURACY in f else PAPER
+    base = f[ref]
+    out = []
+    for name, r in f.items():
+        if not name.startswith("chance-tuned"):
+            continue
+        change = 100 * (r["tracking_m"] / base["tracking_m"] - 1)
+        out.append(
+            f"- {name} (predictor {result['predict'][name]}): RMS position error with exact sensors "
+            f"{r['tracking_m']:.4g} m, {change:+.0f} % against the {ref} gains' {base['tracking_m']:.4g} m; "
+            f"P(hold) >= {1 - result['eps']:g} up to a delay of {r['largest_delay_holding']:g} periods "
+            f"(those gains: {base['largest_delay_holding']:g}) and a pose noise std of "
+            f"{r['largest_noise_holding']:g} (those gains: {base['largest_noise_holding']:g})."
+        )
+    return out
+
+
+def section(results: dict) -> list:
+    r = results["robot"]
+    ranges = ", ".join(f"0 .. {d}" for d in r["runs"])
+    out = [
+        "## 9. Tuned for the robot as it runs",
+        "",
+        f"The tune part's problem with the sensing conditions as distributions, once per delay range ({ranges} "
+        "control periods, uniform over the integers; `configs/study_robot_D<D>.toml`): the pose noise's std "
+        "uniform per component, the controller's predictor over the range's largest delay where the table says "
+        "so, and the chance constraint P(any constraint violated) <= eps (a CVaR surrogate on the training "
+        "samples, an augmented Lagrangian), certified on fresh samples of the same distribution. Before its "
+        'first command arrives a delayed loop applies zero torque (`sensing.delay_start = "zero"`; '
+        '`"first_command"` is the other convention). Then every gain set on the sensing part\'s delay and '
+        f"pose-noise grids ({r['n_per_point']} samples per point, the same samples and noise as part 7), each "
+        "with the predictor it was tuned with; the paper's gains with and without the predictor, the "
+        "quadratic-Lyapunov law without.",
+        "",
+    ]
+    for d, run in r["runs"].items():
+        out += [f"Delay 0 .. {d}, predictor {run['predict_periods']}:", "", *chance.statement(run["certificate"]), ""]
+    out += [tables(r), "", "![tuned for the robot as it runs](robot/robot.png)", ""]
+    out += ["What robustness costs in accuracy:", "", *cost_of_robustness(r), ""]
+    out += [f"Note: {n}" for n in r["notes"]] + ([""] if r["notes"] else [])
+    return out
