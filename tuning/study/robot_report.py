@@ -122,14 +122,15 @@ def section(results: dict) -> list:
         "",
         f"The tune part's problem with the sensing conditions as distributions, once per delay range ({ranges} "
         "control periods, uniform over the integers; `configs/study_robot_D<D>.toml`): the pose noise's std "
-        "uniform per component, the controller's predictor over the range's largest delay where the table says "
-        "so, and the chance constraint P(any constraint violated) <= eps (a CVaR surrogate on the training "
-        "samples, an augmented Lagrangian), certified on fresh samples of the same distribution. Before its "
+        "uniform per component, the controller's predictor over the range's largest delay (each range's "
+        "certificate below gives its horizon; 0: none), and the chance constraint P(any constraint violated) "
+        "<= eps (a CVaR surrogate on the training samples, an augmented Lagrangian), certified on fresh "
+        "samples of the same distribution. Before its "
         'first command arrives a delayed loop applies zero torque (`sensing.delay_start = "zero"`; '
         '`"first_command"` is the other convention). Then every gain set on the sensing part\'s delay and '
         f"pose-noise grids ({r['n_per_point']} samples per point, the same samples and noise as part 7), each "
-        "with the predictor it was tuned with; the paper's gains with and without the predictor, the "
-        "quadratic-Lyapunov law without.",
+        "with the predictor it was tuned with; the paper's gains and the accuracy-tuned gains of part 3 with and "
+        "without the largest range's predictor, the quadratic-Lyapunov law without.",
         "",
     ]
     for d, run in r["runs"].items():
