@@ -15,9 +15,11 @@ quadratic-Lyapunov law at the paper's gains. Written: `tune_robot.json` (every r
 wall time and gains; P(hold) with Clopper-Pearson intervals, tracking and the barrier-term torque at
 every grid point), `tune_robot.md` (the tables) and `tune_robot.png` (P(hold) against the delay and
 the noise; the front: tracking on the true state against the largest delay at which P(hold) stays at
-least 1 - eps). The grid, the front, the tables and the figure are the study's robot part's
-(`tuning.study.robot`, `tuning.study.robot_report`, `tuning.study.plots.robot`); that part runs the
-same tuning with the predictor, in `omnijax study`.
+least 1 - eps). The tunings, the grid, the front, the tables and the figure are the study's robot
+part's (`tuning.study.robot`, `tuning.study.robot_report`, `tuning.study.plots.robot`). That part,
+in `omnijax study`, tunes the same problem with the predictor over each range's largest delay and
+the same noise range (0.05) for every range; at D = 6 its config is
+`experiments/configs/tune_robot_predictor.toml`.
 """
 
 from __future__ import annotations
@@ -40,11 +42,10 @@ from omnijax import config as _config
 from tuning import io, readme
 from tuning.study import config as study_config
 from tuning.study.plots import robot as figure
-from tuning.study.robot import grid
+from tuning.study.robot import grid, tune_range
 from tuning.study.robot_report import front
 from tuning.study.robot_report import tables as report
 from tuning.tune.params import gains_from_columns
-from tuning.tune.tuner import Tuner
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "experiments" / "configs" / "tune_robot.toml"
@@ -64,18 +65,8 @@ def tune_all(ranges, noise_max: float, out: Path) -> dict:
     for d in ranges:
         noise = noise_max * d / max(max(ranges), 1)
         t0 = time.perf_counter()
-        result = Tuner.from_dict(tables(d, noise)).run(out / f"D{d}", progress=True)
-        runs[d] = {
-            "delay_range": [0, d],
-            "noise_std_max": noise,
-            "command_s": time.perf_counter() - t0,
-            "wall_s": result["wall_s"],
-            "certified": result["certified"],
-            "kept": result["kept"],
-            "gains": result["kept_gains"],
-            "certificate": result["test"]["certificate"],
-            "test_violations": result["test"]["tuned"]["satisfaction"],
-        }
+        summary = tune_range(tables(d, noise), out / f"D{d}", True)
+        runs[d] = {"delay_range": [0, d], "noise_std_max": noise, "command_s": time.perf_counter() - t0, **summary}
     return runs
 
 

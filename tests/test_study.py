@@ -14,7 +14,7 @@ from omnijax import config as C
 from tests import helpers as H
 from tuning import cli, io
 from tuning.study import config as study
-from tuning.study import laws, plots, robot_report, sensing, sensing_report
+from tuning.study import laws, plots, robot, robot_report, sensing, sensing_report
 from tuning.study import report as study_report
 from tuning.study import runner as study_run
 from tuning.tune import chance
@@ -317,6 +317,30 @@ def test_the_sensing_part_compares_every_variant_on_the_same_samples(tiny_run):
     assert re.search(r"\*\*Pose noise\.\*\* (Yes|Not measurably|No)", question)
 
 
+def test_the_robot_tables_and_gain_sets_follow_the_study_settings():
+    """`Study.robot_tables` per range (no delay distribution at 0, no predictor where off, no noise at
+    0) and the gain sets the part compares (with and without the predictor, the tune part's where it
+    ran), without running anything."""
+    tiny = study.from_dict(_tiny(), 0.5)
+    t = tiny.robot_tables(3)
+    assert t["sensing"] == {"delay_periods": {"integers": [0, 3]}, "predict_periods": 3,
+                            "pose_noise_std": [{"uniform": [0.0, 0.05]}] * 3}  # fmt: skip
+    assert {k: t["tune"][k] for k in ("max_violation", "confidence", "budget", "n_test")} == {
+        "max_violation": 0.01, "confidence": 0.999, "budget": 200, "n_test": 16}  # fmt: skip
+    off = study.from_dict({**_tiny(), "study": {**_tiny()["study"], "robot_predict": False, "robot_noise": 0.0}}, 0.5)
+    assert off.robot_tables(3)["sensing"] == {"delay_periods": {"integers": [0, 3]}}
+    assert tiny.robot_tables(0)["sensing"] == {"delay_periods": 0, "pose_noise_std": [{"uniform": [0.0, 0.05]}] * 3}
+    columns = dict(zip(["ka1", "ka2", "ka3", "kb1", "kb2", "kb3", "eps", "gamma_d"], [1.0] * 8))
+    runs = {"3": {"certified": False, "gains": columns, "predict_periods": 3}}
+    gains, predict = robot.gain_sets(runs, columns)
+    assert list(gains) == ["chance-tuned, delay 0..3 (not certified)", "paper", "paper, predictor 3",
+                           "accuracy-tuned (study part 3)", "accuracy-tuned (study part 3), predictor 3"]  # fmt: skip
+    assert gains["paper"] is None and gains["paper, predictor 3"] is None
+    assert predict == dict.fromkeys([*gains][::2], 3)  # the tuned set and the two with the predictor
+    gains, predict = robot.gain_sets({"3": {**runs["3"], "certified": True, "predict_periods": 0}}, None)
+    assert list(gains) == ["chance-tuned, delay 0..3", "paper"] and predict == {"chance-tuned, delay 0..3": 0}
+
+
 @pytest.mark.slow
 def test_the_robot_part_tunes_under_the_sensing_distribution_and_compares_on_the_sensing_grids(tiny_run):
     """One chance-constrained tuning per delay range, run as `omnijax tune` runs its config and
@@ -345,7 +369,7 @@ def test_the_robot_part_tunes_under_the_sensing_distribution_and_compares_on_the
     labels = [f"chance-tuned, delay 0..3{mark}", "paper", "paper, predictor 3", "accuracy-tuned (study part 3)",
               "accuracy-tuned (study part 3), predictor 3", "quadratic (paper's gains)"]  # fmt: skip
     assert list(r["grid"]) == labels and r["predict"] == dict(zip(labels, [3, 0, 3, 0, 3, 0])) and r["notes"] == []
-    assert r["front"] == robot_report.front(r["grid"], run["certificate"]["eps"])
+    assert summary["test"]["tuned"]["satisfaction"]["n"] == run["certificate"]["rows"][0]["n"] >= 16  # n_test, or more
     sensing_rows = io.read_json(out / "sensing" / "result.json")
     for label, variant in (("paper", "blf_paper"), ("accuracy-tuned (study part 3)", "blf_tuned")):
         mine = {(g, row[g]): row for row in r["grid"][label] for g in ("delay_periods", "pose_noise_std")
@@ -355,6 +379,12 @@ def test_the_robot_part_tunes_under_the_sensing_distribution_and_compares_on_the
                 same = mine[(grid, level)]
                 assert same["satisfaction"] == row["satisfaction"] and same["n"] == 16, (label, grid, level)
                 assert same["rms_position_error_mean"] == pytest.approx(row["rms_position_error_mean"], rel=1e-6)
+    # The predictor is on where the labels say: at zero delay it predicts 3 periods for nothing, so the
+    # same gains track differently with it, and the accuracy-tuned gains' predicted rows are their own.
+    exact = {name: next(x for x in rows if x["delay_periods"] == 0 and x["pose_noise_std"] == 0)
+             for name, rows in r["grid"].items()}  # fmt: skip
+    for start in ("paper", "accuracy-tuned (study part 3)"):
+        assert exact[start]["rms_position_error_mean"] != exact[f"{start}, predictor 3"]["rms_position_error_mean"]
     report = (out / "report.md").read_text()
     for line in [*chance.statement(run["certificate"]), *robot_report.cost_of_robustness(r)]:
         assert line in report
@@ -507,6 +537,12 @@ def test_bad_study_input_is_refused_before_anything_runs(tmp_path, capsys):
         study.from_dict({**_tiny(), "study": {"robot_ranges": [2, 1001]}})
     with pytest.raises(C.ConfigError, match=r"study\.robot_predict = 1 must be true or false"):
         study.from_dict({**_tiny(), "study": {"robot_predict": 1}})
+    with pytest.raises(C.ConfigError, match=r"study\.robot_ranges = \[2, 4, 2\] must not repeat a range"):
+        study.from_dict({**_tiny(), "study": {"robot_ranges": [2, 4, 2]}})
+    with pytest.raises(
+        C.ConfigError, match=r"study\.delay_periods = \[2, 4\] and study\.pose_noise_std = .* must both hold 0"
+    ):
+        study.from_dict({**_tiny(), "study": {"delay_periods": [2, 4]}})
     assert not (tmp_path / "o").exists()
 
 

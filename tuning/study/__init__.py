@@ -13,7 +13,7 @@ Modules:
   batches   the sweep every grid uses: G points on the same samples in equal blocks
   runner    the resumable run, the report's files, the README block
   report    the Markdown of the headline and the report, from the parts' results only
-  plots     sweep heatmaps, baselines, saturation, sensing
+  plots     sweep heatmaps, baselines, saturation, sensing, the laws and robot parts
   command   `omnijax study`
 """
 

@@ -229,8 +229,9 @@ class Study:
         """The tuning config of the robot part for one delay range (`omnijax tune`): the tune part's
         problem with the delay uniform on 0 .. d_max and the pose noise's std on [0, robot_noise]
         per component, the predictor over d_max periods (robot_predict), and the chance constraint
-        P(any constraint violated) <= sampling.certify_eps at confidence 1 - sampling.certify_beta,
-        certified on n_robot_test fresh samples (at this scale)."""
+        P(any constraint violated) <= sampling.certify_eps at confidence 1 - sampling.certify_beta
+        with a margin target of 0 (the constraint's own boundary), certified on n_robot_test fresh
+        samples (at this scale), robot_budget training rollouts."""
         s = self.settings
         d = self.tune_tables
         sensing: dict = {"delay_periods": {"integers": [0, d_max]} if d_max > 0 else 0}
@@ -288,9 +289,21 @@ def from_dict(d: dict, scale: float = 1.0) -> Study:
             _mc.from_dict(study.law_tables(law, f))
     for law in SENSING_LAWS:
         _mc.from_dict(study.sensing_tables(law))
+    _check_robot(settings)
     for d_max in settings.robot_ranges:
         Tuner.from_dict(study.robot_tables(d_max))
     return study
+
+
+def _check_robot(s: StudySettings) -> None:
+    """The robot part's ranges are distinct, and its front needs the point with exact sensors."""
+    if len(set(s.robot_ranges)) != len(s.robot_ranges):
+        raise ConfigError(f"study.robot_ranges = {list(s.robot_ranges)} must not repeat a range")
+    if 0 not in s.delay_periods or 0 not in s.pose_noise_std:
+        raise ConfigError(
+            f"study.delay_periods = {list(s.delay_periods)} and study.pose_noise_std = {list(s.pose_noise_std)} "
+            "must both hold 0: the robot part's front reads each gain set's tracking with exact sensors"
+        )
 
 
 def load(path, scale: float = 1.0) -> Study:

@@ -236,7 +236,7 @@ def robot(result: dict) -> Figure:
     """Tuned for the robot (the robot part, `experiments/tune_robot.py`): P(all constraints hold) with
     Clopper-Pearson bars against the delay and the pose noise for every gain set, and the front:
     tracking with exact sensors against the largest delay at which P(hold) stays at least 1 - eps."""
-    from tuning.study.robot_report import along
+    from tuning.study.robot_report import CHANCE, along
 
     fig = Figure(figsize=(15, 4.2))
     axes = fig.subplots(1, 3)
@@ -248,7 +248,7 @@ def robot(result: dict) -> Figure:
         f = result["front"][name]
         axes[2].plot(f["largest_delay_holding"], f["tracking_m"], "o", label=name)
     tuned = sorted(
-        (f["largest_delay_holding"], f["tracking_m"]) for n, f in result["front"].items() if n.startswith("chance")
+        (f["largest_delay_holding"], f["tracking_m"]) for n, f in result["front"].items() if n.startswith(CHANCE)
     )
     if len(tuned) > 1:  # the chance-tuned sets, joined: tracking bought back by holding a shorter delay
         axes[2].plot(*zip(*tuned), color="0.6", lw=1, zorder=0)

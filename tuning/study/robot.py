@@ -26,17 +26,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from tuning import io
 from tuning import mc as _mc
 from tuning.study.config import Study
-from tuning.study.robot_report import ACCURACY, PAPER, QUADRATIC, front
-from tuning.study.sensing import evaluate, tuned_gains
+from tuning.study.robot_report import ACCURACY, CHANCE, PAPER, QUADRATIC, front
+from tuning.study.sensing import evaluate, setting, tuned_gains
 from tuning.tune.params import gains_from_columns
 from tuning.tune.tuner import Tuner
 
-__all__ = ["NO_TUNE_NOTE", "grid", "part_robot", "tune_range"]
+__all__ = ["NO_TUNE_NOTE", "gain_sets", "grid", "part_robot", "tune_range"]
 
 NO_TUNE_NOTE = (
     "The tune part had not run in this study folder when this part ran, so the accuracy-tuned gains are "
@@ -44,23 +42,23 @@ NO_TUNE_NOTE = (
 )
 
 
-def grid(study: Study, gain_sets: dict, predict: dict | None = None) -> dict:
+def grid(study: Study, gains: dict, predict: dict | None = None) -> dict:
     """P(hold), tracking and barrier torque of every gain set at every point of the study's delay and
-    pose-noise grids. gain_sets: label -> gains (None: the paper's); predict: label -> the
-    controller's predictor horizon in periods (absent: none); the quadratic law at the paper's
-    gains, without a predictor, is added last."""
+    pose-noise grids, the other sensors exact. gains: label -> gains (None: the paper's); predict:
+    label -> the controller's predictor horizon in periods (absent: none); the quadratic law at the
+    paper's gains, without a predictor, is added last."""
     s = study.settings
-    points = [(0.0, int(d), np.inf) for d in s.delay_periods] + [(float(p), 0, np.inf) for p in s.pose_noise_std]
-    points = list(dict.fromkeys(points))  # the exact sensors are on both grids: once
-    horizon = {name: (predict or {}).get(name, 0) for name in gain_sets}
+    levels = [("delay_periods", v) for v in s.delay_periods] + [("pose_noise_std", v) for v in s.pose_noise_std]
+    points = list(dict.fromkeys(setting(g, v) for g, v in levels))  # the exact sensors are on both grids: once
+    horizon = {name: (predict or {}).get(name, 0) for name in gains}
     arrays: dict = {}
     for h in dict.fromkeys(horizon.values()):  # one batch per predictor horizon
-        names = [n for n in gain_sets if horizon[n] == h]
-        found, confidence = evaluate(study, "blf", [gain_sets[n] for n in names], points, predict=h)
+        names = [n for n in gains if horizon[n] == h]
+        found, confidence = evaluate(study, "blf", [gains[n] for n in names], points, predict=h)
         arrays.update(zip(names, found))
     (arrays[QUADRATIC],), confidence = evaluate(study, "quadratic", [None], points)
     out = {}
-    for name in [*gain_sets, QUADRATIC]:
+    for name in [*gains, QUADRATIC]:
         rows = []
         for i, (p, d, _) in enumerate(points):
             o = _mc.outcome({k: v[i] for k, v in arrays[name].items()}, confidence)
@@ -71,17 +69,10 @@ def grid(study: Study, gain_sets: dict, predict: dict | None = None) -> dict:
 
 
 def tune_range(tables: dict, out: Path, progress: bool) -> dict:
-    """One chance-constrained tuning (`omnijax tune` of `tables`) into `out`, summarised: its
-    distribution's ranges, wall time, certificate and the gains it kept (the tuned ones where none
-    certified)."""
+    """One chance-constrained tuning (`omnijax tune` of `tables`) into `out`, summarised: its wall
+    time, certificate and the gains it kept (the tuned ones where none certified)."""
     result = Tuner.from_dict(tables).run(out, progress=progress)
-    sensing = tables["sensing"]
-    noise = sensing.get("pose_noise_std", [{"uniform": [0.0, 0.0]}])[0]["uniform"][1]
-    delay = sensing["delay_periods"]
     return {
-        "delay_range": delay["integers"] if isinstance(delay, dict) else [0, delay],
-        "noise_std_max": noise,
-        "predict_periods": sensing.get("predict_periods", 0),
         "wall_s": result["wall_s"],
         "certified": result["certified"],
         "kept": result["kept"],
@@ -91,28 +82,37 @@ def tune_range(tables: dict, out: Path, progress: bool) -> dict:
     }
 
 
+def gain_sets(runs: dict, accuracy: dict | None) -> tuple[dict, dict]:
+    """The gain sets of the comparison and their predictor horizons, from the ranges' runs (D ->
+    `tune_range` with its predict_periods) and the tune part's gain columns (None: not run)."""
+    gains: dict = {}
+    predict: dict = {}
+    for d, r in runs.items():
+        name = f"{CHANCE}, delay 0..{d}" + ("" if r["certified"] else " (not certified)")
+        gains[name], predict[name] = gains_from_columns(r["gains"]), r["predict_periods"]
+    horizon = max(r["predict_periods"] for r in runs.values())
+    starts = {PAPER: None, **({ACCURACY: gains_from_columns(accuracy)} if accuracy is not None else {})}
+    for label, g in starts.items():
+        gains[label] = g
+        if horizon:
+            gains[f"{label}, predictor {horizon}"], predict[f"{label}, predictor {horizon}"] = g, horizon
+    return gains, predict
+
+
 def part_robot(study: Study, out: Path, progress: bool) -> dict:
+    """The robot part into `out` (module docstring): the tunings, the grid, the front, the figure."""
     from tuning.study import plots
 
     s = study.settings
-    runs = {str(d): tune_range(study.robot_tables(d), out / f"D{d}", progress) for d in s.robot_ranges}
-    gain_sets: dict = {}
-    predict: dict = {}
-    for d, r in runs.items():
-        name = f"chance-tuned, delay 0..{d}" + ("" if r["certified"] else " (not certified)")
-        gain_sets[name], predict[name] = gains_from_columns(r["gains"]), r["predict_periods"]
-    gain_sets[PAPER] = None
-    horizon = max(r["predict_periods"] for r in runs.values())
-    if horizon:
-        gain_sets[f"paper, predictor {horizon}"], predict[f"paper, predictor {horizon}"] = None, horizon
+    runs = {}
+    for d in s.robot_ranges:
+        horizon = d if s.robot_predict else 0
+        summary = tune_range(study.robot_tables(d), out / f"D{d}", progress)
+        runs[str(d)] = {"delay_range": [0, d], "noise_std_max": s.robot_noise, "predict_periods": horizon, **summary}
     accuracy = tuned_gains(out.parent)
-    if accuracy is not None:
-        gain_sets[ACCURACY] = gains_from_columns(accuracy)
-        if horizon:
-            name = f"{ACCURACY}, predictor {horizon}"
-            gain_sets[name], predict[name] = gain_sets[ACCURACY], horizon
+    gains, predict = gain_sets(runs, accuracy)
     eps = next(iter(runs.values()))["certificate"]["eps"]
-    results = grid(study, gain_sets, predict)
+    results = grid(study, gains, predict)
     result = {
         "eps": eps,
         "n_per_point": int(results[PAPER][0]["n"]),

@@ -8,6 +8,7 @@ from tuning.tune import chance
 
 __all__ = [
     "ACCURACY",
+    "CHANCE",
     "PAPER",
     "QUADRATIC",
     "along",
@@ -20,6 +21,7 @@ __all__ = [
 
 PAPER, QUADRATIC = "paper", "quadratic (paper's gains)"  # the labels of the gain sets every result has
 ACCURACY = "accuracy-tuned (study part 3)"
+CHANCE = "chance-tuned"  # the prefix of the tuned sets' labels: "chance-tuned, delay 0..D"
 
 
 def along(rows: list, key: str) -> list:
@@ -92,45 +94,69 @@ def tables(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _held(v: float, unit: str) -> str:
+    return "at no level" if v < 0 else f"up to {v:g}{unit}"
+
+
 def cost_of_robustness(result: dict) -> list[str]:
     """What robustness costs in accuracy, in words computed from the front: each chance-tuned set's
-    tracking with exact sensors against the accuracy-tuned set's (else the paper's), and the largest
-    delay and noise each holds P(hold) >= 1 - eps at."""
+    tracking with exact sensors (with its predictor, which at zero delay predicts D periods for
+    nothing) against the accuracy-tuned set's (else the paper's) without a predictor and, where the
+    comparison has it, with the same predictor; and how far each holds P(hold) >= 1 - eps."""
     f = result["front"]
     ref = ACCURACY if ACCURACY in f else PAPER
     base = f[ref]
     out = []
     for name, r in f.items():
-        if not name.startswith("chance-tuned"):
+        if not name.startswith(CHANCE):
             continue
-        change = 100 * (r["tracking_m"] / base["tracking_m"] - 1)
+        h = result["predict"][name]
+        same = f.get(f"{ref}, predictor {h}") if h else None
+        vs_same = (
+            f", {100 * (r['tracking_m'] / same['tracking_m'] - 1):+.0f} % against those gains with the same "
+            f"predictor ({same['tracking_m']:.4g} m)"
+            if same
+            else ""
+        )
         out.append(
-            f"- {name} (predictor {result['predict'][name]}): RMS position error with exact sensors "
-            f"{r['tracking_m']:.4g} m, {change:+.0f} % against the {ref} gains' {base['tracking_m']:.4g} m; "
-            f"P(hold) >= {1 - result['eps']:g} up to a delay of {r['largest_delay_holding']:g} periods "
-            f"(those gains: {base['largest_delay_holding']:g}) and a pose noise std of "
-            f"{r['largest_noise_holding']:g} (those gains: {base['largest_noise_holding']:g})."
+            f"- {name} (predictor {h}): RMS position error with exact sensors {r['tracking_m']:.4g} m, "
+            f"{100 * (r['tracking_m'] / base['tracking_m'] - 1):+.0f} % against the {ref} gains' "
+            f"{base['tracking_m']:.4g} m without a predictor{vs_same}; P(hold) >= {1 - result['eps']:g} "
+            f"{_held(r['largest_delay_holding'], ' periods')} of delay (those gains: "
+            f"{_held(base['largest_delay_holding'], '')}) and {_held(r['largest_noise_holding'], '')} of pose "
+            f"noise std (those gains: {_held(base['largest_noise_holding'], '')})."
         )
     return out
 
 
+def _compared(r: dict) -> str:
+    """Which gain sets the grid compares, from the result."""
+    labels = list(r["grid"])
+    starts = [x for x in (PAPER, ACCURACY) if x in labels]
+    names = {PAPER: "the paper's gains", ACCURACY: "the accuracy-tuned gains of part 3"}
+    what = " and ".join(names[x] for x in starts)
+    both = any(r["predict"].get(n) for n in labels if n.startswith(tuple(starts)))
+    return what + (" without and with the largest range's predictor" if both else " without a predictor")
+
+
 def section(results: dict) -> list:
+    """The robot part's section of the study report."""
     r = results["robot"]
     ranges = ", ".join(f"0 .. {d}" for d in r["runs"])
+    noise = max(run["noise_std_max"] for run in r["runs"].values())
     out = [
         "## 9. Tuned for the robot as it runs",
         "",
         f"The tune part's problem with the sensing conditions as distributions, once per delay range ({ranges} "
-        "control periods, uniform over the integers; `configs/study_robot_D<D>.toml`): the pose noise's std "
-        "uniform per component, the controller's predictor over the range's largest delay (each range's "
-        "certificate below gives its horizon; 0: none), and the chance constraint P(any constraint violated) "
-        "<= eps (a CVaR surrogate on the training samples, an augmented Lagrangian), certified on fresh "
-        "samples of the same distribution. Before its "
-        'first command arrives a delayed loop applies zero torque (`sensing.delay_start = "zero"`; '
-        '`"first_command"` is the other convention). Then every gain set on the sensing part\'s delay and '
-        f"pose-noise grids ({r['n_per_point']} samples per point, the same samples and noise as part 7), each "
-        "with the predictor it was tuned with; the paper's gains and the accuracy-tuned gains of part 3 with and "
-        "without the largest range's predictor, the quadratic-Lyapunov law without.",
+        "control periods, uniform over the integers; `configs/study_robot_D<D>.toml`): "
+        + (f"the pose noise's std uniform on [0, {noise:g}] per component, " if noise > 0 else "no pose noise, ")
+        + "the controller's predictor over the range's largest delay where it is on (each range's certificate "
+        "below gives its horizon; 0: none), and the chance constraint P(any constraint violated) <= eps (a CVaR "
+        "surrogate on the training samples, an augmented Lagrangian), certified on fresh samples of the same "
+        "distribution. Before its first command arrives a delayed loop applies zero torque (`sensing.delay_start "
+        '= "zero"`; `"first_command"` is the other convention). Then every gain set on the sensing part\'s delay '
+        f"and pose-noise grids ({r['n_per_point']} samples per point, the same samples and noise as part 7), "
+        f"each with the predictor it was tuned with; {_compared(r)}; the quadratic-Lyapunov law without.",
         "",
     ]
     for d, run in r["runs"].items():
