@@ -35,7 +35,6 @@ if __name__ == "__main__":  # as the command line runs: XLA's options before JAX
 from tqdm import tqdm
 
 from tuning import io, readme
-from tuning import mc as _mc
 from tuning.study import config as study_config
 from tuning.study import sensing as study_sensing
 from tuning.tune.params import read_gains_toml
@@ -51,15 +50,10 @@ def evaluate(study, horizon: int, delays: list[int], gain_sets: list) -> list[li
     predicting `horizon` periods ahead, on the sensing part's samples: one batch."""
     points = [(0.0, k, math.inf) for k in delays]
     sets, confidence = study_sensing.evaluate(study, "blf", gain_sets, points, predict=horizon)
-    out = []
-    for arrays in sets:
-        rows = []
-        for i, k in enumerate(delays):
-            o = _mc.outcome({key: v[i] for key, v in arrays.items()}, confidence)
-            o.pop("violating_samples")
-            rows.append({"delay_periods": k, **o})
-        out.append(rows)
-    return out
+    return [
+        [{"delay_periods": k, **o} for k, o in zip(delays, study_sensing.outcomes(arrays, confidence))]
+        for arrays in sets
+    ]
 
 
 def _gains(spec: str):

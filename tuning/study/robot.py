@@ -27,10 +27,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from tuning import io
-from tuning import mc as _mc
 from tuning.study.config import Study
 from tuning.study.robot_report import ACCURACY, CHANCE, PAPER, QUADRATIC, front
-from tuning.study.sensing import evaluate, setting, tuned_gains
+from tuning.study.sensing import evaluate, outcomes, setting, tuned_gains
 from tuning.tune.params import gains_from_columns
 from tuning.tune.tuner import Tuner
 
@@ -57,15 +56,13 @@ def grid(study: Study, gains: dict, predict: dict | None = None) -> dict:
         found, confidence = evaluate(study, "blf", [gains[n] for n in names], points, predict=h)
         arrays.update(zip(names, found))
     (arrays[QUADRATIC],), confidence = evaluate(study, "quadratic", [None], points)
-    out = {}
-    for name in [*gains, QUADRATIC]:
-        rows = []
-        for i, (p, d, _) in enumerate(points):
-            o = _mc.outcome({k: v[i] for k, v in arrays[name].items()}, confidence)
-            o.pop("violating_samples")
-            rows.append({"pose_noise_std": p, "delay_periods": d, **o})
-        out[name] = rows
-    return out
+    return {
+        name: [
+            {"pose_noise_std": p, "delay_periods": d, **o}
+            for (p, d, _), o in zip(points, outcomes(arrays[name], confidence))
+        ]
+        for name in [*gains, QUADRATIC]
+    }
 
 
 def tune_range(tables: dict, out: Path, progress: bool) -> dict:
@@ -106,8 +103,9 @@ def part_robot(study: Study, out: Path, progress: bool) -> dict:
     s = study.settings
     runs = {}
     for d in s.robot_ranges:
-        horizon = d if s.robot_predict else 0
-        summary = tune_range(study.robot_tables(d), out / f"D{d}", progress)
+        tables = study.robot_tables(d)
+        horizon = tables["sensing"].get("predict_periods", 0)  # robot_tables' choice, read back
+        summary = tune_range(tables, out / f"D{d}", progress)
         runs[str(d)] = {"delay_range": [0, d], "noise_std_max": s.robot_noise, "predict_periods": horizon, **summary}
     accuracy = tuned_gains(out.parent)
     gains, predict = gain_sets(runs, accuracy)

@@ -35,6 +35,7 @@ __all__ = [
     "NO_TUNE_NOTE",
     "VARIANTS",
     "evaluate",
+    "outcomes",
     "part_sensing",
     "points",
     "setting",
@@ -117,6 +118,17 @@ def evaluate(study: Study, law: str, gain_sets: list, settings: list, predict: i
     return [
         {k: v[i * u : (i + 1) * u] for k, v in out.items()} for i in range(len(controllers))
     ], mc.sampling.confidence
+
+
+def outcomes(arrays: dict, confidence: float) -> list[dict]:
+    """`tuning.mc.outcome` at each of the U settings of one gain set's `evaluate` arrays (U, n, ...),
+    without the list of violating samples."""
+    out = []
+    for i in range(len(arrays["violated"])):
+        o = _mc.outcome({k: v[i] for k, v in arrays.items()}, confidence)
+        o.pop("violating_samples")
+        out.append(o)
+    return out
 
 
 def _rms_position(samples: dict) -> np.ndarray:
